@@ -1,0 +1,235 @@
+"""build(scenario) -> the factory Diagram, from one DiagramBuilder.
+
+It reads top to bottom: plant, world, robots, package custody, robot hardware
+(drivers, battery, display), controllers, metrics, logging, visualisation.
+Each robot's interface ports are exported as ``<robot>.<port>``; command inputs
+are exported only where no controller drives them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.geometry import (CollisionFilterDeclaration, GeometrySet, Meshcat, MeshcatVisualizer,
+                              MeshcatVisualizerParams, Role, SceneGraph)
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+
+from troca_drake import robot_geometry as geo
+from troca_drake.navigation import OccupancyGrid, grid_from_polygons, inflate
+from troca_drake.scenario import Scenario
+from troca_drake.systems.arm_driver import ArmDriver
+from troca_drake.systems.base_driver import BaseDriver
+from troca_drake.systems.battery import Battery, BatteryParams
+from troca_drake.systems.display import RobotDisplay
+from troca_drake.systems.metrics import FleetMetrics
+from troca_drake.systems.packages import PackageCustody
+from troca_drake.systems.robot import RobotHandles, add_robot, set_arm_default
+from troca_drake.systems.scripted import ScriptedController, tour_script
+from troca_drake.systems.ur5_kinematics import Q_HOME
+from troca_drake.systems.world import WorldInfo, add_world, static_obstacles
+
+CONTROLLERS = ("scripted", "baseline", "troca", "none")
+# Driver and sensor rates (s).
+DRIVER_PERIOD = 0.05
+BATTERY_PERIOD = 0.1
+# Ground-truth log rate for plots (s).
+TRACE_PERIOD = 0.5
+# Clearance the known-map planner keeps from obstacles, beyond the footprint.
+ROUTE_MARGIN = 0.15  # m
+
+
+@dataclass
+class RobotHardware:
+    """The world-side systems of one robot and its interface ports."""
+
+    handles: RobotHandles
+    base_driver: BaseDriver
+    arm_driver: ArmDriver
+    battery: Battery
+    display: RobotDisplay
+    outputs: dict = field(default_factory=dict)   # interface name -> OutputPort
+    inputs: dict = field(default_factory=dict)    # interface name -> InputPort
+
+
+@dataclass
+class Factory:
+    scenario: Scenario
+    diagram: Diagram
+    plant: MultibodyPlant
+    scene_graph: SceneGraph
+    world: WorldInfo
+    robots: dict[str, RobotHardware]
+    custody: PackageCustody
+    metrics: FleetMetrics
+    controllers: dict[str, LeafSystem]
+    traces: dict[str, VectorLogSink]
+    visualizer: MeshcatVisualizer | None
+    known_map: OccupancyGrid
+
+
+def add_plant(builder: DiagramBuilder, scenario: Scenario) -> tuple[MultibodyPlant, SceneGraph]:
+    config = MultibodyPlantConfig(time_step=scenario.time_step, discrete_contact_approximation="sap")
+    plant, scene_graph = AddMultibodyPlant(config, builder)
+    # The UR5's own controller compensates gravity; the planar base chain does
+    # not feel it; packages are not plant bodies.  So the plant runs without it.
+    plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])
+    return plant, scene_graph
+
+
+def known_map(scenario: Scenario, resolution: float = 0.1) -> OccupancyGrid:
+    """The pre-built map an AGV fleet would have, inflated for the robot footprint."""
+    grid = grid_from_polygons(scenario.floor.size, [poly for _, poly in static_obstacles(scenario)],
+                              resolution=resolution)
+    return inflate(grid, geo.FOOTPRINT_RADIUS + ROUTE_MARGIN)
+
+
+def add_robot_hardware(builder: DiagramBuilder, plant: MultibodyPlant, handles: RobotHandles,
+                       scenario: Scenario, robot_index: int) -> RobotHardware:
+    cfg = scenario.robots[robot_index]
+    name = cfg.name
+    pose = (cfg.pose[0], cfg.pose[1], math.radians(cfg.pose[2]))
+    base_driver = builder.AddSystem(BaseDriver(name, pose, scenario.seed, period=DRIVER_PERIOD))
+    arm_driver = builder.AddSystem(ArmDriver(cfg.slots, period=DRIVER_PERIOD))
+    arm_driver.set_name(f"{name}.arm_driver")
+    docks = [(c.pose[0], c.pose[1], math.radians(c.pose[2])) for c in scenario.chargers]
+    charge_power = max((c.power_w for c in scenario.chargers), default=320.0)
+    battery = builder.AddSystem(Battery(BatteryParams.from_scenario(cfg.battery, charge_power_w=charge_power),
+                                        cfg.battery.initial, docks, period=BATTERY_PERIOD))
+    battery.set_name(f"{name}.battery")
+    display = builder.AddSystem(RobotDisplay(name))
+
+    base_state = plant.get_state_output_port(handles.base)
+    arm_state = plant.get_state_output_port(handles.arm)
+    builder.Connect(base_state, base_driver.GetInputPort("base_state"))
+    builder.Connect(base_driver.GetOutputPort("desired_state"), plant.get_desired_state_input_port(handles.base))
+    builder.Connect(arm_state, arm_driver.GetInputPort("arm_state"))
+    builder.Connect(arm_driver.GetOutputPort("desired_state"), plant.get_desired_state_input_port(handles.arm))
+    builder.Connect(base_state, battery.GetInputPort("base_state"))
+    builder.Connect(arm_state, battery.GetInputPort("arm_state"))
+    builder.Connect(battery.GetOutputPort("battery"), base_driver.GetInputPort("battery"))
+    builder.Connect(battery.GetOutputPort("battery"), arm_driver.GetInputPort("battery"))
+    set_arm_default(plant, handles, Q_HOME)
+    return RobotHardware(
+        handles, base_driver, arm_driver, battery, display,
+        outputs={"move_feedback": base_driver.GetOutputPort("move_feedback"),
+                 "arm_feedback": arm_driver.GetOutputPort("arm_feedback"),
+                 "battery": battery.GetOutputPort("battery"),
+                 "odometry": base_driver.GetOutputPort("odometry")},
+        inputs={"move_to_position": base_driver.GetInputPort("move_to_position"),
+                "arm_command": arm_driver.GetInputPort("arm_command"),
+                "display_text": display.GetInputPort("display_text")})
+
+
+def add_packages(builder, scene_graph, plant, scenario, world, robots: list[RobotHandles]) -> PackageCustody:
+    custody = builder.AddSystem(PackageCustody(
+        scene_graph, scenario.packages, world.locations, robots,
+        {r.name: cfg.slots for r, cfg in zip(robots, scenario.robots)},
+        world.tag_dictionary, world.cache_dir, period=DRIVER_PERIOD))
+    builder.Connect(custody.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(custody.source_id))
+    builder.Connect(plant.get_body_poses_output_port(), custody.GetInputPort("body_poses"))
+    return custody
+
+
+def connect_custody(builder, custody: PackageCustody, hardware: RobotHardware) -> None:
+    name = hardware.handles.name
+    arm = hardware.arm_driver
+    builder.Connect(arm.GetOutputPort("gripper_event"), custody.GetInputPort(f"{name}.gripper_event"))
+    builder.Connect(custody.GetOutputPort(f"{name}.gripper_status"), arm.GetInputPort("gripper_status"))
+    occupancy = custody.GetOutputPort(f"{name}.slot_occupancy")
+    builder.Connect(occupancy, arm.GetInputPort("slot_occupancy"))
+    hardware.outputs["slot_occupancy"] = occupancy
+
+
+def add_controllers(builder, scenario: Scenario, robots: dict[str, RobotHardware],
+                    grid: OccupancyGrid, default: str | None) -> dict[str, LeafSystem]:
+    controllers = {}
+    for i, cfg in enumerate(scenario.robots):
+        kind = default or cfg.controller or scenario.controller
+        if kind not in CONTROLLERS:
+            raise ValueError(f"robots[{i}].controller: unknown controller {kind!r}; choose one of {CONTROLLERS}")
+        if kind == "none":
+            continue
+        if kind != "scripted":
+            raise NotImplementedError(f"controller {kind!r} is not built yet; use 'scripted'")
+        hw = robots[cfg.name]
+        controller = builder.AddSystem(ScriptedController(cfg.name, tour_script(scenario, i, grid)))
+        builder.Connect(hw.outputs["move_feedback"], controller.GetInputPort("move_feedback"))
+        builder.Connect(hw.outputs["arm_feedback"], controller.GetInputPort("arm_feedback"))
+        builder.Connect(controller.GetOutputPort("move_to_position"), hw.inputs["move_to_position"])
+        builder.Connect(controller.GetOutputPort("arm_command"), hw.inputs["arm_command"])
+        controllers[cfg.name] = controller
+    return controllers
+
+
+def export_interface(builder, robots: dict[str, RobotHardware], controllers) -> None:
+    for name, hw in robots.items():
+        for port, out in hw.outputs.items():
+            builder.ExportOutput(out, f"{name}.{port}")
+        for port, inp in hw.inputs.items():
+            if name in controllers and port in ("move_to_position", "arm_command"):
+                continue
+            builder.ExportInput(inp, f"{name}.{port}")
+
+
+def add_metrics(builder, plant, scenario: Scenario, robots: dict[str, RobotHardware]) -> FleetMetrics:
+    names = [r.name for r in scenario.robots]
+    metrics = builder.AddSystem(FleetMetrics(
+        names, static_obstacles(scenario), tuple(scenario.floor.size),
+        [r.battery.initial for r in scenario.robots], [r.pose for r in scenario.robots],
+        period=1.0 / scenario.output.metrics_rate_hz))
+    for name in names:
+        hw = robots[name]
+        builder.Connect(plant.get_state_output_port(hw.handles.base), metrics.GetInputPort(f"{name}.base_state"))
+        builder.Connect(hw.outputs["battery"], metrics.GetInputPort(f"{name}.battery"))
+    return metrics
+
+
+def add_traces(builder, plant, robots: dict[str, RobotHardware]) -> dict[str, VectorLogSink]:
+    """Ground-truth and odometry traces (Drake log sinks, kept in the context) for plots."""
+    traces = {}
+    for name, hw in robots.items():
+        traces[f"{name}.base_state"] = LogVectorOutput(plant.get_state_output_port(hw.handles.base), builder, TRACE_PERIOD)
+        traces[f"{name}.battery"] = LogVectorOutput(hw.outputs["battery"], builder, TRACE_PERIOD)
+        traces[f"{name}.odometry"] = LogVectorOutput(hw.outputs["odometry"], builder, TRACE_PERIOD)
+    return traces
+
+
+def filter_all_contact(scene_graph: SceneGraph) -> None:
+    """Nothing in the factory is meant to touch: collisions are counted geometrically
+    by FleetMetrics, so the plant need not compute contact forces at all."""
+    ids = scene_graph.model_inspector().GetAllGeometryIds(Role.kProximity)
+    scene_graph.collision_filter_manager().Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(ids)))
+
+
+def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat | None = None,
+          cache_dir: str | None = None) -> Factory:
+    """The whole factory of `scenario` as one Diagram."""
+    builder = DiagramBuilder()
+    plant, scene_graph = add_plant(builder, scenario)
+    world = add_world(plant, scenario, cache_dir)
+    handles = [add_robot(plant, r.name, (r.pose[0], r.pose[1], math.radians(r.pose[2]))) for r in scenario.robots]
+    plant.Finalize()
+    custody = add_packages(builder, scene_graph, plant, scenario, world, handles)
+    robots = {h.name: add_robot_hardware(builder, plant, h, scenario, i) for i, h in enumerate(handles)}
+    for hw in robots.values():
+        connect_custody(builder, custody, hw)
+    grid = known_map(scenario)
+    controllers = add_controllers(builder, scenario, robots, grid, controller)
+    export_interface(builder, robots, controllers)
+    builder.ExportOutput(custody.GetOutputPort("custody"), "package_custody")
+    metrics = add_metrics(builder, plant, scenario, robots)
+    traces = add_traces(builder, plant, robots)
+    visualizer = None
+    if meshcat is not None:
+        visualizer = MeshcatVisualizer.AddToBuilder(
+            builder, scene_graph, meshcat,
+            MeshcatVisualizerParams(publish_period=1.0 / scenario.output.replay_fps, role=Role.kIllustration))
+    filter_all_contact(scene_graph)
+    diagram = builder.Build()
+    diagram.set_name(scenario.name)
+    return Factory(scenario, diagram, plant, scene_graph, world, robots, custody, metrics, controllers,
+                   traces, visualizer, grid)

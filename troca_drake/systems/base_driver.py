@@ -1,0 +1,284 @@
+"""moveToPosition for the MiR100 base, with wheel odometry (paper 4.1.3).
+
+The MIR100 Motor Codelet calls the moveToPosition ROS service; the service
+drives the base to (x, y, theta) and sends "moveToPosition concluded".  Here the
+service is `BaseDriver`: a rotate-drive-rotate motion of three jerk-limited
+Ruckig profiles within MiR100 limits, so the base never moves sideways
+(non-holonomic), fed to the plant's PD desired state.  It reports success once
+the true pose is within 2 cm and 1 degree, and puts out drifting wheel odometry
+for SLAM.
+
+Ports:
+  inputs   move_to_position (abstract MoveToPosition | None), base_state (6:
+           x, y, yaw, vx, vy, wz from the plant), battery (1: state of charge)
+  outputs  desired_state (6), move_feedback (abstract ActionFeedback),
+           odometry (3: x, y, theta in the odometry frame, which starts at the
+           robot's initial pose)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+from ruckig import InputParameter, Ruckig, Trajectory
+
+from troca_drake import robot_geometry as geo
+from troca_drake.interfaces import (FAILED, RUNNING, SUCCEEDED, ActionFeedback,
+                                    MoveToPosition, abstract_value)
+from troca_drake.noise import NormalTable
+from troca_drake.systems.robot import wrap_angle
+
+# The robot must settle within tolerance this long after its profile ends.
+SETTLE_TIMEOUT = 3.0  # s
+SETTLED_SPEED = 0.02  # m/s and rad/s
+# Shorter drives than this are skipped: the move becomes a turn on the spot.
+MIN_DRIVE = 0.005  # m
+
+
+@dataclass(frozen=True)
+class OdometryNoise:
+    """Wheel-odometry error model: a per-robot scale and heading bias, plus noise."""
+
+    scale_sigma: float = 0.01          # std of the per-robot distance scale error
+    yaw_scale_sigma: float = 0.01      # std of the per-robot turn scale error
+    distance_noise: float = 0.01       # m per sqrt(m) travelled
+    yaw_noise: float = 0.005           # rad per sqrt(m + rad) travelled
+    yaw_drift_per_m: float = 0.002     # std of a per-robot heading drift, rad per m
+
+
+@dataclass(frozen=True)
+class MovePlan:
+    """A rotate-drive-rotate motion, fully determined by these values."""
+
+    request_id: int
+    start: tuple[float, float, float]
+    goal: tuple[float, float, float]
+    t0: float
+    heading: float   # direction of travel, rad
+    distance: float  # m, >= 0
+    turn1: float     # rad, start yaw -> heading
+    turn2: float     # rad, heading -> goal yaw
+
+
+@dataclass(frozen=True)
+class BaseDriverState:
+    last_request_id: int = 0
+    plan: MovePlan | None = None
+    feedback: ActionFeedback = ActionFeedback(action="move")
+
+
+def plan_move(request: MoveToPosition, start: tuple[float, float, float], t0: float) -> MovePlan:
+    """Rotate to face the goal, drive straight to it, rotate to the goal yaw."""
+    dx, dy = request.x - start[0], request.y - start[1]
+    distance = math.hypot(dx, dy)
+    if distance < MIN_DRIVE:
+        heading, distance = start[2], 0.0
+    else:
+        heading = math.atan2(dy, dx)
+    return MovePlan(
+        request_id=request.request_id, start=start, goal=(request.x, request.y, request.theta),
+        t0=t0, heading=heading, distance=distance,
+        turn1=wrap_angle(heading - start[2]), turn2=wrap_angle(request.theta - heading))
+
+
+# Profiles are tabulated at this step and interpolated: ruckig objects are not
+# kept alive (nanobind reports them as leaks at interpreter exit).
+PROFILE_STEP = 0.005  # s
+
+
+class Profile1D:
+    """A jerk-limited rest-to-rest 1-DOF Ruckig profile from 0 to `length`, tabulated."""
+
+    def __init__(self, length: float, v_max: float, a_max: float, j_max: float):
+        inp = InputParameter(1)
+        inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [0.0], [0.0]
+        inp.target_position, inp.target_velocity, inp.target_acceleration = [length], [0.0], [0.0]
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v_max], [a_max], [j_max]
+        trajectory = Trajectory(1)
+        Ruckig(1).calculate(inp, trajectory)
+        self.duration = trajectory.duration
+        n = max(2, int(math.ceil(self.duration / PROFILE_STEP)) + 1)
+        self.t = np.linspace(0.0, self.duration, n)
+        samples = [trajectory.at_time(float(ti)) for ti in self.t]
+        self.p = np.array([s[0][0] for s in samples])
+        self.v = np.array([s[1][0] for s in samples])
+        self.p[-1], self.v[-1] = length, 0.0
+        del trajectory
+
+    def at_time(self, t: float) -> tuple[float, float]:
+        return float(np.interp(t, self.t, self.p)), float(np.interp(t, self.t, self.v))
+
+
+class MoveProfile:
+    """The three Ruckig profiles of a MovePlan, and the desired base state along them."""
+
+    def __init__(self, plan: MovePlan):
+        self.plan = plan
+        turn = (geo.MAX_YAW_RATE, geo.MAX_YAW_ACCEL, geo.MAX_YAW_JERK)
+        self.phases = [
+            Profile1D(plan.turn1, *turn) if abs(plan.turn1) > 1e-9 else None,
+            Profile1D(plan.distance, geo.MAX_SPEED, geo.MAX_ACCEL, geo.MAX_JERK) if plan.distance > 0 else None,
+            Profile1D(plan.turn2, *turn) if abs(plan.turn2) > 1e-9 else None,
+        ]
+        self.durations = [p.duration if p is not None else 0.0 for p in self.phases]
+        self.duration = sum(self.durations)
+
+    def sample(self, t: float) -> np.ndarray:
+        """Desired [x, y, yaw, vx, vy, wz] at time t (absolute)."""
+        plan = self.plan
+        s = t - plan.t0
+        x0, y0, yaw0 = plan.start
+        c, sn = math.cos(plan.heading), math.sin(plan.heading)
+        # Yaw is unwrapped along the motion so the PD never sees a 2*pi jump.
+        yaw_heading = yaw0 + plan.turn1
+        d1, d2, d3 = self.durations
+        if s < d1:
+            p, v = self.phases[0].at_time(s)
+            return np.array([x0, y0, yaw0 + p, 0.0, 0.0, v])
+        s -= d1
+        if s < d2:
+            p, v = self.phases[1].at_time(s)
+            return np.array([x0 + c * p, y0 + sn * p, yaw_heading, c * v, sn * v, 0.0])
+        s -= d2
+        xe, ye = x0 + c * plan.distance, y0 + sn * plan.distance
+        if s < d3:
+            p, v = self.phases[2].at_time(s)
+            return np.array([xe, ye, yaw_heading + p, 0.0, 0.0, v])
+        return np.array([xe, ye, yaw_heading + plan.turn2, 0.0, 0.0, 0.0])
+
+
+def pose_error(actual: np.ndarray, goal: tuple[float, float, float]) -> tuple[float, float]:
+    """(position error m, yaw error rad) of an actual (x, y, yaw) against the goal."""
+    return (math.hypot(actual[0] - goal[0], actual[1] - goal[1]),
+            abs(wrap_angle(actual[2] - goal[2])))
+
+
+def odometry_step(odo: np.ndarray, prev_true: np.ndarray, true: np.ndarray,
+                  noise: np.ndarray, bias: tuple[float, float, float], params: OdometryNoise) -> np.ndarray:
+    """Integrate one wheel-odometry increment.
+
+    The true increment is expressed in the robot's previous frame (what the
+    wheel encoders measure), corrupted by the robot's scale biases, a heading
+    drift and zero-mean noise, and composed onto the odometry pose.
+    """
+    dxw, dyw = true[0] - prev_true[0], true[1] - prev_true[1]
+    c, s = math.cos(prev_true[2]), math.sin(prev_true[2])
+    forward = c * dxw + s * dyw   # the base never slides sideways
+    dyaw = wrap_angle(true[2] - prev_true[2])
+    scale, yaw_scale, drift = bias
+    dist = abs(forward)
+    forward_m = forward * (1 + scale) + params.distance_noise * math.sqrt(dist) * noise[0]
+    dyaw_m = (dyaw * (1 + yaw_scale) + drift * dist
+              + params.yaw_noise * math.sqrt(dist + abs(dyaw)) * noise[1])
+    mid = odo[2] + dyaw_m / 2
+    return np.array([odo[0] + forward_m * math.cos(mid), odo[1] + forward_m * math.sin(mid),
+                     wrap_angle(odo[2] + dyaw_m)])
+
+
+class BaseDriver(LeafSystem):
+    """The moveToPosition service and the wheel odometry of one MiR100 (see module doc)."""
+
+    def __init__(self, name: str, initial_pose: tuple[float, float, float], seed: int,
+                 period: float = 0.05, odometry_noise: OdometryNoise = OdometryNoise()):
+        super().__init__()
+        self.set_name(f"{name}.base_driver")
+        self._period = period
+        self._odometry_noise = odometry_noise
+        self._noise = NormalTable(seed, f"{name}.odometry")
+        bias_rng = np.random.default_rng(self._noise.samples[:4].view(np.uint64))
+        self._bias = (float(bias_rng.normal(0, odometry_noise.scale_sigma)),
+                      float(bias_rng.normal(0, odometry_noise.yaw_scale_sigma)),
+                      float(bias_rng.normal(0, odometry_noise.yaw_drift_per_m)))
+        self._profiles: dict[MovePlan, MoveProfile] = {}
+
+        self._command = self.DeclareAbstractInputPort("move_to_position", abstract_value(None))
+        self._base_state = self.DeclareVectorInputPort("base_state", 6)
+        self._battery = self.DeclareVectorInputPort("battery", 1)
+
+        x0 = np.array([*initial_pose, 0.0, 0.0, 0.0])
+        self._desired = self.DeclareDiscreteState(x0)
+        self._odometry = self.DeclareDiscreteState(np.array(initial_pose, dtype=float))
+        # The true pose at the last odometry update, and the noise counter.
+        self._odometry_memory = self.DeclareDiscreteState(np.array([*initial_pose, 0.0]))
+        self._mode = self.DeclareAbstractState(abstract_value(BaseDriverState()))
+
+        self.DeclareStateOutputPort("desired_state", self._desired)
+        self.DeclareStateOutputPort("odometry", self._odometry)
+        self.DeclareAbstractOutputPort(
+            "move_feedback", lambda: abstract_value(ActionFeedback(action="move")),
+            self._calc_feedback, prerequisites_of_calc={self.abstract_state_ticket(self._mode)})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+
+    def _calc_feedback(self, context, output):
+        output.set_value(context.get_abstract_state(int(self._mode)).get_value().feedback)
+
+    def profile(self, plan: MovePlan) -> MoveProfile:
+        """The Ruckig profiles of `plan`, computed once (a cache derived from state)."""
+        profile = self._profiles.get(plan)
+        if profile is None:
+            if len(self._profiles) > 8:
+                self._profiles.clear()
+            profile = self._profiles[plan] = MoveProfile(plan)
+        return profile
+
+    def _update(self, context, state):
+        t = context.get_time()
+        mode: BaseDriverState = context.get_abstract_state(int(self._mode)).get_value()
+        base = self._base_state.Eval(context)
+        battery = float(self._battery.Eval(context)[0])
+        command = self._command.Eval(context)
+        desired = context.get_discrete_state(self._desired).get_value()
+        new_mode, new_desired = self.step(t, mode, command, base, battery, desired)
+        if new_mode is not mode:
+            state.get_mutable_abstract_state(int(self._mode)).set_value(new_mode)
+        state.get_mutable_discrete_state(self._desired).set_value(new_desired)
+
+        memory = context.get_discrete_state(self._odometry_memory).get_value()
+        odo = context.get_discrete_state(self._odometry).get_value()
+        counter = int(memory[3])
+        new_odo = odometry_step(odo, memory[:3], base[:3], self._noise.draw(counter, 2),
+                                self._bias, self._odometry_noise)
+        state.get_mutable_discrete_state(self._odometry).set_value(new_odo)
+        state.get_mutable_discrete_state(self._odometry_memory).set_value(
+            np.array([base[0], base[1], base[2], float((counter + 2) % self._noise.size)]))
+
+    def step(self, t: float, mode: BaseDriverState, command, base: np.ndarray, battery: float,
+             desired: np.ndarray) -> tuple[BaseDriverState, np.ndarray]:
+        """One driver cycle: accept a new request, follow the plan, report its end."""
+        if battery <= 0.0:
+            if mode.plan is not None or (command is not None and command.request_id != mode.last_request_id):
+                rid = command.request_id if command is not None else mode.last_request_id
+                fb = ActionFeedback("move", rid, FAILED, "battery empty", t)
+                return BaseDriverState(rid, None, fb), np.array([*base[:3], 0.0, 0.0, 0.0])
+            return mode, np.array([*desired[:3], 0.0, 0.0, 0.0])
+        if command is not None and command.request_id != mode.last_request_id:
+            if not all(math.isfinite(v) for v in (command.x, command.y, command.theta)):
+                fb = ActionFeedback("move", command.request_id, FAILED, "target pose is not finite", t)
+                return BaseDriverState(command.request_id, mode.plan, fb), desired
+            # Plan from the current desired pose (the PD setpoint), so a request that
+            # pre-empts a running motion continues smoothly from where the robot is headed.
+            start = (float(base[0]), float(base[1]), float(desired[2])) if mode.plan is None \
+                else (float(desired[0]), float(desired[1]), float(desired[2]))
+            plan = plan_move(command, start, t)
+            mode = BaseDriverState(command.request_id, plan,
+                                   ActionFeedback("move", command.request_id, RUNNING, "", t))
+        if mode.plan is None:
+            return mode, desired
+        profile = self.profile(mode.plan)
+        # Sample half a period ahead: the plant holds this setpoint for one period.
+        target = profile.sample(t + self._period / 2)
+        elapsed = t - mode.plan.t0
+        if elapsed >= profile.duration:
+            pos_err, yaw_err = pose_error(base, mode.plan.goal)
+            settled = abs(base[3]) + abs(base[4]) < SETTLED_SPEED and abs(base[5]) < SETTLED_SPEED
+            if pos_err <= geo.MOVE_TOLERANCE and yaw_err <= geo.MOVE_YAW_TOLERANCE and settled:
+                fb = ActionFeedback("move", mode.plan.request_id, SUCCEEDED, "", t)
+                return BaseDriverState(mode.last_request_id, None, fb), target
+            if elapsed >= profile.duration + SETTLE_TIMEOUT:
+                fb = ActionFeedback("move", mode.plan.request_id, FAILED,
+                                    f"stopped {pos_err * 100:.1f} cm, {math.degrees(yaw_err):.1f} deg from the target", t)
+                return BaseDriverState(mode.last_request_id, None, fb), target
+        return mode, target

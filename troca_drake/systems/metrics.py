@@ -1,0 +1,153 @@
+"""Benchmarking the fleet: distances, battery, collisions, package accounting.
+
+Paper 3, "Self-Monitoring and Benchmarking": the simulation measures itself
+from ground truth (true base poses, true custody).  The agents never read this
+system; only metrics.json, plots and tests do.
+
+Ports:
+  inputs   <robot>.base_state (6) and <robot>.battery (1) per robot
+  state    per robot: distance travelled, minimum battery, last (x, y);
+           fleet: collision events, and which contacts were active last check
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
+from troca_drake import robot_geometry as geo
+
+
+def footprint(x: float, y: float, yaw: float, margin: float = 0.0) -> np.ndarray:
+    """Corners (4x2, counter-clockwise) of a robot's footprint rectangle."""
+    hl, hw = geo.BASE_LENGTH / 2 + margin, geo.BASE_WIDTH / 2 + margin
+    c, s = math.cos(yaw), math.sin(yaw)
+    local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
+    return local @ np.array([[c, s], [-s, c]]) + np.array([x, y])
+
+
+def rectangle(cx: float, cy: float, yaw: float, length: float, width: float) -> np.ndarray:
+    """Corners of a length x width rectangle centred at (cx, cy), length along yaw."""
+    hl, hw = length / 2, width / 2
+    c, s = math.cos(yaw), math.sin(yaw)
+    local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
+    return local @ np.array([[c, s], [-s, c]]) + np.array([cx, cy])
+
+
+def _inside(point: np.ndarray, polygon: np.ndarray) -> bool:
+    """Even-odd point-in-polygon test."""
+    x, y = point
+    inside = False
+    n = len(polygon)
+    for i in range(n):
+        x1, y1 = polygon[i]
+        x2, y2 = polygon[(i + 1) % n]
+        if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
+            inside = not inside
+    return inside
+
+
+def _segments_cross(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> bool:
+    def orient(p, q, r):
+        return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+    return (orient(a, b, c) * orient(a, b, d) < 0) and (orient(c, d, a) * orient(c, d, b) < 0)
+
+
+def polygons_overlap(p: np.ndarray, q: np.ndarray) -> bool:
+    """True where two simple polygons share interior (touching edges do not count)."""
+    if any(_inside(v, q) for v in p) or any(_inside(v, p) for v in q):
+        return True
+    for i in range(len(p)):
+        for j in range(len(q)):
+            if _segments_cross(p[i], p[(i + 1) % len(p)], q[j], q[(j + 1) % len(q)]):
+                return True
+    return False
+
+
+def contacts(poses: list[tuple[float, float, float]], obstacles: list[tuple[str, np.ndarray]],
+             floor_size: tuple[float, float]) -> set[tuple[str, str]]:
+    """Every robot-obstacle, robot-robot and robot-wall overlap, as (robot index, other) pairs."""
+    found: set[tuple[str, str]] = set()
+    prints = [footprint(*p) for p in poses]
+    radius = geo.FOOTPRINT_RADIUS
+    sx, sy = floor_size
+    for i, fp in enumerate(prints):
+        if fp[:, 0].min() < 0 or fp[:, 1].min() < 0 or fp[:, 0].max() > sx or fp[:, 1].max() > sy:
+            found.add((str(i), "wall"))
+        for name, poly in obstacles:
+            # Cheap reject on bounding circles before the exact test.
+            lo, hi = poly.min(axis=0), poly.max(axis=0)
+            if (poses[i][0] < lo[0] - radius or poses[i][0] > hi[0] + radius
+                    or poses[i][1] < lo[1] - radius or poses[i][1] > hi[1] + radius):
+                continue
+            if polygons_overlap(fp, poly):
+                found.add((str(i), name))
+        for j in range(i + 1, len(prints)):
+            if math.hypot(poses[i][0] - poses[j][0], poses[i][1] - poses[j][1]) < 2 * radius \
+                    and polygons_overlap(fp, prints[j]):
+                found.add((str(i), f"robot{j}"))
+    return found
+
+
+class FleetMetrics(LeafSystem):
+    """Ground-truth fleet statistics, updated periodically (see module doc)."""
+
+    def __init__(self, robot_names: list[str], obstacles: list[tuple[str, np.ndarray]],
+                 floor_size: tuple[float, float], initial_batteries: list[float], initial_poses,
+                 period: float = 0.1):
+        super().__init__()
+        self.set_name("fleet_metrics")
+        self._names = list(robot_names)
+        self._obstacles = [(name, np.asarray(poly, dtype=float)) for name, poly in obstacles]
+        self._floor = tuple(floor_size)
+        n = len(robot_names)
+        self._base = [self.DeclareVectorInputPort(f"{r}.base_state", 6) for r in robot_names]
+        self._battery = [self.DeclareVectorInputPort(f"{r}.battery", 1) for r in robot_names]
+        # [distance, min_battery, last_x, last_y] per robot.
+        per_robot = np.zeros(4 * n)
+        for i in range(n):
+            per_robot[4 * i + 1] = initial_batteries[i]
+            per_robot[4 * i + 2: 4 * i + 4] = initial_poses[i][:2]
+        self._robots = self.DeclareDiscreteState(per_robot)
+        self._collisions = self.DeclareDiscreteState(np.zeros(1))
+        # The set of active contacts is the only non-numeric state: a frozenset.
+        self._active = self.DeclareAbstractState(_abstract(frozenset()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+
+    def _update(self, context, state):
+        robots = context.get_discrete_state(self._robots).get_value().copy()
+        poses = []
+        for i in range(len(self._names)):
+            base = self._base[i].Eval(context)
+            battery = float(self._battery[i].Eval(context)[0])
+            x, y = float(base[0]), float(base[1])
+            robots[4 * i] += math.hypot(x - robots[4 * i + 2], y - robots[4 * i + 3])
+            robots[4 * i + 1] = min(robots[4 * i + 1], battery)
+            robots[4 * i + 2: 4 * i + 4] = (x, y)
+            poses.append((x, float(base[1]), float(base[2])))
+        state.get_mutable_discrete_state(self._robots).set_value(robots)
+        active = frozenset(contacts(poses, self._obstacles, self._floor))
+        previous = context.get_abstract_state(int(self._active)).get_value()
+        new_events = len(active - previous)
+        if new_events:
+            count = context.get_discrete_state(self._collisions).get_value()[0] + new_events
+            state.get_mutable_discrete_state(self._collisions).set_value([count])
+        if active != previous:
+            state.get_mutable_abstract_state(int(self._active)).set_value(active)
+
+    def summary(self, context) -> dict:
+        """The metrics this system owns, from its context."""
+        robots = context.get_discrete_state(self._robots).get_value()
+        out = {"safety.collisions": int(context.get_discrete_state(self._collisions).get_value()[0])}
+        for i, name in enumerate(self._names):
+            out[f"robots.{name}.distance_m"] = float(robots[4 * i])
+            out[f"robots.{name}.min_battery"] = float(robots[4 * i + 1])
+        return out
+
+
+def _abstract(value):
+    from troca_drake.interfaces import abstract_value
+    return abstract_value(value)

@@ -1,0 +1,307 @@
+"""Package custody: where every package is, as a SceneGraph source (paper 3, 5.1).
+
+Every package is at exactly one place at all times: a location (cell spot or
+shelf slot), a robot's deck slot, a robot's gripper, or standing loose where a
+robot put it down away from any known location.  The arm drivers ask for
+custody changes with `GripperEvent`s; this system decides them against the
+true geometry (a pick succeeds only if a package really lies within 3 cm of the
+gripper) and answers with a `GripperStatus`.  It is the ground truth of the
+inventory: only metrics and tests read its `custody` output.
+
+Ports:
+  inputs   body_poses (the plant's), <robot>.gripper_event (abstract) per robot
+  outputs  geometry_pose (FramePoseVector for SceneGraph), custody (abstract
+           CustodyState), <robot>.gripper_status (abstract), <robot>.slot_occupancy
+           (vector, one per deck slot)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from pydrake.geometry import (Box, FramePoseVector, GeometryFrame, GeometryInstance,
+                              IllustrationProperties, MakePhongIllustrationProperties, Mesh, PerceptionProperties,
+                              ProximityProperties, Rgba, SceneGraph)
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from troca_drake import robot_geometry as geo
+from troca_drake.interfaces import abstract_value
+from troca_drake.scenario import Location
+from troca_drake.systems import tags
+from troca_drake.systems.arm_driver import GripperEvent, GripperStatus
+from troca_drake.systems.robot import RobotHandles
+
+PACKAGE_COLOR = [0.72, 0.55, 0.35, 1.0]
+PACKAGE_TAG_SIDE = 0.12
+
+
+@dataclass(frozen=True)
+class Custody:
+    """Where one package is.  kind: "location", "slot", "gripper" or "loose"."""
+
+    kind: str
+    holder: str                 # location name, or robot name
+    slot: int = -1              # deck slot, for kind "slot"
+    pose: tuple = ()            # (x, y, z, yaw) of the grasp point, for kind "loose"
+    origin: str = ""            # the location it was last picked from
+
+
+@dataclass(frozen=True)
+class CustodyState:
+    packages: tuple[Custody, ...]             # in scenario package order
+    statuses: tuple[GripperStatus, ...]       # per robot, the last event's outcome
+    picks: int = 0
+    failed_picks: int = 0
+    places: int = 0
+    deliveries: int = 0                       # places at a location other than the origin
+    delivered_to_destination: int = 0
+
+
+@dataclass(frozen=True)
+class PackageInfo:
+    tag: int
+    destination: str
+
+
+def grasp_point_world(X_WB: RigidTransform, tcp_in_base) -> np.ndarray:
+    return X_WB.multiply(np.asarray(tcp_in_base, dtype=float))
+
+
+def package_world_poses(state: CustodyState, locations: dict[str, Location],
+                        robots: list[RobotHandles], body_poses) -> list[RigidTransform]:
+    """The world pose of each package's grasp frame, from custody and the robots' true poses."""
+    index = {r.name: r for r in robots}
+    poses = []
+    for c in state.packages:
+        if c.kind == "location":
+            x, y, z, yaw = locations[c.holder].grasp
+            poses.append(RigidTransform(RotationMatrix.MakeZRotation(yaw), [x, y, z]))
+        elif c.kind == "loose":
+            x, y, z, yaw = c.pose
+            poses.append(RigidTransform(RotationMatrix.MakeZRotation(yaw), [x, y, z]))
+        elif c.kind == "slot":
+            X_WB = body_poses[index[c.holder].base_body_index]
+            poses.append(X_WB @ RigidTransform(list(geo.slot_pose_in_base(c.slot))))
+        else:  # gripper: the package's top face hangs at the tool centre point.
+            r = index[c.holder]
+            X_WT = body_poses[r.tcp_body_index] @ r.X_TcpBody
+            yaw = math.atan2(X_WT.rotation().matrix()[1, 0], X_WT.rotation().matrix()[0, 0])
+            poses.append(RigidTransform(RotationMatrix.MakeZRotation(yaw), X_WT.translation()))
+    return poses
+
+
+def apply_event(state: CustodyState, robot_index: int, robot: str, event: GripperEvent,
+                X_WB: RigidTransform, locations: dict[str, Location],
+                package_info: tuple[PackageInfo, ...], body_poses_fn) -> CustodyState:
+    """Decide one gripper event of `robot` against the true geometry."""
+    packages = list(state.packages)
+    in_gripper = [i for i, c in enumerate(packages) if c.kind == "gripper" and c.holder == robot]
+    counters = dict(picks=state.picks, failed_picks=state.failed_picks, places=state.places,
+                    deliveries=state.deliveries, delivered_to_destination=state.delivered_to_destination)
+    ok, reason = True, ""
+    if event.kind == "grasp_at":
+        p = grasp_point_world(X_WB, event.tcp_in_base)
+        best, best_d = -1, math.inf
+        poses = body_poses_fn()
+        for i, c in enumerate(packages):
+            if c.kind in ("location", "loose"):
+                d = float(np.linalg.norm(poses[i].translation() - p))
+                if d < best_d:
+                    best, best_d = i, d
+        if in_gripper:
+            ok, reason = False, f"gripper already holds package {package_info[in_gripper[0]].tag}"
+        elif best < 0 or best_d > geo.PICK_TOLERANCE:
+            ok = False
+            reason = f"no package within {geo.PICK_TOLERANCE * 100:.0f} cm of the commanded pose"
+            if best >= 0:
+                reason += f" (nearest: package {package_info[best].tag} at {best_d * 100:.1f} cm)"
+            counters["failed_picks"] += 1
+        else:
+            c = packages[best]
+            origin = c.holder if c.kind == "location" else c.origin
+            packages[best] = Custody("gripper", robot, origin=origin)
+    elif event.kind == "release_to_slot":
+        occupied = [i for i, c in enumerate(packages) if c.kind == "slot" and c.holder == robot
+                    and c.slot == event.slot]
+        if not in_gripper:
+            ok, reason = False, "gripper is empty"
+        elif occupied:
+            ok, reason = False, f"slot {event.slot} already holds package {package_info[occupied[0]].tag}"
+        else:
+            i = in_gripper[0]
+            packages[i] = Custody("slot", robot, slot=event.slot, origin=packages[i].origin)
+            counters["picks"] += 1
+    elif event.kind == "take_from_slot":
+        held = [i for i, c in enumerate(packages) if c.kind == "slot" and c.holder == robot
+                and c.slot == event.slot]
+        if in_gripper:
+            ok, reason = False, f"gripper already holds package {package_info[in_gripper[0]].tag}"
+        elif not held:
+            ok, reason = False, f"slot {event.slot} is empty"
+        else:
+            i = held[0]
+            packages[i] = Custody("gripper", robot, origin=packages[i].origin)
+    elif event.kind == "release_at":
+        if not in_gripper:
+            ok, reason = False, "gripper is empty"
+        else:
+            i = in_gripper[0]
+            p = grasp_point_world(X_WB, event.tcp_in_base)
+            taken = {c.holder for c in packages if c.kind == "location"}
+            target = None
+            for loc in locations.values():
+                if loc.name not in taken and np.linalg.norm(np.array(loc.grasp[:3]) - p) <= geo.PICK_TOLERANCE:
+                    target = loc
+                    break
+            if target is None:
+                yaw = math.atan2(X_WB.rotation().matrix()[1, 0], X_WB.rotation().matrix()[0, 0])
+                packages[i] = Custody("loose", "", pose=(float(p[0]), float(p[1]), float(p[2]), yaw),
+                                      origin=packages[i].origin)
+                reason = "placed away from any free location"
+            else:
+                if target.name != packages[i].origin:
+                    counters["deliveries"] += 1
+                if target.name == package_info[i].destination:
+                    counters["delivered_to_destination"] += 1
+                packages[i] = Custody("location", target.name)
+            counters["places"] += 1
+    else:
+        ok, reason = False, f"unknown gripper event kind {event.kind!r}"
+    statuses = list(state.statuses)
+    statuses[robot_index] = GripperStatus(event.seq, ok, reason)
+    return CustodyState(tuple(packages), tuple(statuses), **counters)
+
+
+def unaccounted(state: CustodyState, locations: dict[str, Location], robots: list[str], n_slots: dict[str, int]) -> int:
+    """Packages whose custody is not one valid, exclusive place (0 in a sound run)."""
+    seen: set = set()
+    bad = 0
+    for c in state.packages:
+        if c.kind == "location":
+            key, valid = ("location", c.holder), c.holder in locations
+        elif c.kind == "slot":
+            key, valid = ("slot", c.holder, c.slot), c.holder in robots and 0 <= c.slot < n_slots[c.holder]
+        elif c.kind == "gripper":
+            key, valid = ("gripper", c.holder), c.holder in robots
+        elif c.kind == "loose":
+            key, valid = ("loose", c.pose), len(c.pose) == 4
+        else:
+            key, valid = ("?",), False
+        if not valid or key in seen:
+            bad += 1
+        seen.add(key)
+    return bad
+
+
+class PackageCustody(LeafSystem):
+    """The packages' custody and geometry (see module doc)."""
+
+    def __init__(self, scene_graph: SceneGraph, packages, locations: tuple[Location, ...],
+                 robots: list[RobotHandles], n_slots: dict[str, int], tag_dictionary: str,
+                 cache_dir: str, period: float = 0.05):
+        super().__init__()
+        self.set_name("package_custody")
+        self._locations = {loc.name: loc for loc in locations}
+        self._robots = list(robots)
+        self._n_slots = dict(n_slots)
+        self._info = tuple(PackageInfo(p.tag, p.destination) for p in packages)
+        self._source_id = scene_graph.RegisterSource("packages")
+        self._frames = []
+        w, d, h = geo.PACKAGE_SIZE
+        for p in packages:
+            frame = scene_graph.RegisterFrame(self._source_id, GeometryFrame(f"package_{p.tag}"))
+            self._frames.append(frame)
+            box = GeometryInstance(RigidTransform([0, 0, -h / 2]), Box(w, d, h), f"package_{p.tag}")
+            box.set_illustration_properties(MakePhongIllustrationProperties(PACKAGE_COLOR))
+            box.set_proximity_properties(ProximityProperties())
+            perception = PerceptionProperties()
+            perception.AddProperty("phong", "diffuse", Rgba(*PACKAGE_COLOR))
+            box.set_perception_properties(perception)
+            scene_graph.RegisterGeometry(self._source_id, frame, box)
+            mesh = Mesh(tags.tag_mesh(p.tag, tag_dictionary, PACKAGE_TAG_SIDE, cache_dir))
+            # Tags on the top face and on the face toward the robot (-x).
+            for side, X in (("top", RigidTransform([0, 0, 0.001])),
+                            ("front", RigidTransform(RotationMatrix.MakeYRotation(-math.pi / 2)
+                                                     @ RotationMatrix.MakeZRotation(-math.pi / 2),
+                                                     [-w / 2 - 0.001, 0, -h / 2]))):
+                tag = GeometryInstance(X, mesh, f"package_{p.tag}_tag_{side}")
+                tag.set_illustration_properties(IllustrationProperties())
+                tag.set_perception_properties(PerceptionProperties())
+                scene_graph.RegisterGeometry(self._source_id, frame, tag)
+
+        initial = CustodyState(
+            packages=tuple(Custody("location", p.location) for p in packages),
+            statuses=tuple(GripperStatus(0, True, "") for _ in robots))
+        self._state = self.DeclareAbstractState(abstract_value(initial))
+        self._body_poses = self.DeclareAbstractInputPort(
+            "body_poses", AbstractValue.Make([RigidTransform()]))
+        self._events = [self.DeclareAbstractInputPort(f"{r.name}.gripper_event", abstract_value(None))
+                        for r in robots]
+        self.DeclareAbstractOutputPort(
+            "geometry_pose", lambda: AbstractValue.Make(FramePoseVector()), self._calc_geometry_pose,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state),
+                                   self._body_poses.ticket()})
+        self.DeclareStateOutputPort("custody", self._state)
+        for k, r in enumerate(robots):
+            self.DeclareAbstractOutputPort(
+                f"{r.name}.gripper_status", lambda: abstract_value(GripperStatus(0, True, "")),
+                lambda ctx, out, k=k: out.set_value(self._custody(ctx).statuses[k]),
+                prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+            self.DeclareVectorOutputPort(
+                f"{r.name}.slot_occupancy", self._n_slots[r.name],
+                lambda ctx, out, name=r.name: out.SetFromVector(self.occupancy(self._custody(ctx), name)),
+                prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+
+    @property
+    def source_id(self):
+        return self._source_id
+
+    @property
+    def locations(self) -> dict[str, Location]:
+        return self._locations
+
+    @property
+    def package_info(self) -> tuple[PackageInfo, ...]:
+        return self._info
+
+    def _custody(self, context) -> CustodyState:
+        return context.get_abstract_state(int(self._state)).get_value()
+
+    def occupancy(self, state: CustodyState, robot: str) -> np.ndarray:
+        occ = np.zeros(self._n_slots[robot])
+        for c in state.packages:
+            if c.kind == "slot" and c.holder == robot:
+                occ[c.slot] = 1.0
+        return occ
+
+    def unaccounted(self, state: CustodyState) -> int:
+        return unaccounted(state, self._locations, [r.name for r in self._robots], self._n_slots)
+
+    def _calc_geometry_pose(self, context, output):
+        poses = package_world_poses(self._custody(context), self._locations, self._robots,
+                                    self._body_poses.Eval(context))
+        fpv = output.get_mutable_value()
+        fpv.clear()
+        for frame, X in zip(self._frames, poses):
+            fpv.set_value(frame, X)
+
+    def _update(self, context, state):
+        custody = self._custody(context)
+        new = custody
+        body_poses = None
+        for k, r in enumerate(self._robots):
+            event = self._events[k].Eval(context)
+            if event is None or event.seq <= new.statuses[k].seq:
+                continue
+            if body_poses is None:
+                body_poses = self._body_poses.Eval(context)
+            new = apply_event(new, k, r.name, event, body_poses[r.base_body_index], self._locations,
+                              self._info, lambda s=new: package_world_poses(s, self._locations, self._robots,
+                                                                              body_poses))
+        if new is not custody:
+            state.get_mutable_abstract_state(int(self._state)).set_value(new)

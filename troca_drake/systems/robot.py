@@ -1,0 +1,89 @@
+"""Adds one TROCA robot (MiR100 base + UR5 arm on its deck) to the plant.
+
+Paper section 3 and Fig. 2: a MiR100 base, a UR5 arm and internal package
+slots.  The base is the planar x/y/yaw chain of models/mir100; the UR5 of
+models/ur5 is welded at robot_geometry.ARM_MOUNT.  Every joint has an implicit
+PD actuator fed through the plant's per-model-instance desired_state port.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex, PdControllerGains
+
+from troca_drake import paths, robot_geometry as geo
+
+# PD gains checked stable at 1-50 robots on SAP, 0.01 s (shared/notes).
+BASE_XY_GAINS = PdControllerGains(p=4e4, d=4e3)
+BASE_YAW_GAINS = PdControllerGains(p=4e3, d=4e2)
+ARM_GAINS = PdControllerGains(p=2e3, d=1e2)
+
+
+@dataclass(frozen=True)
+class RobotHandles:
+    """What later build steps need to know about one robot in the plant."""
+
+    name: str
+    base: ModelInstanceIndex
+    arm: ModelInstanceIndex
+    base_body_index: int     # index into the plant's body_poses output
+    tcp_body_index: int      # body carrying the tool centre point (wrist_3_link)
+    X_TcpBody: RigidTransform  # tcp frame in that body's frame
+
+
+def _parser(plant: MultibodyPlant) -> Parser:
+    parser = Parser(plant)
+    parser.SetAutoRenaming(True)
+    return parser
+
+
+def add_robot(plant: MultibodyPlant, name: str, pose_xy_yaw) -> RobotHandles:
+    """Add the robot `name` standing at (x, y, yaw) and return its handles."""
+    base, = _parser(plant).AddModels(str(paths.MIR100_URDF))
+    plant.RenameModelInstance(base, name)
+    arm, = _parser(plant).AddModels(str(paths.UR5_URDF))
+    plant.RenameModelInstance(arm, f"{name}_ur5")
+    X_BM = RigidTransform(list(geo.ARM_MOUNT))
+    plant.WeldFrames(plant.GetFrameByName("base_link", base),
+                     plant.GetFrameByName("base_link", arm), X_BM)
+    for joint_name, gains in (("x", BASE_XY_GAINS), ("y", BASE_XY_GAINS), ("yaw", BASE_YAW_GAINS)):
+        actuator = plant.GetJointActuatorByName(f"{joint_name}_motor", base)
+        actuator.set_controller_gains(gains)
+    for actuator_index in plant.GetJointActuatorIndices(arm):
+        plant.get_joint_actuator(actuator_index).set_controller_gains(ARM_GAINS)
+    x, y, yaw = pose_xy_yaw
+    plant.GetJointByName("x", base).set_default_translation(x)
+    plant.GetJointByName("y", base).set_default_translation(y)
+    plant.GetJointByName("yaw", base).set_default_angle(yaw)
+    tcp = plant.GetFrameByName("tcp", arm)
+    return RobotHandles(
+        name=name, base=base, arm=arm,
+        base_body_index=int(plant.GetBodyByName("base_link", base).index()),
+        tcp_body_index=int(tcp.body().index()),
+        X_TcpBody=tcp.GetFixedPoseInBodyFrame(),
+    )
+
+
+def set_arm_default(plant: MultibodyPlant, handles: RobotHandles, q) -> None:
+    """Start the arm at configuration q (the driver's home)."""
+    plant.SetDefaultPositions(handles.arm, np.asarray(q, dtype=float))
+
+
+def base_pose_from_state(x: np.ndarray) -> tuple[float, float, float]:
+    """(x, y, yaw) from a base model instance's state vector [x, y, yaw, vx, vy, wz]."""
+    return float(x[0]), float(x[1]), float(x[2])
+
+
+def wrap_angle(a: float) -> float:
+    """a wrapped into [-pi, pi)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def X_world_base(x: float, y: float, yaw: float) -> RigidTransform:
+    return RigidTransform(RotationMatrix.MakeZRotation(yaw), [x, y, 0.0])

@@ -1,0 +1,170 @@
+"""The scripted controller: proves the robot interface end to end.
+
+It uses only the robot interface (move_to_position, arm_command in;
+move_feedback, arm_feedback out), with waypoints computed from the scenario's
+known layout and no perception: drive to a cell spot, pick its package, drive
+to a free shelf slot, place the package there, and go to a charger.  It is
+what `--controller scripted` selects.
+
+Ports:
+  inputs   move_feedback, arm_feedback (abstract ActionFeedback)
+  outputs  move_to_position, arm_command (abstract, from state)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
+from troca_drake import robot_geometry as geo
+from troca_drake.interfaces import (SUCCEEDED, ActionFeedback, MoveToPosition, PickCommand,
+                                    PlaceCommand, abstract_value, pose7_from_xyz_yaw)
+from troca_drake.navigation import OccupancyGrid, plan_route
+from troca_drake.scenario import Location, Scenario, locations
+
+# The final approach to a spot, slot or dock is a straight drive of this length.
+FINAL_APPROACH = 0.6  # m
+
+
+@dataclass(frozen=True)
+class Step:
+    kind: str                      # "move", "pick", "place" or "wait"
+    pose: tuple = ()               # move: (x, y, theta); pick/place: Pose7 in the robot frame
+    slot: int = -1
+    on_fail: int = -1              # step to jump to on failure (-1: the next one)
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class ScriptState:
+    step: int = 0
+    next_request_id: int = 1
+    move: MoveToPosition | None = None
+    arm: PickCommand | PlaceCommand | None = None
+    issued_step: int = -1          # the step whose command is out
+    succeeded: int = 0
+    failed: int = 0
+    wait_until: float = 0.0
+
+
+def pose_in_robot(base_pose: tuple[float, float, float], grasp: tuple[float, float, float, float]):
+    """The Pose7 of a grasp point (x, y, z, yaw) in the frame of a base at (x, y, yaw)."""
+    bx, by, byaw = base_pose
+    gx, gy, gz, gyaw = grasp
+    c, s = math.cos(byaw), math.sin(byaw)
+    dx, dy = gx - bx, gy - by
+    return pose7_from_xyz_yaw(c * dx + s * dy, -s * dx + c * dy, gz, gyaw - byaw)
+
+
+def _behind(pose: tuple[float, float, float], d: float) -> tuple[float, float]:
+    x, y, yaw = pose
+    return x - d * math.cos(yaw), y - d * math.sin(yaw)
+
+
+def route_moves(grid: OccupancyGrid, start_xy, goal: tuple[float, float, float]) -> list[Step]:
+    """Moves along an A* route to a point behind `goal`, then straight in to it."""
+    pre = _behind(goal, FINAL_APPROACH)
+    waypoints = plan_route(grid, start_xy, pre)
+    if waypoints is None:
+        raise ValueError(f"no route from {start_xy} to {pre}")
+    points = [tuple(start_xy)] + [tuple(w) for w in waypoints] + [goal[:2]]
+    steps = []
+    for a, b in zip(points[:-1], points[1:]):
+        if math.hypot(b[0] - a[0], b[1] - a[1]) < 1e-3:
+            continue
+        steps.append((b[0], b[1], math.atan2(b[1] - a[1], b[0] - a[0])))
+    steps[-1] = goal
+    return [Step("move", tuple(float(v) for v in s)) for s in steps]
+
+
+def tour_script(scenario: Scenario, robot_index: int, grid: OccupancyGrid) -> tuple[Step, ...]:
+    """Spot -> pick -> free shelf slot -> place -> charger, for the robot at `robot_index`.
+
+    Robot i takes the i-th package standing at a cell spot and the i-th shelf
+    slot that is free at the start, so the robots' tours never share a target.
+    """
+    robot = scenario.robots[robot_index]
+    locs = {loc.name: loc for loc in locations(scenario)}
+    at = {p.location: p for p in scenario.packages}
+    spot_packages = [p for p in scenario.packages if locs[p.location].kind == "spot"]
+    free_slots = [loc for loc in locs.values() if loc.kind == "shelf_slot" and loc.name not in at]
+    x, y, _ = robot.pose
+    steps: list[Step] = []
+    here = (x, y)
+    if spot_packages and free_slots:
+        package = spot_packages[robot_index % len(spot_packages)]
+        source: Location = locs[package.location]
+        target: Location = free_slots[robot_index % len(free_slots)]
+        steps += route_moves(grid, here, source.approach)
+        pick_at = len(steps)
+        steps.append(Step("pick", pose_in_robot(source.approach, source.grasp), slot=0,
+                          note=f"package {package.tag} at {source.name}"))
+        steps += route_moves(grid, source.approach[:2], target.approach)
+        steps.append(Step("place", pose_in_robot(target.approach, target.grasp), slot=0,
+                          note=f"to {target.name}"))
+        here = target.approach[:2]
+        # A failed pick skips the drive to the shelf and the place.
+        steps[pick_at] = replace(steps[pick_at], on_fail=len(steps))
+    if scenario.chargers:
+        charger = scenario.chargers[robot_index % len(scenario.chargers)]
+        cx, cy, cyaw = charger.pose
+        steps += route_moves(grid, here, (cx, cy, math.radians(cyaw)))
+    steps.append(Step("wait"))
+    return tuple(steps)
+
+
+def advance(state: ScriptState, script: tuple[Step, ...], t: float,
+            move_fb: ActionFeedback, arm_fb: ActionFeedback) -> ScriptState:
+    """One controller cycle: issue the current step's command, or move on when it concluded."""
+    if state.step >= len(script) or script[state.step].kind == "wait":
+        return state
+    step = script[state.step]
+    if state.issued_step != state.step:
+        rid = state.next_request_id
+        if step.kind == "move":
+            cmd = MoveToPosition(rid, *step.pose)
+            return replace(state, move=cmd, issued_step=state.step, next_request_id=rid + 1)
+        cmd = (PickCommand(rid, step.pose, step.slot) if step.kind == "pick"
+               else PlaceCommand(rid, step.slot, step.pose))
+        return replace(state, arm=cmd, issued_step=state.step, next_request_id=rid + 1)
+    cmd, fb = (state.move, move_fb) if step.kind == "move" else (state.arm, arm_fb)
+    if fb.request_id != cmd.request_id or not fb.concluded:
+        return state
+    if fb.status == SUCCEEDED:
+        return replace(state, step=state.step + 1, succeeded=state.succeeded + 1)
+    nxt = step.on_fail if step.on_fail >= 0 else state.step + 1
+    return replace(state, step=nxt, failed=state.failed + 1)
+
+
+class ScriptedController(LeafSystem):
+    """Runs a fixed script of robot-interface commands (see module doc)."""
+
+    def __init__(self, name: str, script: tuple[Step, ...], period: float = 0.1):
+        super().__init__()
+        self.set_name(f"{name}.scripted_controller")
+        self.script = script
+        self._move_fb = self.DeclareAbstractInputPort("move_feedback", abstract_value(ActionFeedback("move")))
+        self._arm_fb = self.DeclareAbstractInputPort("arm_feedback", abstract_value(ActionFeedback("pick")))
+        self._state = self.DeclareAbstractState(abstract_value(ScriptState()))
+        for port, field in (("move_to_position", "move"), ("arm_command", "arm")):
+            self.DeclareAbstractOutputPort(
+                port, lambda: abstract_value(None),
+                lambda ctx, out, field=field: out.set_value(getattr(self._script_state(ctx), field)),
+                prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+
+    def _script_state(self, context) -> ScriptState:
+        return context.get_abstract_state(int(self._state)).get_value()
+
+    def progress(self, context) -> ScriptState:
+        return self._script_state(context)
+
+    def _update(self, context, state):
+        current = self._script_state(context)
+        new = advance(current, self.script, context.get_time(),
+                      self._move_fb.Eval(context), self._arm_fb.Eval(context))
+        if new is not current:
+            state.get_mutable_abstract_state(int(self._state)).set_value(new)

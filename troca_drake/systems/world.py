@@ -1,0 +1,216 @@
+"""The factory floor as anchored geometry (paper section 3, Fig. 1; 5.1).
+
+Floor, walls, processing cells (no-go blocks with pickup/delivery spot tables
+in front), warehouse shelves with levels, and charging stations, each marked
+with its AR tag.  Everything is registered on the plant's world body, so it
+never moves and SceneGraph (renderers, ray casters, Meshcat) sees it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pydrake.geometry import (Box, Convex, GeometryInstance, IllustrationProperties, Mesh,
+                              PerceptionProperties)
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
+
+from troca_drake import robot_geometry as geo
+from troca_drake.scenario import Location, Scenario, locations
+from troca_drake.systems import tags
+
+FLOOR_COLOR = [0.86, 0.86, 0.84, 1.0]
+WALL_COLOR = [0.55, 0.57, 0.60, 1.0]
+CELL_COLORS = ([0.93, 0.55, 0.25, 1.0], [0.35, 0.65, 0.45, 1.0], [0.55, 0.45, 0.75, 1.0],
+               [0.80, 0.40, 0.45, 1.0], [0.35, 0.55, 0.80, 1.0])
+SPOT_COLOR = [0.25, 0.6, 0.3, 1.0]
+SHELF_FRAME_COLOR = [0.15, 0.3, 0.65, 1.0]
+SHELF_BOARD_COLOR = [0.75, 0.6, 0.4, 1.0]
+CHARGER_COLOR = [0.95, 0.8, 0.1, 1.0]
+
+TAG_SIDE_LOCATION = 0.10   # m, tags on spot tables, shelf lips and chargers
+SPOT_TABLE = 0.40          # m, square spot table
+SHELF_LIP = 0.12           # m, height of the board edge that carries the slot tag
+SHELF_BOARD = 0.03         # m, board thickness
+CHARGER_SIZE = (0.30, 0.60, 0.50)  # depth, width, height of the charging station
+# Centre of a docked robot to the station face: the robot can turn in place there.
+CHARGER_GAP = geo.FOOTPRINT_RADIUS + 0.05
+
+
+@dataclass(frozen=True)
+class WorldInfo:
+    """What later build steps need from the world."""
+
+    locations: tuple[Location, ...]
+    tag_dictionary: str
+    cache_dir: str
+
+
+def _X(x: float, y: float, z: float, yaw: float = 0.0) -> RigidTransform:
+    return RigidTransform(RotationMatrix.MakeZRotation(yaw), [x, y, z])
+
+
+def prism_obj(polygon: np.ndarray, height: float, cache_dir: str) -> str:
+    """Write a closed prism OBJ of a convex 2D polygon extruded from 0 to height."""
+    pts = np.asarray(polygon, dtype=float)
+    n = len(pts)
+    lines = ["# troca-drake prism"]
+    lines += [f"v {x:.6f} {y:.6f} 0" for x, y in pts]
+    lines += [f"v {x:.6f} {y:.6f} {height:.6f}" for x, y in pts]
+    lines.append("f " + " ".join(str(i + 1) for i in reversed(range(n))))
+    lines.append("f " + " ".join(str(n + i + 1) for i in range(n)))
+    for i in range(n):
+        j = (i + 1) % n
+        lines.append(f"f {i + 1} {j + 1} {n + j + 1} {n + i + 1}")
+    text = "\n".join(lines) + "\n"
+    digest = hashlib.sha1(text.encode()).hexdigest()[:16]
+    path = Path(cache_dir) / "meshes" / f"prism_{digest}.obj"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    return str(path)
+
+
+class _Registrar:
+    """Registers anchored visual + proximity geometry with unique names."""
+
+    def __init__(self, plant: MultibodyPlant, dictionary: str, cache_dir: str):
+        self.plant = plant
+        self.body = plant.world_body()
+        self.dictionary = dictionary
+        self.cache_dir = cache_dir
+        self.friction = CoulombFriction(0.5, 0.5)
+
+    def solid(self, name: str, X: RigidTransform, shape, color, collide: bool = True) -> None:
+        self.plant.RegisterVisualGeometry(self.body, X, shape, name, np.array(color))
+        if collide:
+            self.plant.RegisterCollisionGeometry(self.body, X, shape, name, self.friction)
+
+    def box(self, name: str, X: RigidTransform, size, color, collide: bool = True) -> None:
+        self.solid(name, X, Box(*size), color, collide)
+
+    def tag(self, name: str, tag_id: int, X: RigidTransform, side: float) -> None:
+        """A tag quad; its mesh faces its local +z."""
+        path = tags.tag_mesh(tag_id, self.dictionary, side, self.cache_dir)
+        instance = GeometryInstance(X, Mesh(path), f"{name}_tag")
+        # The mesh's own material (its MTL and texture) only: no extra properties.
+        instance.set_illustration_properties(IllustrationProperties())
+        instance.set_perception_properties(PerceptionProperties())
+        self.plant.RegisterVisualGeometry(self.body, instance)
+
+
+def facing_tag_pose(x: float, y: float, z: float, yaw: float) -> RigidTransform:
+    """A tag standing upright at (x, y, z) whose face looks along yaw."""
+    # Quad +z -> horizontal direction yaw; quad +y -> world up (so it reads upright).
+    R = RotationMatrix.MakeZRotation(yaw) @ RotationMatrix.MakeYRotation(math.pi / 2) \
+        @ RotationMatrix.MakeZRotation(math.pi / 2)
+    return RigidTransform(R, [x, y, z])
+
+
+def all_tag_ids(scenario: Scenario) -> list[int]:
+    ids = [s.tag for c in scenario.cells for s in c.spots]
+    ids += [loc.tag for loc in locations(scenario) if loc.kind == "shelf_slot"]
+    ids += [c.tag for c in scenario.chargers] + [p.tag for p in scenario.packages]
+    ids += [r.tag for r in scenario.robots]
+    return ids
+
+
+def add_world(plant: MultibodyPlant, scenario: Scenario, cache_dir: str | None = None) -> WorldInfo:
+    """Register the whole static factory on the plant's world body."""
+    cache_dir = cache_dir or tags.default_cache_dir()
+    _, dictionary = tags.dictionary_for(max(all_tag_ids(scenario), default=0))
+    reg = _Registrar(plant, dictionary, cache_dir)
+    sx, sy = scenario.floor.size
+    t, h = scenario.floor.wall_thickness, scenario.floor.wall_height
+
+    reg.box("floor", _X(sx / 2, sy / 2, -0.05), (sx + 2 * t, sy + 2 * t, 0.1), FLOOR_COLOR, collide=False)
+    for name, x, y, w, d in (("wall_south", sx / 2, -t / 2, sx + 2 * t, t),
+                             ("wall_north", sx / 2, sy + t / 2, sx + 2 * t, t),
+                             ("wall_west", -t / 2, sy / 2, t, sy),
+                             ("wall_east", sx + t / 2, sy / 2, t, sy)):
+        reg.box(name, _X(x, y, h / 2), (w, d, h), WALL_COLOR)
+
+    for i, cell in enumerate(scenario.cells):
+        mesh = prism_obj(np.array(cell.polygon), cell.height, cache_dir)
+        reg.plant.RegisterVisualGeometry(reg.body, RigidTransform(), Mesh(mesh), f"cell_{cell.name}",
+                                         np.array(CELL_COLORS[i % len(CELL_COLORS)]))
+        reg.plant.RegisterCollisionGeometry(reg.body, RigidTransform(), Convex(mesh), f"cell_{cell.name}",
+                                            reg.friction)
+
+    locs = locations(scenario)
+    for loc in locs:
+        gx, gy, gz, gyaw = loc.grasp
+        # The package faces the robot (gyaw), so the robot side of a location is -gyaw.
+        out = gyaw + math.pi
+        ox, oy = math.cos(out), math.sin(out)
+        top = gz - geo.PACKAGE_SIZE[2]
+        if loc.kind == "spot":
+            reg.box(f"spot_{loc.name}", _X(gx, gy, top / 2, gyaw), (SPOT_TABLE, SPOT_TABLE, top), SPOT_COLOR)
+            d = SPOT_TABLE / 2 + 0.002
+            reg.tag(f"spot_{loc.name}", loc.tag, facing_tag_pose(gx + ox * d, gy + oy * d, top - 0.08, out),
+                    TAG_SIDE_LOCATION)
+        else:
+            # The slot's tag sits on the board lip in front of the slot.
+            reg.tag(f"slot_{loc.name}", loc.tag,
+                    facing_tag_pose(gx + ox * (0.15 + 0.002), gy + oy * (0.15 + 0.002),
+                                    top - SHELF_LIP / 2, out), TAG_SIDE_LOCATION)
+
+    for shelf in scenario.warehouse.shelves:
+        x, y, yaw_deg = shelf.pose
+        yaw = math.radians(yaw_deg)
+        top = max(shelf.levels) + 0.45
+        c, s = math.cos(yaw), math.sin(yaw)
+        for level, z in enumerate(shelf.levels):
+            # Board with a lip on the face side to carry the slot tags.
+            reg.box(f"shelf_{shelf.name}_board{level}", _X(x, y, z - SHELF_BOARD / 2, yaw),
+                    (shelf.depth, shelf.length, SHELF_BOARD), SHELF_BOARD_COLOR)
+            fx, fy = x + c * (shelf.depth / 2 - 0.01), y + s * (shelf.depth / 2 - 0.01)
+            reg.box(f"shelf_{shelf.name}_lip{level}", _X(fx, fy, z - SHELF_LIP / 2, yaw),
+                    (0.02, shelf.length, SHELF_LIP), SHELF_BOARD_COLOR)
+        for k, offset in enumerate((-shelf.length / 2, shelf.length / 2)):
+            for j, depth in enumerate((-shelf.depth / 2, shelf.depth / 2)):
+                px = x + c * depth - s * offset
+                py = y + s * depth + c * offset
+                reg.box(f"shelf_{shelf.name}_post{k}{j}", _X(px, py, top / 2, yaw), (0.05, 0.05, top),
+                        SHELF_FRAME_COLOR)
+        bx, by = x - c * (shelf.depth / 2), y - s * (shelf.depth / 2)
+        reg.box(f"shelf_{shelf.name}_back", _X(bx, by, top / 2, yaw), (0.02, shelf.length, top),
+                SHELF_FRAME_COLOR)
+
+    for charger in scenario.chargers:
+        x, y, yaw_deg = charger.pose
+        yaw = math.radians(yaw_deg)
+        c, s = math.cos(yaw), math.sin(yaw)
+        # The station stands just ahead of the docked robot's front.
+        d = CHARGER_GAP + CHARGER_SIZE[0] / 2
+        cx, cy = x + c * d, y + s * d
+        reg.box(f"charger_{charger.name}", _X(cx, cy, CHARGER_SIZE[2] / 2, yaw), CHARGER_SIZE, CHARGER_COLOR)
+        f = d - CHARGER_SIZE[0] / 2 - 0.002
+        reg.tag(f"charger_{charger.name}", charger.tag,
+                facing_tag_pose(x + c * f, y + s * f, 0.32, yaw + math.pi), 0.16)
+
+    return WorldInfo(locations=tuple(locs), tag_dictionary=dictionary, cache_dir=cache_dir)
+
+
+def static_obstacles(scenario: Scenario) -> list[tuple[str, np.ndarray]]:
+    """Footprints (name, Nx2 polygon) of everything anchored that a robot must not touch."""
+    from troca_drake.systems.metrics import rectangle
+    out = [(f"cell_{c.name}", np.array(c.polygon, dtype=float)) for c in scenario.cells]
+    for loc in locations(scenario):
+        if loc.kind == "spot":
+            x, y, _, yaw = loc.grasp
+            out.append((f"spot_{loc.name}", rectangle(x, y, yaw, SPOT_TABLE, SPOT_TABLE)))
+    for shelf in scenario.warehouse.shelves:
+        x, y, yaw_deg = shelf.pose
+        out.append((f"shelf_{shelf.name}", rectangle(x, y, math.radians(yaw_deg), shelf.depth, shelf.length)))
+    for charger in scenario.chargers:
+        x, y, yaw_deg = charger.pose
+        yaw = math.radians(yaw_deg)
+        d = CHARGER_GAP + CHARGER_SIZE[0] / 2
+        out.append((f"charger_{charger.name}",
+                    rectangle(x + math.cos(yaw) * d, y + math.sin(yaw) * d, yaw, CHARGER_SIZE[0], CHARGER_SIZE[1])))
+    return out
