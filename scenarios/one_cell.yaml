@@ -34,7 +34,7 @@ warehouse:
       first_tag: 10
 
 chargers:
-  - {name: charger_1, tag: 30, pose: [11.4, 5.0, 0.0], power_w: 320.0}
+  - {name: charger_1, tag: 30, pose: [11.0, 5.0, 0.0], power_w: 320.0}
 
 packages:
   - {tag: 200, contents: gearbox, location: a_in, destination: shelf_1.L1S1}

@@ -72,10 +72,10 @@ warehouse:
        levels: [0.15, 0.45, 0.75], slots_per_level: 3, first_tag: 150}
 
 chargers:
-  # Dock poses: the robot faces the wall, its front 0.155 m from it.
-  - {name: charger_w, tag: 20, pose: [0.6, 12.5, 180.0], power_w: 320.0}
-  - {name: charger_e, tag: 21, pose: [39.4, 12.5, 0.0], power_w: 320.0}
-  - {name: charger_s, tag: 22, pose: [11.5, 0.6, -90.0], power_w: 320.0}
+  # Dock poses: the robot faces the wall; the station stands between them.
+  - {name: charger_w, tag: 20, pose: [1.0, 12.5, 180.0], power_w: 320.0}
+  - {name: charger_e, tag: 21, pose: [39.0, 12.5, 0.0], power_w: 320.0}
+  - {name: charger_s, tag: 22, pose: [11.5, 1.0, -90.0], power_w: 320.0}
 
 packages:
   # At cell spots.

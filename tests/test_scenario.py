@@ -72,6 +72,57 @@ def test_paper_factory_open_space_clearances():
     assert faces_y[-1] - faces_y[0] >= 3.0
 
 
+def _clearance_grid(s, resolution):
+    """Distance (m) from every grid point of the floor to the nearest wall or no-go region."""
+    xs = np.arange(0.0, s.floor.size[0] + 1e-9, resolution)
+    ys = np.arange(0.0, s.floor.size[1] + 1e-9, resolution)
+    px, py = np.meshgrid(xs, ys, indexing="ij")
+    clearance = np.minimum.reduce([px, py, s.floor.size[0] - px, s.floor.size[1] - py])
+    for _, polygon in sc.no_go_regions(s):
+        inside = np.zeros(px.shape, dtype=bool)
+        for a, b in zip(polygon, np.roll(polygon, -1, axis=0)):
+            d = b - a
+            t = np.clip(((px - a[0]) * d[0] + (py - a[1]) * d[1]) / (d @ d), 0.0, 1.0)
+            clearance = np.minimum(clearance, np.hypot(px - a[0] - t * d[0], py - a[1] - t * d[1]))
+            # Even-odd rule for points inside the polygon.
+            crosses = (a[1] > py) != (b[1] > py)
+            x_cross = a[0] + (py - a[1]) * d[0] / np.where(d[1] == 0, 1.0, d[1])
+            inside ^= crosses & (px < x_cross)
+        clearance[inside] = 0.0
+    return clearance
+
+
+def test_paper_factory_corridors_are_2_5_m_wide_and_connect_every_pose():
+    """The open space at >= 1.25 m from walls and no-go regions (a 2.5 m corridor) is
+    one connected network, and it reaches 0.8 m behind every approach and dock
+    pose and every robot's start."""
+    s = load_scenario(str(PAPER_FACTORY))
+    resolution = 0.1
+    free = _clearance_grid(s, resolution) >= 1.25 - 1e-6
+    seeds = []
+    for x, y, yaw in ([loc.approach for loc in locations(s)]
+                      + [dock for _, _, dock in sc.charger_docks(s)]):
+        seeds.append((x - 0.8 * math.cos(yaw), y - 0.8 * math.sin(yaw)))   # backing out
+    seeds += [sc.pose_xy_yaw(r.pose)[:2] for r in s.robots]
+    cells = [(int(round(x / resolution)), int(round(y / resolution))) for x, y in seeds]
+    for (i, j), point in zip(cells, seeds):
+        assert free[i, j], f"{point} is not in a 2.5 m corridor"
+    reached = np.zeros_like(free)
+    reached[cells[0]] = True
+    while True:
+        grown = reached.copy()
+        grown[1:] |= reached[:-1]
+        grown[:-1] |= reached[1:]
+        grown[:, 1:] |= reached[:, :-1]
+        grown[:, :-1] |= reached[:, 1:]
+        grown &= free
+        if (grown == reached).all():
+            break
+        reached = grown
+    for (i, j), point in zip(cells, seeds):
+        assert reached[i, j], f"{point} is cut off from the corridor network"
+
+
 def test_one_cell_loads():
     s = load_scenario(str(ONE_CELL))
     assert (len(s.robots), len(s.cells), len(s.warehouse.shelves), len(s.chargers),
@@ -143,6 +194,9 @@ def test_no_go_regions_and_overlap_geometry():
     l_shape = np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], dtype=float)
     assert sc.overlap_area(l_shape, square + [1.2, 1.2]) == pytest.approx(0.0)
     assert sc.overlap_area(l_shape, square + [0.5, 0.5]) == pytest.approx(0.75)
+    pieces = sc._triangles(l_shape)
+    assert sum(abs(sc._signed_area(t)) for t in pieces) == pytest.approx(3.0)
+    assert max(sc.overlap_area(square + [1.2, 1.2], t) for t in pieces) == pytest.approx(0.0)
     fp = sc.robot_footprint(1.0, 2.0, math.pi / 2)
     assert fp[:, 0].max() - fp[:, 0].min() == pytest.approx(BASE_WIDTH)
     assert fp[:, 1].max() - fp[:, 1].min() == pytest.approx(BASE_LENGTH)
@@ -225,8 +279,11 @@ MALFORMED = {
     "spot approach in a shelf": (
         "pose: [2.0, 2.75, 90.0]", "pose: [8.0, 8.5, 90.0]",
         ["cells[0].spots[0].pose: spot 'a_in'", "approach pose", "no-go region 'shelf_1'"]),
+    "charging station through the wall": (
+        "pose: [11.0, 5.0, 0.0]", "pose: [11.4, 5.0, 0.0]",
+        ["chargers[0].pose: the charging station", "leaves the floor"]),
     "charger dock in a cell": (
-        "pose: [11.4, 5.0, 0.0]", "pose: [3.0, 1.0, 0.0]",
+        "pose: [11.0, 5.0, 0.0]", "pose: [3.0, 1.0, 0.0]",
         ["chargers[0].pose: the robot footprint at the dock pose overlaps no-go region "
          "'cell_a'"]),
     "package at unknown location": (
@@ -281,6 +338,14 @@ MALFORMED = {
         "    controller: \"\"\n",
         "    controller: \"\"\n  - {name: troca_2, tag: 41, pose: [6.5, 5.2, 90.0]}\n",
         ["robots[1].pose: robot 'troca_2' overlaps robot 'troca_1'"]),
+    "shelf inside a cell": (
+        "      pose: [8.0, 9.75, -90.0]", "      pose: [2.0, 1.5, -90.0]",
+        ["warehouse.shelves[0].pose: shelf 'shelf_1' overlaps no-go region 'cell_a'"]),
+    "robot in the notch of an L-shaped cell": (
+        "polygon: [[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 3.0]]",
+        "polygon: [[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 3.0]]\n  - name: cell_l\n"
+        "    polygon: [[5, 3], [9, 3], [9, 4], [7, 4], [7, 7], [5, 7]]",
+        ["robots[0].pose: robot footprint overlaps no-go region 'cell_l'"]),
     "YAML syntax error": (
         "  size: [12.0, 10.0]", "  size: [12.0, 10.0",
         ["YAML syntax error at line"]),

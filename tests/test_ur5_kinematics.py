@@ -63,6 +63,7 @@ def test_two_copies_load_with_distinct_names_and_actuators(drake_plant):
         assert plant.num_positions(mi) == 6
         acts = [plant.get_joint_actuator(i) for i in plant.GetJointActuatorIndices(mi)]
         assert [a.joint().name() for a in acts] == list(k.JOINT_NAMES)
+        assert [a.name() for a in acts] == list(k.ACTUATOR_NAMES)
         assert [a.effort_limit() for a in acts] == list(k.EFFORT)
         for name, lo, hi in zip(k.JOINT_NAMES, k.Q_LOWER, k.Q_UPPER):
             j = plant.GetJointByName(name, mi)

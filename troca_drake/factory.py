@@ -21,6 +21,8 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from troca_drake import robot_geometry as geo
 from troca_drake.navigation import OccupancyGrid, grid_from_polygons, inflate
 from troca_drake.scenario import Scenario
+from troca_drake.interfaces import ActionFeedback
+from troca_drake.systems import logging as mcap_log
 from troca_drake.systems.arm_driver import ArmDriver
 from troca_drake.systems.base_driver import BaseDriver
 from troca_drake.systems.battery import Battery, BatteryParams
@@ -53,6 +55,7 @@ class RobotHardware:
     display: RobotDisplay
     outputs: dict = field(default_factory=dict)   # interface name -> OutputPort
     inputs: dict = field(default_factory=dict)    # interface name -> InputPort
+    command_sources: dict = field(default_factory=dict)  # interface name -> controller OutputPort
 
 
 @dataclass
@@ -69,6 +72,7 @@ class Factory:
     traces: dict[str, VectorLogSink]
     visualizer: MeshcatVisualizer | None
     known_map: OccupancyGrid
+    logger: mcap_log.McapLogger | None
 
 
 def add_plant(builder: DiagramBuilder, scenario: Scenario) -> tuple[MultibodyPlant, SceneGraph]:
@@ -159,8 +163,9 @@ def add_controllers(builder, scenario: Scenario, robots: dict[str, RobotHardware
         controller = builder.AddSystem(ScriptedController(cfg.name, tour_script(scenario, i, grid)))
         builder.Connect(hw.outputs["move_feedback"], controller.GetInputPort("move_feedback"))
         builder.Connect(hw.outputs["arm_feedback"], controller.GetInputPort("arm_feedback"))
-        builder.Connect(controller.GetOutputPort("move_to_position"), hw.inputs["move_to_position"])
-        builder.Connect(controller.GetOutputPort("arm_command"), hw.inputs["arm_command"])
+        for port in ("move_to_position", "arm_command"):
+            builder.Connect(controller.GetOutputPort(port), hw.inputs[port])
+            hw.command_sources[port] = controller.GetOutputPort(port)
         controllers[cfg.name] = controller
     return controllers
 
@@ -198,6 +203,55 @@ def add_traces(builder, plant, robots: dict[str, RobotHardware]) -> dict[str, Ve
     return traces
 
 
+def add_mcap_log(builder, plant, scenario: Scenario, robots: dict[str, RobotHardware],
+                 custody: PackageCustody, path: str) -> mcap_log.McapLogger:
+    """log.mcap: poses, odometry, battery, commands, feedback and custody, named like ROS topics."""
+    logger = builder.AddSystem(mcap_log.McapLogger(path, 1.0 / scenario.output.log_rate_hz))
+    logger.set_name("mcap_logger")
+    body_poses = plant.get_body_poses_output_port()
+    frames = [(f"{name}/base_link", hw.handles.base_body_index) for name, hw in robots.items()]
+    tf = mcap_log.frame_transforms_topic("/tf")
+    tf_spec = mcap_log.TopicSpec(tf.topic, tf.schema_name, tf.schema, lambda poses, t, f=tf.to_message: f(
+        [("map", child, poses[i]) for child, i in frames], t))
+    builder.Connect(body_poses, logger.add_abstract_topic(tf_spec, body_poses.Allocate()))
+    for name, hw in robots.items():
+        base = plant.get_state_output_port(hw.handles.base)
+        pose = mcap_log.pose_in_frame_topic(f"/{name}/pose", "map")
+        builder.Connect(base, logger.add_vector_topic(
+            mcap_log.TopicSpec(pose.topic, pose.schema_name, pose.schema,
+                               lambda v, t, f=pose.to_message: f(v[:3], t)), 6))
+        builder.Connect(hw.outputs["odometry"], logger.add_vector_topic(
+            mcap_log.pose_in_frame_topic(f"/{name}/odometry", "odom"), 3))
+        builder.Connect(hw.outputs["battery"], logger.add_vector_topic(mcap_log.json_topic(
+            f"/{name}/battery", "troca.BatteryState", {"percentage": 100.0},
+            lambda v, t: {"percentage": 100.0 * float(v[0])}), 1))
+        occupancy = hw.outputs["slot_occupancy"]
+        builder.Connect(occupancy, logger.add_vector_topic(mcap_log.json_topic(
+            f"/{name}/slot_occupancy", "troca.SlotOccupancy", {"occupied": [True]},
+            lambda v, t: {"occupied": [bool(x > 0.5) for x in v]}), occupancy.size(), only_on_change=True))
+        for topic, source, example in (
+                (f"/{name}/feedback/move", hw.outputs["move_feedback"], ActionFeedback("move")),
+                (f"/{name}/feedback/arm", hw.outputs["arm_feedback"], ActionFeedback("pick"))):
+            spec = mcap_log.json_topic(topic, "troca.ActionFeedback", mcap_log.as_record(example))
+            builder.Connect(source, logger.add_abstract_topic(spec, None, only_on_change=True))
+        for topic, port, schema in ((f"/{name}/cmd/move_to_position", "move_to_position", "troca.MoveToPosition"),
+                                    (f"/{name}/cmd/arm", "arm_command", "troca.ArmCommand")):
+            # Log what the controller sends, where a controller is attached.
+            if port in hw.command_sources:
+                spec = mcap_log.json_topic(topic, schema, {"type": "None"})
+                builder.Connect(hw.command_sources[port], logger.add_abstract_topic(spec, None, only_on_change=True))
+        text = mcap_log.json_topic(f"/{name}/display", "troca.DisplayText", {"lines": ["text"]},
+                                   lambda v, t: {"lines": list(v.lines)})
+        builder.Connect(hw.display.GetOutputPort("shown_text"), logger.add_abstract_topic(text, None, only_on_change=True))
+    custody_spec = mcap_log.json_topic("/packages/custody", "troca.PackageCustody",
+                                       {"packages": [{"tag": 1, "kind": "location", "holder": "x", "slot": -1}]},
+                                       lambda v, t: {"packages": [
+                                           {"tag": info.tag, "kind": c.kind, "holder": c.holder, "slot": c.slot}
+                                           for info, c in zip(custody.package_info, v.packages)]})
+    builder.Connect(custody.GetOutputPort("custody"), logger.add_abstract_topic(custody_spec, None, only_on_change=True))
+    return logger
+
+
 def filter_all_contact(scene_graph: SceneGraph) -> None:
     """Nothing in the factory is meant to touch: collisions are counted geometrically
     by FleetMetrics, so the plant need not compute contact forces at all."""
@@ -206,7 +260,7 @@ def filter_all_contact(scene_graph: SceneGraph) -> None:
 
 
 def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat | None = None,
-          cache_dir: str | None = None) -> Factory:
+          cache_dir: str | None = None, log_path: str | None = None) -> Factory:
     """The whole factory of `scenario` as one Diagram."""
     builder = DiagramBuilder()
     plant, scene_graph = add_plant(builder, scenario)
@@ -223,6 +277,7 @@ def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat
     builder.ExportOutput(custody.GetOutputPort("custody"), "package_custody")
     metrics = add_metrics(builder, plant, scenario, robots)
     traces = add_traces(builder, plant, robots)
+    logger = add_mcap_log(builder, plant, scenario, robots, custody, log_path) if log_path else None
     visualizer = None
     if meshcat is not None:
         visualizer = MeshcatVisualizer.AddToBuilder(
@@ -232,4 +287,4 @@ def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat
     diagram = builder.Build()
     diagram.set_name(scenario.name)
     return Factory(scenario, diagram, plant, scene_graph, world, robots, custody, metrics, controllers,
-                   traces, visualizer, grid)
+                   traces, visualizer, grid, logger)

@@ -30,7 +30,7 @@ import numpy as np
 import yaml
 from pydrake.common.yaml import yaml_dump, yaml_load_data, yaml_load_typed
 
-from troca_drake.robot_geometry import (
+from troca_drake.robot_geometry import (FOOTPRINT_RADIUS, 
     APPROACH_STANDOFF,
     ARM_MOUNT,
     BASE_LENGTH,
@@ -147,7 +147,12 @@ SPOT_ROLES = ("pickup", "delivery", "both")
 # A spot's table: [along the spot's yaw, across] in m.  Its half-depth must stay
 # below APPROACH_STANDOFF - BASE_LENGTH / 2 (0.355 m) so the serving robot's
 # front clears it.
-SPOT_TABLE_SIZE = (0.5, 0.5)
+SPOT_TABLE_SIZE = (0.4, 0.4)   # matches systems/world.py SPOT_TABLE
+# A charging station: [depth, width, height] in m, standing ahead of the dock
+# pose with its face CHARGER_GAP from the docked robot's centre, so the robot
+# can still turn in place there (FOOTPRINT_RADIUS + 5 cm).
+CHARGER_SIZE = (0.30, 0.60, 0.50)
+CHARGER_GAP = FOOTPRINT_RADIUS + 0.05
 # A shelf slot's centre sits this far inside the shelf's open face.
 SLOT_INSET = 0.15
 MIN_SHELF_DEPTH = 2 * SLOT_INSET
@@ -202,7 +207,7 @@ def wrap_angle(angle: float) -> float:
     return math.pi if wrapped == -math.pi else wrapped
 
 
-def pose_xy_yaw(pose: List[float]) -> tuple[float, float, float]:
+def pose_xy_yaw(pose: list[float]) -> tuple[float, float, float]:
     """A YAML pose [x, y, yaw_deg] as (x, y, yaw) in metres and radians."""
     x, y, yaw_deg = pose
     return (float(x), float(y), math.radians(yaw_deg))
@@ -233,7 +238,14 @@ def spot_table_rectangle(spot: Spot) -> np.ndarray:
     return rectangle(x, y, yaw, *SPOT_TABLE_SIZE)
 
 
-def no_go_regions(scenario: Scenario) -> List[Tuple[str, np.ndarray]]:
+def charger_rectangle(charger: Charger) -> np.ndarray:
+    """The charging station's footprint corners (4x2, counter-clockwise)."""
+    x, y, yaw = pose_xy_yaw(charger.pose)
+    d = CHARGER_GAP + CHARGER_SIZE[0] / 2
+    return rectangle(x + math.cos(yaw) * d, y + math.sin(yaw) * d, yaw, CHARGER_SIZE[0], CHARGER_SIZE[1])
+
+
+def no_go_regions(scenario: Scenario) -> list[Tuple[str, np.ndarray]]:
     """(name, polygon Nx2) of every region robots must not enter: cells, then shelves."""
     regions = [(cell.name, np.asarray(cell.polygon, dtype=float)) for cell in scenario.cells]
     regions += [(shelf.name, shelf_rectangle(shelf)) for shelf in scenario.warehouse.shelves]
@@ -264,7 +276,7 @@ def spot_location(cell: Cell, spot: Spot) -> Location:
                             x, y, spot.height + PACKAGE_SIZE[2], yaw)
 
 
-def shelf_locations(shelf: Shelf) -> List[Location]:
+def shelf_locations(shelf: Shelf) -> list[Location]:
     """The shelf's slots, level by level; index 0 is at the left end seen by the serving robot."""
     x, y, yaw = pose_xy_yaw(shelf.pose)
     out = np.array([math.cos(yaw), math.sin(yaw)])
@@ -281,7 +293,7 @@ def shelf_locations(shelf: Shelf) -> List[Location]:
     return result
 
 
-def locations(scenario: Scenario) -> List[Location]:
+def locations(scenario: Scenario) -> list[Location]:
     """Every spot and shelf slot, in scenario order (cells' spots, then shelves level by level)."""
     result = [spot_location(cell, spot) for cell in scenario.cells for spot in cell.spots]
     for shelf in scenario.warehouse.shelves:
@@ -298,7 +310,7 @@ def package_pose(scenario: Scenario, package: Package) -> tuple[float, float, fl
     return location_by_name(scenario)[package.location].grasp
 
 
-def charger_docks(scenario: Scenario) -> List[Tuple[str, int, tuple[float, float, float]]]:
+def charger_docks(scenario: Scenario) -> list[Tuple[str, int, tuple[float, float, float]]]:
     """(name, tag, dock pose (x, y, yaw rad)) of every charger."""
     return [(c.name, c.tag, pose_xy_yaw(c.pose)) for c in scenario.chargers]
 
@@ -389,6 +401,31 @@ def overlap_area(polygon, convex) -> float:
         convex = convex[::-1]
     clipped = _clip(np.asarray(polygon, dtype=float), convex)
     return abs(_signed_area(clipped)) if len(clipped) >= 3 else 0.0
+
+
+def _cross(o, a, b) -> float:
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+def _triangles(polygon) -> list:
+    """Ear-clipping triangulation of a simple counter-clockwise polygon (convex pieces)."""
+    points = [tuple(map(float, p)) for p in polygon]
+    triangles = []
+    while len(points) > 3:
+        for i in range(len(points)):
+            a, b, c = points[i - 1], points[i], points[(i + 1) % len(points)]
+            if _cross(a, b, c) <= 0:
+                continue  # a reflex or flat corner is not an ear
+            if any(_cross(a, b, p) >= 0 and _cross(b, c, p) >= 0 and _cross(c, a, p) >= 0
+                   for p in points if p not in (a, b, c)):
+                continue
+            triangles.append(np.array([a, b, c]))
+            del points[i]
+            break
+        else:
+            break  # not simple; keep the rest as one piece
+    triangles.append(np.array(points))
+    return triangles
 
 
 def overlaps(polygon, convex) -> bool:
@@ -786,14 +823,19 @@ def _check_layout(s: Scenario) -> None:
         _check_on_floor(cell.polygon, floor, f"cells[{i}].polygon", "the cell")
     for i, shelf in enumerate(s.warehouse.shelves):
         _check_on_floor(shelf_rectangle(shelf), floor, f"warehouse.shelves[{i}].pose", "the shelf")
-    # No-go regions must not overlap each other, or a shelf hides inside a cell.
-    for a in range(len(regions)):
-        for b in range(a + 1, len(regions)):
+    # No-go regions must not overlap each other (a shelf hidden inside a cell, say).
+    region_paths = ([f"cells[{i}].polygon" for i in range(len(s.cells))]
+                    + [f"warehouse.shelves[{i}].pose" for i in range(len(s.warehouse.shelves))])
+    for b in range(len(regions)):
+        for a in range(b):
             (name_a, poly_a), (name_b, poly_b) = regions[a], regions[b]
-            if b >= len(s.cells) and overlaps(poly_a, poly_b):
-                k = b - len(s.cells)
-                _fail(f"warehouse.shelves[{k}].pose",
-                      f"shelf '{name_b}' overlaps no-go region '{name_a}'")
+            if b < len(s.cells):  # cell against cell: a polygon may be non-convex
+                shared = max((overlap_area(poly_a, t) for t in _triangles(poly_b)), default=0.0)
+            else:
+                shared = overlap_area(poly_a, poly_b)
+            if shared > OVERLAP_AREA_TOLERANCE:
+                kind = "cell" if b < len(s.cells) else "shelf"
+                _fail(region_paths[b], f"{kind} '{name_b}' overlaps no-go region '{name_a}'")
     reach = _reach_check()
     for i, cell in enumerate(s.cells):
         for j, spot in enumerate(cell.spots):
@@ -812,6 +854,9 @@ def _check_layout(s: Scenario) -> None:
         path = f"chargers[{i}].pose"
         _check_on_floor(footprint, floor, path, "the robot footprint at the dock pose")
         _check_clear(footprint, regions, path, "the robot footprint at the dock pose")
+        station = charger_rectangle(charger)
+        _check_on_floor(station, floor, path, f"the charging station ({CHARGER_GAP:.2f} m ahead of the dock pose)")
+        _check_clear(station, regions, path, "the charging station ahead of the dock pose")
     footprints = []
     for i, robot in enumerate(s.robots):
         footprint = robot_footprint(*pose_xy_yaw(robot.pose))

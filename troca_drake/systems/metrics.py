@@ -19,22 +19,11 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from troca_drake import robot_geometry as geo
+from troca_drake.scenario import robot_footprint
 
 
-def footprint(x: float, y: float, yaw: float, margin: float = 0.0) -> np.ndarray:
-    """Corners (4x2, counter-clockwise) of a robot's footprint rectangle."""
-    hl, hw = geo.BASE_LENGTH / 2 + margin, geo.BASE_WIDTH / 2 + margin
-    c, s = math.cos(yaw), math.sin(yaw)
-    local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
-    return local @ np.array([[c, s], [-s, c]]) + np.array([x, y])
-
-
-def rectangle(cx: float, cy: float, yaw: float, length: float, width: float) -> np.ndarray:
-    """Corners of a length x width rectangle centred at (cx, cy), length along yaw."""
-    hl, hw = length / 2, width / 2
-    c, s = math.cos(yaw), math.sin(yaw)
-    local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
-    return local @ np.array([[c, s], [-s, c]]) + np.array([cx, cy])
+# Collision events kept for the report (the count is kept in full).
+MAX_EVENTS = 20
 
 
 def _inside(point: np.ndarray, polygon: np.ndarray) -> bool:
@@ -71,7 +60,7 @@ def contacts(poses: list[tuple[float, float, float]], obstacles: list[tuple[str,
              floor_size: tuple[float, float]) -> set[tuple[str, str]]:
     """Every robot-obstacle, robot-robot and robot-wall overlap, as (robot index, other) pairs."""
     found: set[tuple[str, str]] = set()
-    prints = [footprint(*p) for p in poses]
+    prints = [robot_footprint(*p) for p in poses]
     radius = geo.FOOTPRINT_RADIUS
     sx, sy = floor_size
     for i, fp in enumerate(prints):
@@ -113,8 +102,9 @@ class FleetMetrics(LeafSystem):
             per_robot[4 * i + 2: 4 * i + 4] = initial_poses[i][:2]
         self._robots = self.DeclareDiscreteState(per_robot)
         self._collisions = self.DeclareDiscreteState(np.zeros(1))
-        # The set of active contacts is the only non-numeric state: a frozenset.
+        # The set of active contacts, and the first collision events (time, robot, other).
         self._active = self.DeclareAbstractState(_abstract(frozenset()))
+        self._events = self.DeclareAbstractState(_abstract(()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
 
     def _update(self, context, state):
@@ -131,17 +121,23 @@ class FleetMetrics(LeafSystem):
         state.get_mutable_discrete_state(self._robots).set_value(robots)
         active = frozenset(contacts(poses, self._obstacles, self._floor))
         previous = context.get_abstract_state(int(self._active)).get_value()
-        new_events = len(active - previous)
+        new_events = sorted(active - previous)
         if new_events:
-            count = context.get_discrete_state(self._collisions).get_value()[0] + new_events
+            count = context.get_discrete_state(self._collisions).get_value()[0] + len(new_events)
             state.get_mutable_discrete_state(self._collisions).set_value([count])
+            events = context.get_abstract_state(int(self._events)).get_value()
+            t = round(context.get_time(), 3)
+            events += tuple((t, self._names[int(i)], other if not other.startswith("robot")
+                             else self._names[int(other[5:])]) for i, other in new_events)
+            state.get_mutable_abstract_state(int(self._events)).set_value(events[:MAX_EVENTS])
         if active != previous:
             state.get_mutable_abstract_state(int(self._active)).set_value(active)
 
     def summary(self, context) -> dict:
         """The metrics this system owns, from its context."""
         robots = context.get_discrete_state(self._robots).get_value()
-        out = {"safety.collisions": int(context.get_discrete_state(self._collisions).get_value()[0])}
+        out = {"safety.collisions": int(context.get_discrete_state(self._collisions).get_value()[0]),
+               "safety.collision_events": [list(e) for e in context.get_abstract_state(int(self._events)).get_value()]}
         for i, name in enumerate(self._names):
             out[f"robots.{name}.distance_m"] = float(robots[4 * i])
             out[f"robots.{name}.min_battery"] = float(robots[4 * i + 1])

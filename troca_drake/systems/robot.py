@@ -18,6 +18,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex, PdControllerGains
 
 from troca_drake import paths, robot_geometry as geo
+from troca_drake.systems.ur5_kinematics import ACTUATOR_NAMES
 
 # PD gains checked stable at 1-50 robots on SAP, 0.01 s (shared/notes).
 BASE_XY_GAINS = PdControllerGains(p=4e4, d=4e3)
@@ -55,8 +56,9 @@ def add_robot(plant: MultibodyPlant, name: str, pose_xy_yaw) -> RobotHandles:
     for joint_name, gains in (("x", BASE_XY_GAINS), ("y", BASE_XY_GAINS), ("yaw", BASE_YAW_GAINS)):
         actuator = plant.GetJointActuatorByName(f"{joint_name}_motor", base)
         actuator.set_controller_gains(gains)
-    for actuator_index in plant.GetJointActuatorIndices(arm):
-        plant.get_joint_actuator(actuator_index).set_controller_gains(ARM_GAINS)
+    # By name: before Finalize, GetJointActuatorIndices(arm) is empty.
+    for actuator_name in ACTUATOR_NAMES:
+        plant.GetJointActuatorByName(actuator_name, arm).set_controller_gains(ARM_GAINS)
     x, y, yaw = pose_xy_yaw
     plant.GetJointByName("x", base).set_default_translation(x)
     plant.GetJointByName("y", base).set_default_translation(y)
@@ -72,7 +74,10 @@ def add_robot(plant: MultibodyPlant, name: str, pose_xy_yaw) -> RobotHandles:
 
 def set_arm_default(plant: MultibodyPlant, handles: RobotHandles, q) -> None:
     """Start the arm at configuration q (the driver's home)."""
-    plant.SetDefaultPositions(handles.arm, np.asarray(q, dtype=float))
+    for joint_index, angle in zip(plant.GetJointIndices(handles.arm), q):
+        joint = plant.get_joint(joint_index)
+        if joint.num_positions() == 1:
+            joint.set_default_angle(float(angle))
 
 
 def base_pose_from_state(x: np.ndarray) -> tuple[float, float, float]:

@@ -30,6 +30,9 @@ ALPHA = np.array([math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0])
 
 JOINT_NAMES = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
                "wrist_1_joint", "wrist_2_joint", "wrist_3_joint")
+# Actuator names in models/ur5/ur5.urdf (one SimpleTransmission per joint).
+ACTUATOR_NAMES = ("shoulder_pan_motor", "shoulder_lift_motor", "elbow_motor",
+                  "wrist_1_motor", "wrist_2_motor", "wrist_3_motor")
 Q_LOWER = np.array([-2 * math.pi, -2 * math.pi, -math.pi,
                     -2 * math.pi, -2 * math.pi, -2 * math.pi])
 Q_UPPER = -Q_LOWER

@@ -20,7 +20,9 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
 
 from troca_drake import robot_geometry as geo
-from troca_drake.scenario import Location, Scenario, locations
+from troca_drake.scenario import (CHARGER_GAP, CHARGER_SIZE, SPOT_TABLE_SIZE, Location, Scenario,
+                                  _triangles, charger_rectangle, locations, no_go_regions,
+                                  spot_table_rectangle)
 from troca_drake.systems import tags
 
 FLOOR_COLOR = [0.86, 0.86, 0.84, 1.0]
@@ -33,12 +35,9 @@ SHELF_BOARD_COLOR = [0.75, 0.6, 0.4, 1.0]
 CHARGER_COLOR = [0.95, 0.8, 0.1, 1.0]
 
 TAG_SIDE_LOCATION = 0.10   # m, tags on spot tables, shelf lips and chargers
-SPOT_TABLE = 0.40          # m, square spot table
+SPOT_TABLE = SPOT_TABLE_SIZE[0]  # m, square spot table
 SHELF_LIP = 0.12           # m, height of the board edge that carries the slot tag
 SHELF_BOARD = 0.03         # m, board thickness
-CHARGER_SIZE = (0.30, 0.60, 0.50)  # depth, width, height of the charging station
-# Centre of a docked robot to the station face: the robot can turn in place there.
-CHARGER_GAP = geo.FOOTPRINT_RADIUS + 0.05
 
 
 @dataclass(frozen=True)
@@ -135,11 +134,13 @@ def add_world(plant: MultibodyPlant, scenario: Scenario, cache_dir: str | None =
         reg.box(name, _X(x, y, h / 2), (w, d, h), WALL_COLOR)
 
     for i, cell in enumerate(scenario.cells):
-        mesh = prism_obj(np.array(cell.polygon), cell.height, cache_dir)
-        reg.plant.RegisterVisualGeometry(reg.body, RigidTransform(), Mesh(mesh), f"cell_{cell.name}",
-                                         np.array(CELL_COLORS[i % len(CELL_COLORS)]))
-        reg.plant.RegisterCollisionGeometry(reg.body, RigidTransform(), Convex(mesh), f"cell_{cell.name}",
-                                            reg.friction)
+        # A cell may be non-convex: one convex prism per triangle of its polygon.
+        for k, triangle in enumerate(_triangles(np.array(cell.polygon, dtype=float))):
+            mesh = prism_obj(np.asarray(triangle), cell.height, cache_dir)
+            name = f"cell_{cell.name}_{k}"
+            reg.plant.RegisterVisualGeometry(reg.body, RigidTransform(), Mesh(mesh), name,
+                                             np.array(CELL_COLORS[i % len(CELL_COLORS)]))
+            reg.plant.RegisterCollisionGeometry(reg.body, RigidTransform(), Convex(mesh), name, reg.friction)
 
     locs = locations(scenario)
     for loc in locs:
@@ -198,19 +199,7 @@ def add_world(plant: MultibodyPlant, scenario: Scenario, cache_dir: str | None =
 
 def static_obstacles(scenario: Scenario) -> list[tuple[str, np.ndarray]]:
     """Footprints (name, Nx2 polygon) of everything anchored that a robot must not touch."""
-    from troca_drake.systems.metrics import rectangle
-    out = [(f"cell_{c.name}", np.array(c.polygon, dtype=float)) for c in scenario.cells]
-    for loc in locations(scenario):
-        if loc.kind == "spot":
-            x, y, _, yaw = loc.grasp
-            out.append((f"spot_{loc.name}", rectangle(x, y, yaw, SPOT_TABLE, SPOT_TABLE)))
-    for shelf in scenario.warehouse.shelves:
-        x, y, yaw_deg = shelf.pose
-        out.append((f"shelf_{shelf.name}", rectangle(x, y, math.radians(yaw_deg), shelf.depth, shelf.length)))
-    for charger in scenario.chargers:
-        x, y, yaw_deg = charger.pose
-        yaw = math.radians(yaw_deg)
-        d = CHARGER_GAP + CHARGER_SIZE[0] / 2
-        out.append((f"charger_{charger.name}",
-                    rectangle(x + math.cos(yaw) * d, y + math.sin(yaw) * d, yaw, CHARGER_SIZE[0], CHARGER_SIZE[1])))
+    out = list(no_go_regions(scenario))
+    out += [(f"spot {spot.name}", spot_table_rectangle(spot)) for cell in scenario.cells for spot in cell.spots]
+    out += [(f"charger {charger.name}", charger_rectangle(charger)) for charger in scenario.chargers]
     return out

@@ -1,0 +1,231 @@
+"""The Python API for a run: scenario -> simulation -> outputs and a result object.
+
+    from troca_drake import simulation
+    scenario = simulation.load("scenarios/one_cell.yaml", overrides=["duration=30"])
+    result = simulation.run(scenario, out_dir="out/one_cell")
+    print(result.metrics["deliveries"])
+
+The command line (`troca run`) is a thin layer over `run`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from troca_drake import plots
+from troca_drake.factory import Factory, build
+from troca_drake.scenario import Scenario, load_scenario
+from troca_drake.systems.world import static_obstacles
+
+
+@dataclass
+class RunResult:
+    """What a run produced: simulation metrics (deterministic) and wall-clock timing."""
+
+    scenario: Scenario
+    metrics: dict
+    timing: dict
+    out_dir: Path | None = None
+    files: list[str] = field(default_factory=list)
+
+    def metric(self, dotted: str):
+        """A metric by dotted path, e.g. result.metric("robots.troca_1.distance_m")."""
+        value = self.metrics
+        for key in dotted.split("."):
+            value = value[key]
+        return value
+
+
+def load(path: str | os.PathLike, overrides: list[str] | None = None) -> Scenario:
+    """Load and validate a scenario file, with `key=value` overrides."""
+    return load_scenario(str(path), overrides=overrides or [])
+
+
+def _set(tree: dict, dotted: str, value) -> None:
+    keys = dotted.split(".")
+    for key in keys[:-1]:
+        tree = tree.setdefault(key, {})
+    tree[keys[-1]] = value
+
+
+def _clean(value):
+    """Round floats so metrics.json reads well; exact repeatability is unaffected."""
+    if isinstance(value, float):
+        return float(f"{value:.6g}") if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    return value
+
+
+def collect_metrics(factory: Factory, context) -> dict:
+    """The run's metrics as a nested dict, from the diagram context alone."""
+    scenario = factory.scenario
+    custody_ctx = factory.custody.GetMyContextFromRoot(context)
+    custody = factory.custody.GetOutputPort("custody").Eval(custody_ctx)
+    flat = {
+        "scenario": scenario.name,
+        "seed": scenario.seed,
+        "sim_time_s": context.get_time(),
+        "deliveries": custody.deliveries,
+        "deliveries_to_destination": custody.delivered_to_destination,
+        "packages.total": len(custody.packages),
+        "packages.unaccounted": factory.custody.unaccounted(custody),
+        "packages.picks": custody.picks,
+        "packages.failed_picks": custody.failed_picks,
+        "packages.places": custody.places,
+    }
+    flat.update(factory.metrics.summary(factory.metrics.GetMyContextFromRoot(context)))
+    for name, hw in factory.robots.items():
+        battery_ctx = hw.battery.GetMyContextFromRoot(context)
+        flat[f"robots.{name}.final_battery"] = float(hw.battery.GetOutputPort("battery").Eval(battery_ctx)[0])
+        flat[f"robots.{name}.energy_wh"] = float(hw.battery.GetOutputPort("energy_used").Eval(battery_ctx)[0]) / 3600.0
+        if name in factory.controllers:
+            progress = factory.controllers[name].progress(factory.controllers[name].GetMyContextFromRoot(context))
+            flat[f"robots.{name}.commands_succeeded"] = progress.succeeded
+            flat[f"robots.{name}.commands_failed"] = progress.failed
+    tree: dict = {}
+    for key in sorted(flat):
+        _set(tree, key, flat[key])
+    return _clean(tree)
+
+
+def _progress_bar(duration: float, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=duration, unit="sim s", mininterval=0.5,
+                bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}{postfix}]")
+
+
+def _write_plots(factory: Factory, context, out: Path) -> list[str]:
+    scenario = factory.scenario
+    no_go = static_obstacles(scenario)
+    trajectories, batteries = {}, {}
+    t_battery = None
+    for name in factory.robots:
+        truth = factory.traces[f"{name}.base_state"].FindLog(context)
+        odometry = factory.traces[f"{name}.odometry"].FindLog(context)
+        battery = factory.traces[f"{name}.battery"].FindLog(context)
+        trajectories[name] = {"truth": truth.data()[:2].T, "odometry": odometry.data()[:2].T}
+        batteries[name] = (battery.sample_times(), 100.0 * battery.data()[0])
+        t_battery = battery.sample_times()
+    files = [plots.plot_trajectory_comparison(out / "trajectories.png", scenario.floor.size, no_go, trajectories,
+                                              title=f"{scenario.name}: ground truth vs wheel odometry")]
+    if t_battery is not None:
+        files.append(plots.plot_time_series(out / "battery.png", t_battery, batteries, "battery (%)",
+                                            title=f"{scenario.name}: battery", ylim=(0, 100)))
+    return [str(f) for f in files]
+
+
+def _top_view(meshcat, scenario: Scenario) -> None:
+    sx, sy = scenario.floor.size
+    span = max(sx, sy)
+    # Look down on the floor from above its centre, a little south, so the replay
+    # opens on the whole factory rather than on the origin.
+    meshcat.SetCameraPose(camera_in_world=[sx / 2, sy / 2 - 0.55 * span, 0.85 * span],
+                          target_in_world=[sx / 2, sy / 2, 0.0])
+
+
+def run(scenario: Scenario, *, out_dir: str | os.PathLike | None = None, controller: str | None = None,
+        progress: bool = True, live_meshcat: bool = False, replay: bool = True) -> RunResult:
+    """Build and simulate `scenario` for scenario.duration; write the run's files to out_dir."""
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    meshcat = None
+    if live_meshcat or (out is not None and replay):
+        from pydrake.geometry import Meshcat
+        meshcat = Meshcat()
+        if live_meshcat:
+            print(f"Meshcat live view: {meshcat.web_url()}", flush=True)
+    wall0 = time.perf_counter()
+    factory = build(scenario, controller=controller, meshcat=meshcat,
+                    log_path=str(out / "log.mcap") if out is not None else None)
+    build_s = time.perf_counter() - wall0
+    if meshcat is not None:
+        _top_view(meshcat, scenario)
+    simulator = Simulator(factory.diagram)
+    context = simulator.get_mutable_context()
+    if factory.visualizer is not None and out is not None and replay:
+        factory.visualizer.StartRecording(set_transforms_while_recording=live_meshcat)
+    wall1 = time.perf_counter()
+    simulator.Initialize()
+    bar = _progress_bar(scenario.duration, progress)
+    chunk = max(0.5, min(5.0, scenario.duration / 200))
+    t = 0.0
+    while t < scenario.duration - 1e-9:
+        t = min(scenario.duration, t + chunk)
+        simulator.AdvanceTo(t)
+        if bar is not None:
+            elapsed = time.perf_counter() - wall1
+            bar.set_postfix_str(f"RTF {t / elapsed:.1f}x" if elapsed > 0 else "", refresh=False)
+            bar.update(t - bar.n)
+    if bar is not None:
+        bar.close()
+    sim_s = time.perf_counter() - wall1
+    metrics = collect_metrics(factory, context)
+    timing = {"build_s": build_s, "simulate_s": sim_s,
+              "real_time_factor": scenario.duration / sim_s if sim_s > 0 else None,
+              "robots": len(scenario.robots)}
+    result = RunResult(scenario, metrics, timing, out)
+    if factory.logger is not None:
+        factory.logger.close()
+    if out is not None:
+        result.files += write_outputs(factory, context, out, metrics, timing, meshcat if replay else None)
+    return result
+
+
+def write_outputs(factory: Factory, context, out: Path, metrics: dict, timing: dict, meshcat) -> list[str]:
+    files = []
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    (out / "timing.json").write_text(json.dumps(_clean(timing), indent=2, sort_keys=True) + "\n")
+    files += [str(out / "metrics.json"), str(out / "timing.json"), str(out / "log.mcap")]
+    files += write_diagram(factory, out / "diagram.dot", max_depth=1)
+    files += _write_plots(factory, context, out)
+    if meshcat is not None and factory.visualizer is not None:
+        factory.visualizer.StopRecording()
+        factory.visualizer.PublishRecording()
+        (out / "replay.html").write_text(meshcat.StaticHtml())
+        files.append(str(out / "replay.html"))
+    return files
+
+
+def write_diagram(factory: Factory, dot_path: Path, max_depth: int = 1) -> list[str]:
+    """diagram.dot, and diagram.svg where Graphviz's `dot` is installed."""
+    dot_path.write_text(factory.diagram.GetGraphvizString(max_depth=max_depth))
+    files = [str(dot_path)]
+    if shutil.which("dot"):
+        svg = dot_path.with_suffix(".svg")
+        subprocess.run(["dot", "-Tsvg", str(dot_path), "-o", str(svg)], check=True)
+        files.append(str(svg))
+    return files
+
+
+def summary_table(result: RunResult) -> str:
+    """A plain-text summary of a run for the terminal."""
+    m = result.metrics
+    rows = [("scenario", m["scenario"]), ("seed", m["seed"]), ("simulated time", f"{m['sim_time_s']:.1f} s"),
+            ("deliveries", m["deliveries"]),
+            ("packages (total / unaccounted)", f"{m['packages']['total']} / {m['packages']['unaccounted']}"),
+            ("picks (ok / failed)", f"{m['packages']['picks']} / {m['packages']['failed_picks']}"),
+            ("collisions", m["safety"]["collisions"])]
+    rtf = result.timing.get("real_time_factor")
+    rows.append(("real-time factor", f"{rtf:.1f}x" if rtf else "-"))
+    for name, r in m["robots"].items():
+        rows.append((f"{name}", f"{r['distance_m']:.1f} m, battery min {100 * r['min_battery']:.1f} %"
+                                f", final {100 * r['final_battery']:.1f} %"))
+    width = max(len(k) for k, _ in rows)
+    lines = [f"{'-' * (width + 40)}"] + [f"{k:<{width}}  {v}" for k, v in rows] + [f"{'-' * (width + 40)}"]
+    return "\n".join(lines)
