@@ -29,6 +29,7 @@ from troca_drake.systems.battery import Battery, BatteryParams
 from troca_drake.systems.display import RobotDisplay
 from troca_drake.systems.metrics import FleetMetrics
 from troca_drake.systems.packages import PackageCustody
+from troca_drake.systems.safety import ProtectiveFields
 from troca_drake.systems.robot import RobotHandles, add_robot, set_arm_default
 from troca_drake.systems.scripted import ScriptedController, tour_script
 from troca_drake.systems.ur5_kinematics import Q_HOME
@@ -40,6 +41,10 @@ DRIVER_PERIOD = 0.05
 BATTERY_PERIOD = 0.1
 # Ground-truth log rate for plots (s).
 TRACE_PERIOD = 0.5
+# SAP fails to converge once a robot comes to rest with joint velocities of
+# ~1e-10 (reproduced from the state alone, with no contact in the scene); TAMSI
+# integrates the same PD actuators without that failure.
+PLANT_SOLVER = "sap"
 # Clearance the known-map planner keeps from obstacles, beyond the footprint.
 ROUTE_MARGIN = 0.15  # m
 
@@ -76,12 +81,10 @@ class Factory:
 
 
 def add_plant(builder: DiagramBuilder, scenario: Scenario) -> tuple[MultibodyPlant, SceneGraph]:
-    config = MultibodyPlantConfig(time_step=scenario.time_step, discrete_contact_approximation="sap")
-    plant, scene_graph = AddMultibodyPlant(config, builder)
-    # The UR5's own controller compensates gravity; the planar base chain does
-    # not feel it; packages are not plant bodies.  So the plant runs without it.
-    plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])
-    return plant, scene_graph
+    config = MultibodyPlantConfig(time_step=scenario.time_step, discrete_contact_approximation=PLANT_SOLVER)
+    # Gravity stays on: with zero gravity a robot at rest gives SAP an all-zero
+    # momentum scale and it stops converging (seen at rest after ~90 s).
+    return AddMultibodyPlant(config, builder)
 
 
 def known_map(scenario: Scenario, resolution: float = 0.1) -> OccupancyGrid:
@@ -136,6 +139,17 @@ def add_packages(builder, scene_graph, plant, scenario, world, robots: list[Robo
     builder.Connect(custody.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(custody.source_id))
     builder.Connect(plant.get_body_poses_output_port(), custody.GetInputPort("body_poses"))
     return custody
+
+
+def add_protective_fields(builder, plant, robots: dict[str, RobotHardware]) -> ProtectiveFields:
+    fields = builder.AddSystem(ProtectiveFields(list(robots), period=DRIVER_PERIOD))
+    for name, hw in robots.items():
+        builder.Connect(plant.get_state_output_port(hw.handles.base), fields.GetInputPort(f"{name}.base_state"))
+        builder.Connect(hw.base_driver.GetOutputPort("motion_intent"), fields.GetInputPort(f"{name}.motion_intent"))
+        stop = fields.GetOutputPort(f"{name}.protective_stop")
+        builder.Connect(stop, hw.base_driver.GetInputPort("protective_stop"))
+        hw.outputs["protective_stop"] = stop
+    return fields
 
 
 def connect_custody(builder, custody: PackageCustody, hardware: RobotHardware) -> None:
@@ -271,6 +285,7 @@ def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat
     robots = {h.name: add_robot_hardware(builder, plant, h, scenario, i) for i, h in enumerate(handles)}
     for hw in robots.values():
         connect_custody(builder, custody, hw)
+    add_protective_fields(builder, plant, robots)
     grid = known_map(scenario)
     controllers = add_controllers(builder, scenario, robots, grid, controller)
     export_interface(builder, robots, controllers)

@@ -19,6 +19,7 @@ arm_feedback        output       ``ActionFeedback`` (action "pick" / "place")
 slot_occupancy      output       vector, 1.0 where a deck slot holds a package
 battery             output       vector [state of charge in 0..1]
 odometry            output       vector [x, y, theta] wheel odometry, drifting
+protective_stop     output       vector [1.0 while the S300 protective field holds the base]
 ==================  ===========  =====================================================
 """
 
@@ -34,7 +35,8 @@ Pose7 = tuple[float, float, float, float, float, float, float]
 
 # Names of the per-robot interface ports, in the order above.
 COMMAND_PORTS = ("move_to_position", "arm_command", "display_text")
-SENSOR_PORTS = ("move_feedback", "arm_feedback", "slot_occupancy", "battery", "odometry")
+SENSOR_PORTS = ("move_feedback", "arm_feedback", "slot_occupancy", "battery", "odometry",
+                "protective_stop")
 
 
 def abstract_value(model) -> AbstractValue:

@@ -10,8 +10,11 @@ for SLAM.
 
 Ports:
   inputs   move_to_position (abstract MoveToPosition | None), base_state (6:
-           x, y, yaw, vx, vy, wz from the plant), battery (1: state of charge)
+           x, y, yaw, vx, vy, wz from the plant), battery (1: state of charge),
+           protective_stop (1: 1.0 while the S300 protective field is violated)
   outputs  desired_state (6), move_feedback (abstract ActionFeedback),
+           motion_intent (3: phase 0 idle / 1 turning / 2 driving, heading rad,
+           planned speed m/s) for the protective field,
            odometry (3: x, y, theta in the odometry frame, which starts at the
            robot's initial pose)
 """
@@ -36,6 +39,13 @@ SETTLE_TIMEOUT = 3.0  # s
 SETTLED_SPEED = 0.02  # m/s and rad/s
 # Shorter drives than this are skipped: the move becomes a turn on the spot.
 MIN_DRIVE = 0.005  # m
+# Motion intent phases (the `motion_intent` output selects the protective field).
+TURNING, DRIVING = 1, 2
+# A protective stop slows the plan clock to 0 over this time (a hard stop, as
+# the S300's OSSDs cut the drive), and a move held longer than BLOCKED_TIMEOUT fails.
+STOP_RAMP = 0.3  # s
+RESUME_RAMP = 1.0  # s
+BLOCKED_TIMEOUT = 30.0  # s
 
 
 @dataclass(frozen=True)
@@ -68,6 +78,9 @@ class BaseDriverState:
     last_request_id: int = 0
     plan: MovePlan | None = None
     feedback: ActionFeedback = ActionFeedback(action="move")
+    progress: float = 0.0        # s along the plan's profiles (the plan clock)
+    rate: float = 1.0            # plan clock rate: 1 driving, 0 held by the protective field
+    blocked_for: float = 0.0     # s the protective field has held the motion
 
 
 def plan_move(request: MoveToPosition, start: tuple[float, float, float], t0: float) -> MovePlan:
@@ -125,6 +138,15 @@ class MoveProfile:
         ]
         self.durations = [p.duration if p is not None else 0.0 for p in self.phases]
         self.duration = sum(self.durations)
+
+    def phase_at(self, s: float) -> int:
+        """Which motion runs s seconds into the plan: TURNING, DRIVING or 0 (done)."""
+        d1, d2, d3 = self.durations
+        if s < d1:
+            return TURNING
+        if s < d1 + d2:
+            return DRIVING
+        return TURNING if s < d1 + d2 + d3 else 0
 
     def sample(self, t: float) -> np.ndarray:
         """Desired [x, y, yaw, vx, vy, wz] at time t (absolute)."""
@@ -197,16 +219,19 @@ class BaseDriver(LeafSystem):
         self._command = self.DeclareAbstractInputPort("move_to_position", abstract_value(None))
         self._base_state = self.DeclareVectorInputPort("base_state", 6)
         self._battery = self.DeclareVectorInputPort("battery", 1)
+        self._protective_stop = self.DeclareVectorInputPort("protective_stop", 1)
 
         x0 = np.array([*initial_pose, 0.0, 0.0, 0.0])
         self._desired = self.DeclareDiscreteState(x0)
         self._odometry = self.DeclareDiscreteState(np.array(initial_pose, dtype=float))
+        self._intent = self.DeclareDiscreteState(np.zeros(3))
         # The true pose at the last odometry update, and the noise counter.
         self._odometry_memory = self.DeclareDiscreteState(np.array([*initial_pose, 0.0]))
         self._mode = self.DeclareAbstractState(abstract_value(BaseDriverState()))
 
         self.DeclareStateOutputPort("desired_state", self._desired)
         self.DeclareStateOutputPort("odometry", self._odometry)
+        self.DeclareStateOutputPort("motion_intent", self._intent)
         self.DeclareAbstractOutputPort(
             "move_feedback", lambda: abstract_value(ActionFeedback(action="move")),
             self._calc_feedback, prerequisites_of_calc={self.abstract_state_ticket(self._mode)})
@@ -231,10 +256,12 @@ class BaseDriver(LeafSystem):
         battery = float(self._battery.Eval(context)[0])
         command = self._command.Eval(context)
         desired = context.get_discrete_state(self._desired).get_value()
-        new_mode, new_desired = self.step(t, mode, command, base, battery, desired)
+        stop = self._protective_stop.HasValue(context) and self._protective_stop.Eval(context)[0] > 0.5
+        new_mode, new_desired = self.step(t, mode, command, base, battery, desired, stop)
         if new_mode is not mode:
             state.get_mutable_abstract_state(int(self._mode)).set_value(new_mode)
         state.get_mutable_discrete_state(self._desired).set_value(new_desired)
+        state.get_mutable_discrete_state(self._intent).set_value(self.intent(new_mode))
 
         memory = context.get_discrete_state(self._odometry_memory).get_value()
         odo = context.get_discrete_state(self._odometry).get_value()
@@ -245,8 +272,19 @@ class BaseDriver(LeafSystem):
         state.get_mutable_discrete_state(self._odometry_memory).set_value(
             np.array([base[0], base[1], base[2], float((counter + 2) % self._noise.size)]))
 
+    def intent(self, mode: BaseDriverState) -> np.ndarray:
+        """[phase, heading, planned speed] of the running plan, held while it is paused."""
+        if mode.plan is None:
+            return np.zeros(3)
+        profile = self.profile(mode.plan)
+        phase = profile.phase_at(mode.progress)
+        speed = 0.0
+        if phase == DRIVING:
+            speed = abs(profile.phases[1].at_time(mode.progress - profile.durations[0])[1])
+        return np.array([float(phase), mode.plan.heading, speed])
+
     def step(self, t: float, mode: BaseDriverState, command, base: np.ndarray, battery: float,
-             desired: np.ndarray) -> tuple[BaseDriverState, np.ndarray]:
+             desired: np.ndarray, stop: bool = False) -> tuple[BaseDriverState, np.ndarray]:
         """One driver cycle: accept a new request, follow the plan, report its end."""
         if battery <= 0.0:
             if mode.plan is not None or (command is not None and command.request_id != mode.last_request_id):
@@ -268,9 +306,21 @@ class BaseDriver(LeafSystem):
         if mode.plan is None:
             return mode, desired
         profile = self.profile(mode.plan)
+        # The plan clock slows to a halt while the protective field is violated
+        # and resumes when it clears, so the motion brakes and restarts smoothly.
+        step = self._period / STOP_RAMP
+        # Resume gently (over a second), stop hard.
+        rate = max(0.0, mode.rate - step) if stop else min(1.0, mode.rate + self._period / RESUME_RAMP)
+        blocked_for = mode.blocked_for + self._period if stop else 0.0
+        if blocked_for >= BLOCKED_TIMEOUT:
+            fb = ActionFeedback("move", mode.plan.request_id, FAILED,
+                                f"blocked: protective field violated for {BLOCKED_TIMEOUT:.0f} s", t)
+            return BaseDriverState(mode.last_request_id, None, fb), np.array([*desired[:3], 0.0, 0.0, 0.0])
         # Sample half a period ahead: the plant holds this setpoint for one period.
-        target = profile.sample(t + self._period / 2)
-        elapsed = t - mode.plan.t0
+        target = profile.sample(mode.plan.t0 + mode.progress + rate * self._period / 2)
+        target[3:] *= rate
+        mode = replace(mode, progress=mode.progress + rate * self._period, rate=rate, blocked_for=blocked_for)
+        elapsed = mode.progress
         if elapsed >= profile.duration:
             pos_err, yaw_err = pose_error(base, mode.plan.goal)
             settled = abs(base[3]) + abs(base[4]) < SETTLED_SPEED and abs(base[5]) < SETTLED_SPEED

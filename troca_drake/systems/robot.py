@@ -23,7 +23,9 @@ from troca_drake.systems.ur5_kinematics import ACTUATOR_NAMES
 # PD gains checked stable at 1-50 robots on SAP, 0.01 s (shared/notes).
 BASE_XY_GAINS = PdControllerGains(p=4e4, d=4e3)
 BASE_YAW_GAINS = PdControllerGains(p=4e3, d=4e2)
-ARM_GAINS = PdControllerGains(p=2e3, d=1e2)
+# Stiff enough that gravity sags the tool centre point by under 2 mm (UR's own
+# controller compensates gravity; an implicit PD has to out-stiffen it).
+ARM_GAINS = PdControllerGains(p=2e4, d=2e2)
 
 
 @dataclass(frozen=True)

@@ -83,14 +83,21 @@ def route_moves(grid: OccupancyGrid, start_xy, goal: tuple[float, float, float])
 def tour_script(scenario: Scenario, robot_index: int, grid: OccupancyGrid) -> tuple[Step, ...]:
     """Spot -> pick -> free shelf slot -> place -> charger, for the robot at `robot_index`.
 
-    Robot i takes the i-th package standing at a cell spot and the i-th shelf
-    slot that is free at the start, so the robots' tours never share a target.
+    Robot i takes the i-th package standing at a cell spot and a free shelf
+    slot on the i-th shelf (round robin), so tours never share a target and
+    robots do not work side by side at one shelf.
     """
     robot = scenario.robots[robot_index]
     locs = {loc.name: loc for loc in locations(scenario)}
     at = {p.location: p for p in scenario.packages}
     spot_packages = [p for p in scenario.packages if locs[p.location].kind == "spot"]
-    free_slots = [loc for loc in locs.values() if loc.kind == "shelf_slot" and loc.name not in at]
+    free = [loc for loc in locs.values() if loc.kind == "shelf_slot" and loc.name not in at]
+    # Interleave the shelves: the first free slot of each shelf, then the second...
+    by_shelf: dict[str, list[Location]] = {}
+    for loc in free:
+        by_shelf.setdefault(loc.owner, []).append(loc)
+    free_slots = [column[k] for k in range(max((len(c) for c in by_shelf.values()), default=0))
+                  for column in by_shelf.values() if k < len(column)]
     x, y, _ = robot.pose
     steps: list[Step] = []
     here = (x, y)

@@ -1,0 +1,99 @@
+"""The S300 protective field: the MiR100's own safety stop (fleet_anchors: S300, Nav2).
+
+The MiR100's safety scanners switch a protective field that grows with speed;
+when anything enters it the base brakes and waits until the field is clear.
+This is hardware below every controller, so it reads the true footprints of
+the other robots (and later the humans) the way the scanners' OSSD does, not
+the mind's perception.  Static obstacles are excluded: the robots serve spot
+tables and shelves by driving right up to them.
+
+The driver selects the field from its motion intent, as the MiR's field sets
+are switched by the commanded motion: while driving, a rectangle ahead of the
+base in its direction of travel, as wide as the base plus a margin and as long
+as the distance needed to stop plus an EN ISO 13855 style supplement,
+v * T_response + v^2 / (2 a) + Z, with v never below a creep speed so a paused
+robot keeps its field; while turning in place, the circle it sweeps.
+
+Ports:
+  inputs   <robot>.base_state (6) and <robot>.motion_intent (3: phase, heading,
+           planned speed) per robot
+  outputs  <robot>.protective_stop (1: 1.0 while the field is violated), from state
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
+from troca_drake import robot_geometry as geo
+from troca_drake.scenario import rectangle, robot_footprint
+from troca_drake.systems.metrics import polygons_overlap
+
+RESPONSE_TIME = 0.08      # s, S300 basic response time
+BRAKE_DECEL = 1.5         # m/s^2, protective stop deceleration of the driver
+FIELD_SUPPLEMENT = 0.25   # m, fixed supplement beyond the stopping distance
+FIELD_MARGIN = 0.10       # m, each side of the base
+CREEP_SPEED = 0.3         # m/s: the smallest speed a driving field is sized for
+TURN_MARGIN = 0.10        # m beyond the footprint circle while turning
+IDLE, TURNING, DRIVING = 0, 1, 2
+
+
+def field_length(speed: float) -> float:
+    return speed * RESPONSE_TIME + speed * speed / (2 * BRAKE_DECEL) + FIELD_SUPPLEMENT
+
+
+def protective_field(x: float, y: float, intent: np.ndarray) -> np.ndarray | None:
+    """The field polygon of a base at (x, y) with motion intent [phase, heading, speed]."""
+    phase, heading, speed = int(intent[0]), float(intent[1]), float(intent[2])
+    if phase == DRIVING:
+        length = field_length(max(speed, CREEP_SPEED))
+        front = geo.BASE_LENGTH / 2
+        cx = x + math.cos(heading) * (front + length / 2)
+        cy = y + math.sin(heading) * (front + length / 2)
+        return rectangle(cx, cy, heading, length, geo.BASE_WIDTH + 2 * FIELD_MARGIN)
+    if phase == TURNING:
+        r = geo.FOOTPRINT_RADIUS + TURN_MARGIN
+        angles = np.linspace(0, 2 * math.pi, 16, endpoint=False)
+        return np.c_[x + r * np.cos(angles), y + r * np.sin(angles)]
+    return None
+
+
+def field_violations(states: list[np.ndarray], intents: list[np.ndarray]) -> list[bool]:
+    """For each robot, whether another robot's footprint lies in its protective field."""
+    prints = [robot_footprint(float(s[0]), float(s[1]), float(s[2])) for s in states]
+    stops = []
+    for i, (s, intent) in enumerate(zip(states, intents)):
+        field = protective_field(float(s[0]), float(s[1]), intent)
+        hit = False
+        if field is not None:
+            reach = float(np.max(np.hypot(field[:, 0] - s[0], field[:, 1] - s[1])))
+            for j, other in enumerate(states):
+                if j != i and math.hypot(other[0] - s[0], other[1] - s[1]) < reach + geo.FOOTPRINT_RADIUS \
+                        and polygons_overlap(field, prints[j]):
+                    hit = True
+                    break
+        stops.append(hit)
+    return stops
+
+
+class ProtectiveFields(LeafSystem):
+    """Every robot's S300 protective field (see module doc)."""
+
+    def __init__(self, robot_names: list[str], period: float = 0.05):
+        super().__init__()
+        self.set_name("protective_fields")
+        self._names = list(robot_names)
+        self._inputs = [self.DeclareVectorInputPort(f"{r}.base_state", 6) for r in robot_names]
+        self._intents = [self.DeclareVectorInputPort(f"{r}.motion_intent", 3) for r in robot_names]
+        self._stops = [self.DeclareDiscreteState(1) for _ in robot_names]
+        for name, index in zip(robot_names, self._stops):
+            self.DeclareStateOutputPort(f"{name}.protective_stop", index)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+
+    def _update(self, context, discrete_state):
+        states = [port.Eval(context) for port in self._inputs]
+        intents = [port.Eval(context) for port in self._intents]
+        for index, stop in zip(self._stops, field_violations(states, intents)):
+            discrete_state.get_mutable_vector(index).SetAtIndex(0, 1.0 if stop else 0.0)
