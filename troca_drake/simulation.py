@@ -129,13 +129,18 @@ def _write_plots(factory: Factory, context, out: Path) -> list[str]:
     return [str(f) for f in files]
 
 
-def _top_view(meshcat, scenario: Scenario) -> None:
+def _stage(meshcat, scenario: Scenario) -> None:
+    """Camera, lights and grid so the replay opens on the whole, well-lit factory."""
     sx, sy = scenario.floor.size
     span = max(sx, sy)
-    # Look down on the floor from above its centre, a little south, so the replay
-    # opens on the whole factory rather than on the origin.
-    meshcat.SetCameraPose(camera_in_world=[sx / 2, sy / 2 - 0.55 * span, 0.85 * span],
-                          target_in_world=[sx / 2, sy / 2, 0.0])
+    # Look down on the floor from above its centre, a little south.
+    meshcat.SetCameraPose(camera_in_world=[sx / 2, sy / 2 - 0.35 * span, 0.5 * span],
+                          target_in_world=[sx / 2, sy / 2 + 0.05 * span, 0.0])
+    meshcat.SetProperty("/Grid", "visible", False)
+    meshcat.SetProperty("/Axes", "visible", False)
+    meshcat.SetProperty("/Lights/AmbientLight/<object>", "intensity", 0.9)
+    meshcat.SetProperty("/Lights/FillLight/<object>", "intensity", 0.6)
+    meshcat.SetProperty("/Lights/SpotLight/<object>", "intensity", 0.0)
 
 
 def run(scenario: Scenario, *, out_dir: str | os.PathLike | None = None, controller: str | None = None,
@@ -155,7 +160,7 @@ def run(scenario: Scenario, *, out_dir: str | os.PathLike | None = None, control
                     log_path=str(out / "log.mcap") if out is not None else None)
     build_s = time.perf_counter() - wall0
     if meshcat is not None:
-        _top_view(meshcat, scenario)
+        _stage(meshcat, scenario)
     simulator = Simulator(factory.diagram)
     context = simulator.get_mutable_context()
     if factory.visualizer is not None and out is not None and replay:
@@ -197,6 +202,7 @@ def write_outputs(factory: Factory, context, out: Path, metrics: dict, timing: d
     if meshcat is not None and factory.visualizer is not None:
         factory.visualizer.StopRecording()
         factory.visualizer.PublishRecording()
+        _stage(meshcat, factory.scenario)
         (out / "replay.html").write_text(meshcat.StaticHtml())
         files.append(str(out / "replay.html"))
     return files

@@ -25,10 +25,10 @@ from troca_drake.scenario import (CHARGER_GAP, CHARGER_SIZE, SPOT_TABLE_SIZE, Lo
                                   spot_table_rectangle)
 from troca_drake.systems import tags
 
-FLOOR_COLOR = [0.86, 0.86, 0.84, 1.0]
+FLOOR_COLOR = [0.70, 0.71, 0.72, 1.0]
 WALL_COLOR = [0.55, 0.57, 0.60, 1.0]
-CELL_COLORS = ([0.93, 0.55, 0.25, 1.0], [0.35, 0.65, 0.45, 1.0], [0.55, 0.45, 0.75, 1.0],
-               [0.80, 0.40, 0.45, 1.0], [0.35, 0.55, 0.80, 1.0])
+CELL_COLORS = ([0.80, 0.52, 0.30, 0.9], [0.36, 0.58, 0.42, 0.9], [0.52, 0.45, 0.68, 0.9],
+               [0.72, 0.40, 0.42, 0.9], [0.36, 0.50, 0.70, 0.9])
 SPOT_COLOR = [0.25, 0.6, 0.3, 1.0]
 SHELF_FRAME_COLOR = [0.15, 0.3, 0.65, 1.0]
 SHELF_BOARD_COLOR = [0.75, 0.6, 0.4, 1.0]
@@ -201,5 +201,5 @@ def static_obstacles(scenario: Scenario) -> list[tuple[str, np.ndarray]]:
     """Footprints (name, Nx2 polygon) of everything anchored that a robot must not touch."""
     out = list(no_go_regions(scenario))
     out += [(f"spot {spot.name}", spot_table_rectangle(spot)) for cell in scenario.cells for spot in cell.spots]
-    out += [(f"charger {charger.name}", charger_rectangle(charger)) for charger in scenario.chargers]
+    out += [(charger.name, charger_rectangle(charger)) for charger in scenario.chargers]
     return out

@@ -1,0 +1,302 @@
+"""Real-time factors of the factory simulation, measured in one run.
+
+    python benchmarks/rtf.py [--robots 1 10 50] [--duration 20] [--long-fleet-duration 10]
+                             [--factory-duration 60] [--out benchmarks/results/rtf.md]
+
+For each fleet size n (a generated scenario, benchmarks/fleet.py) it measures
+
+  (a) plant     the bare MultibodyPlant the factory builds (factory.add_plant,
+                the world, robot.add_robot with its PD gains, Finalize, all
+                contact filtered as the factory does), every model instance's
+                desired state from a ConstantVectorSource holding its initial pose;
+  (b) drivers   factory.build(scenario, controller="none"): plant plus every
+                robot's drivers, battery, display, package custody, protective
+                fields, metrics and traces; each robot's exported
+                move_to_position input is fixed to a MoveToPosition that shuttles
+                it SHUTTLE_DISTANCE ahead and back (the next leg is fixed, between
+                AdvanceTo chunks, once the driver reports the current one
+                concluded), arm_command None, display_text DisplayText();
+
+and then (c) the full scripted controller on scenarios/paper_factory.yaml.
+
+Fleets of more than LONG_FLEET robots are simulated for --long-fleet-duration.
+A RuntimeError from the simulator (a SAP solver failure, say) is caught and
+reported with the simulated time it happened at.  It prints a markdown table
+and writes it, with the date, the machine and the command, to --out.
+Wall time covers Simulator.Initialize and AdvanceTo, not the diagram build
+(reported separately).  Run one benchmark process at a time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import math
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pydrake
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from troca_drake import factory as factory_mod
+from troca_drake import paths, simulation
+from troca_drake.interfaces import RUNNING, SUCCEEDED, DisplayText, MoveToPosition, abstract_value
+from troca_drake.scenario import Scenario
+from troca_drake.systems.robot import add_robot, set_arm_default
+from troca_drake.systems.ur5_kinematics import Q_HOME
+from troca_drake.systems.world import add_world
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from fleet import fleet_scenario, shuttle_goals  # noqa: E402
+
+LONG_FLEET = 20           # fleets larger than this run for --long-fleet-duration
+CHUNK = 0.5               # s of simulated time between command checks
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "rtf.md"
+
+
+@dataclass
+class Measurement:
+    case: str
+    robots: int
+    sim_target: float
+    sim_reached: float = 0.0
+    build_s: float = 0.0
+    wall_s: float = 0.0
+    failure: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def rtf(self) -> float:
+        return self.sim_reached / self.wall_s if self.wall_s > 0 else math.nan
+
+
+def _advance(simulator: Simulator, m: Measurement, until: float, between=None) -> None:
+    """Initialize and advance in CHUNK steps, timing it; record a RuntimeError."""
+    context = simulator.get_context()
+    t0 = time.perf_counter()
+    try:
+        simulator.Initialize()
+        t = 0.0
+        while t < until - 1e-9:
+            t = min(until, t + CHUNK)
+            simulator.AdvanceTo(t)
+            if between is not None:
+                between(simulator.get_mutable_context())
+    except RuntimeError as error:
+        m.failure = " ".join(str(error).split())[:300]
+    m.wall_s = time.perf_counter() - t0
+    m.sim_reached = context.get_time()
+
+
+# ---- (a) the bare plant -----------------------------------------------------------
+
+
+def bare_plant(scenario: Scenario):
+    """The factory's plant alone, each model instance held at its initial pose."""
+    builder = DiagramBuilder()
+    plant, scene_graph = factory_mod.add_plant(builder, scenario)
+    add_world(plant, scenario)
+    handles = [add_robot(plant, r.name, (r.pose[0], r.pose[1], math.radians(r.pose[2])))
+               for r in scenario.robots]
+    plant.Finalize()
+    for h, r in zip(handles, scenario.robots):
+        set_arm_default(plant, h, Q_HOME)
+        base = np.array([r.pose[0], r.pose[1], math.radians(r.pose[2]), 0.0, 0.0, 0.0])
+        arm = np.concatenate([np.asarray(Q_HOME, dtype=float), np.zeros(6)])
+        for instance, xd in ((h.base, base), (h.arm, arm)):
+            source = builder.AddSystem(ConstantVectorSource(xd))
+            source.set_name(f"{plant.GetModelInstanceName(instance)}.desired_state")
+            builder.Connect(source.get_output_port(), plant.get_desired_state_input_port(instance))
+    factory_mod.filter_all_contact(scene_graph)
+    return builder.Build()
+
+
+def measure_plant(scenario: Scenario, duration: float) -> Measurement:
+    m = Measurement("(a) plant", len(scenario.robots), duration)
+    t0 = time.perf_counter()
+    diagram = bare_plant(scenario)
+    simulator = Simulator(diagram)
+    m.build_s = time.perf_counter() - t0
+    _advance(simulator, m, duration)
+    return m
+
+
+# ---- (b) plant and drivers ----------------------------------------------------------
+
+
+class Shuttle:
+    """Fixes each robot's move_to_position, and the next leg once the last one concluded."""
+
+    def __init__(self, fac: factory_mod.Factory):
+        self.fac = fac
+        scenario = fac.scenario
+        self.names = [r.name for r in scenario.robots]
+        self.goals = [shuttle_goals(scenario, i) for i in range(len(self.names))]
+        self.request = [0] * len(self.names)
+        self.succeeded = 0
+        self.failed: list[str] = []
+        d = fac.diagram
+        self.move_in = [d.GetInputPort(f"{n}.move_to_position") for n in self.names]
+        self.feedback = [d.GetOutputPort(f"{n}.move_feedback") for n in self.names]
+
+    def fix_all(self, context) -> None:
+        d = self.fac.diagram
+        for name in self.names:
+            d.GetInputPort(f"{name}.arm_command").FixValue(context, abstract_value(None))
+            d.GetInputPort(f"{name}.display_text").FixValue(context, abstract_value(DisplayText()))
+        for i in range(len(self.names)):
+            self._send(context, i)
+
+    def _send(self, context, i: int) -> None:
+        self.request[i] += 1
+        x, y, theta = self.goals[i][(self.request[i] - 1) % 2]
+        self.move_in[i].FixValue(context, abstract_value(MoveToPosition(self.request[i], x, y, theta)))
+
+    def __call__(self, context) -> None:
+        for i in range(len(self.names)):
+            fb = self.feedback[i].Eval(context)
+            if fb.request_id == self.request[i] and fb.status != RUNNING:
+                if fb.status == SUCCEEDED:
+                    self.succeeded += 1
+                else:
+                    self.failed.append(f"{self.names[i]}#{fb.request_id}: {fb.reason}")
+                self._send(context, i)
+
+
+def measure_drivers(scenario: Scenario, duration: float) -> Measurement:
+    m = Measurement("(b) drivers", len(scenario.robots), duration)
+    t0 = time.perf_counter()
+    fac = factory_mod.build(scenario, controller="none")
+    simulator = Simulator(fac.diagram)
+    shuttle = Shuttle(fac)
+    shuttle.fix_all(simulator.get_mutable_context())
+    m.build_s = time.perf_counter() - t0
+    _advance(simulator, m, duration, shuttle)
+    m.notes.append(f"{shuttle.succeeded} legs done, {len(shuttle.failed)} failed")
+    if shuttle.failed:
+        m.notes.append("first failure: " + shuttle.failed[0])
+    return m
+
+
+# ---- (c) the full scripted factory --------------------------------------------------
+
+
+def measure_factory(duration: float) -> Measurement:
+    scenario = simulation.load(paths.SCENARIOS / "paper_factory.yaml")
+    m = Measurement("(c) scripted paper_factory", len(scenario.robots), duration)
+    t0 = time.perf_counter()
+    fac = factory_mod.build(scenario)
+    simulator = Simulator(fac.diagram)
+    m.build_s = time.perf_counter() - t0
+    _advance(simulator, m, duration)
+    try:
+        metrics = simulation.collect_metrics(fac, simulator.get_context())
+        m.notes.append(f"{metrics['deliveries']} deliveries, {metrics['packages']['picks']} picks")
+    except Exception as error:  # metrics are a side note; never lose the timing for them
+        m.notes.append(f"metrics unavailable: {type(error).__name__}")
+    return m
+
+
+# ---- report -------------------------------------------------------------------------
+
+
+def machine() -> dict:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"nproc": os.cpu_count(), "cpu": cpu, "python": platform.python_version(),
+            "drake": pydrake.__version__ if hasattr(pydrake, "__version__") else _drake_version(),
+            "platform": platform.platform()}
+
+
+def _drake_version() -> str:
+    from importlib.metadata import version
+    return version("drake")
+
+
+def table(results: list[Measurement]) -> str:
+    plant_rtf = {m.robots: m.rtf for m in results if m.case.startswith("(a)")}
+    rows = ["| case | robots | simulated s | build s | wall s | RTF | (b)/(a) | solver failure | notes |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- |"]
+    for m in results:
+        ratio = ""
+        if m.case.startswith("(b)") and m.robots in plant_rtf:
+            ratio = f"{m.rtf / plant_rtf[m.robots]:.2f}"
+        failure = f"yes, at t={m.sim_reached:.2f} s: {m.failure}" if m.failure else "no"
+        sim = f"{m.sim_reached:.1f}" + ("" if m.failure else "")
+        rows.append(f"| {m.case} | {m.robots} | {sim} | {m.build_s:.2f} | {m.wall_s:.2f} | {m.rtf:.1f} "
+                    f"| {ratio} | {failure} | {'; '.join(m.notes)} |")
+    return "\n".join(rows)
+
+
+def report(results: list[Measurement], argv: list[str]) -> str:
+    info = machine()
+    command = "python benchmarks/rtf.py" + ("" if not argv else " " + " ".join(argv))
+    return "\n".join([
+        "# Real-time factors",
+        "",
+        f"- date: {datetime.datetime.now().astimezone().isoformat(timespec='seconds')}",
+        f"- machine: {info['nproc']} cores (nproc), {info['cpu']}, {info['platform']}",
+        f"- python {info['python']}, drake {info['drake']}",
+        f"- command: `{command}`",
+        "",
+        "RTF = simulated seconds / wall seconds of Simulator.Initialize + AdvanceTo (build excluded).",
+        "(a) bare plant with constant desired states; (b) factory.build(controller=\"none\") with every",
+        "robot shuttling 3 m ahead and back through its move_to_position input; (c) the scripted",
+        "controller on scenarios/paper_factory.yaml.  Fleets: benchmarks/fleet.py.",
+        "",
+        table(results),
+        "",
+    ])
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--robots", type=int, nargs="+", default=[1, 10, 50])
+    parser.add_argument("--duration", type=float, default=20.0, help="simulated s per fleet run")
+    parser.add_argument("--long-fleet-duration", type=float, default=10.0,
+                        help=f"simulated s for fleets of more than {LONG_FLEET} robots")
+    parser.add_argument("--factory-duration", type=float, default=60.0,
+                        help="simulated s of (c); 0 skips it")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    args = parser.parse_args(argv)
+
+    results: list[Measurement] = []
+    for n in args.robots:
+        duration = args.duration if n <= LONG_FLEET else min(args.duration, args.long_fleet_duration)
+        scenario = fleet_scenario(n, duration=duration)
+        for measure in (measure_plant, measure_drivers):
+            m = measure(scenario, duration)
+            print(f"{m.case:<28} n={n:<3} {m.sim_reached:6.1f} s sim in {m.wall_s:7.2f} s wall: "
+                  f"RTF {m.rtf:6.1f}{'  FAILED: ' + m.failure if m.failure else ''}", flush=True)
+            results.append(m)
+    if args.factory_duration > 0:
+        m = measure_factory(args.factory_duration)
+        print(f"{m.case:<28} n={m.robots:<3} {m.sim_reached:6.1f} s sim in {m.wall_s:7.2f} s wall: "
+              f"RTF {m.rtf:6.1f}{'  FAILED: ' + m.failure if m.failure else ''}", flush=True)
+        results.append(m)
+
+    text = report(results, argv)
+    print()
+    print(table(results))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    print(f"\nwrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
