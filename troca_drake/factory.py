@@ -30,7 +30,7 @@ from troca_drake.systems.display import RobotDisplay
 from troca_drake.systems.metrics import FleetMetrics
 from troca_drake.systems.packages import PackageCustody
 from troca_drake.systems.safety import ProtectiveFields
-from troca_drake.systems.robot import RobotHandles, add_robot, set_arm_default
+from troca_drake.systems.robot import RobotHandles, add_robot, add_robot_tags, set_arm_default
 from troca_drake.systems.scripted import ScriptedController, tour_script
 from troca_drake.systems.ur5_kinematics import Q_HOME
 from troca_drake.systems.world import WorldInfo, add_world, static_obstacles
@@ -204,6 +204,7 @@ def add_metrics(builder, plant, scenario: Scenario, robots: dict[str, RobotHardw
         hw = robots[name]
         builder.Connect(plant.get_state_output_port(hw.handles.base), metrics.GetInputPort(f"{name}.base_state"))
         builder.Connect(hw.outputs["battery"], metrics.GetInputPort(f"{name}.battery"))
+        builder.Connect(hw.outputs["protective_stop"], metrics.GetInputPort(f"{name}.protective_stop"))
     return metrics
 
 
@@ -280,6 +281,8 @@ def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat
     plant, scene_graph = add_plant(builder, scenario)
     world = add_world(plant, scenario, cache_dir)
     handles = [add_robot(plant, r.name, (r.pose[0], r.pose[1], math.radians(r.pose[2]))) for r in scenario.robots]
+    for h, r in zip(handles, scenario.robots):
+        add_robot_tags(plant, h, r.tag, world.tag_dictionary, world.cache_dir)
     plant.Finalize()
     custody = add_packages(builder, scene_graph, plant, scenario, world, handles)
     robots = {h.name: add_robot_hardware(builder, plant, h, scenario, i) for i, h in enumerate(handles)}

@@ -5,8 +5,9 @@ from ground truth (true base poses, true custody).  The agents never read this
 system; only metrics.json, plots and tests do.
 
 Ports:
-  inputs   <robot>.base_state (6) and <robot>.battery (1) per robot
-  state    per robot: distance travelled, minimum battery, last (x, y);
+  inputs   <robot>.base_state (6), <robot>.battery (1) and <robot>.protective_stop (1)
+  state    per robot: distance travelled, minimum battery, last (x, y),
+           protective stops and the time spent in them;
            fleet: collision events, and which contacts were active last check
 """
 
@@ -24,6 +25,8 @@ from troca_drake.scenario import robot_footprint
 
 # Collision events kept for the report (the count is kept in full).
 MAX_EVENTS = 20
+# Discrete state entries per robot (see FleetMetrics).
+PER_ROBOT = 7
 
 
 def _inside(point: np.ndarray, polygon: np.ndarray) -> bool:
@@ -95,11 +98,13 @@ class FleetMetrics(LeafSystem):
         n = len(robot_names)
         self._base = [self.DeclareVectorInputPort(f"{r}.base_state", 6) for r in robot_names]
         self._battery = [self.DeclareVectorInputPort(f"{r}.battery", 1) for r in robot_names]
-        # [distance, min_battery, last_x, last_y] per robot.
-        per_robot = np.zeros(4 * n)
+        self._stop = [self.DeclareVectorInputPort(f"{r}.protective_stop", 1) for r in robot_names]
+        self._period = period
+        # [distance, min_battery, last_x, last_y, stops, stopped_s, was_stopped] per robot.
+        per_robot = np.zeros(PER_ROBOT * n)
         for i in range(n):
-            per_robot[4 * i + 1] = initial_batteries[i]
-            per_robot[4 * i + 2: 4 * i + 4] = initial_poses[i][:2]
+            per_robot[PER_ROBOT * i + 1] = initial_batteries[i]
+            per_robot[PER_ROBOT * i + 2: PER_ROBOT * i + 4] = initial_poses[i][:2]
         self._robots = self.DeclareDiscreteState(per_robot)
         self._collisions = self.DeclareDiscreteState(np.zeros(1))
         # The set of active contacts, and the first collision events (time, robot, other).
@@ -111,12 +116,18 @@ class FleetMetrics(LeafSystem):
         robots = context.get_discrete_state(self._robots).get_value().copy()
         poses = []
         for i in range(len(self._names)):
+            k = PER_ROBOT * i
             base = self._base[i].Eval(context)
             battery = float(self._battery[i].Eval(context)[0])
+            stopped = self._stop[i].Eval(context)[0] > 0.5
             x, y = float(base[0]), float(base[1])
-            robots[4 * i] += math.hypot(x - robots[4 * i + 2], y - robots[4 * i + 3])
-            robots[4 * i + 1] = min(robots[4 * i + 1], battery)
-            robots[4 * i + 2: 4 * i + 4] = (x, y)
+            robots[k] += math.hypot(x - robots[k + 2], y - robots[k + 3])
+            robots[k + 1] = min(robots[k + 1], battery)
+            robots[k + 2: k + 4] = (x, y)
+            if stopped and robots[k + 6] < 0.5:
+                robots[k + 4] += 1
+            robots[k + 5] += self._period if stopped else 0.0
+            robots[k + 6] = 1.0 if stopped else 0.0
             poses.append((x, float(base[1]), float(base[2])))
         state.get_mutable_discrete_state(self._robots).set_value(robots)
         active = frozenset(contacts(poses, self._obstacles, self._floor))
@@ -139,8 +150,12 @@ class FleetMetrics(LeafSystem):
         out = {"safety.collisions": int(context.get_discrete_state(self._collisions).get_value()[0]),
                "safety.collision_events": [list(e) for e in context.get_abstract_state(int(self._events)).get_value()]}
         for i, name in enumerate(self._names):
-            out[f"robots.{name}.distance_m"] = float(robots[4 * i])
-            out[f"robots.{name}.min_battery"] = float(robots[4 * i + 1])
+            k = PER_ROBOT * i
+            out[f"robots.{name}.distance_m"] = float(robots[k])
+            out[f"robots.{name}.min_battery"] = float(robots[k + 1])
+            out[f"robots.{name}.protective_stops"] = int(robots[k + 4])
+            out[f"robots.{name}.protective_stop_s"] = float(robots[k + 5])
+        out["safety.protective_stops"] = int(sum(robots[PER_ROBOT * i + 4] for i in range(len(self._names))))
         return out
 
 

@@ -67,8 +67,9 @@ class PackageInfo:
     destination: str
 
 
-def grasp_point_world(X_WB: RigidTransform, tcp_in_base) -> np.ndarray:
-    return X_WB.multiply(np.asarray(tcp_in_base, dtype=float))
+def tcp_world(robot: RobotHandles, body_poses) -> np.ndarray:
+    """Where the gripper's tool centre point really is."""
+    return (body_poses[robot.tcp_body_index] @ robot.X_TcpBody).translation()
 
 
 def package_world_poses(state: CustodyState, locations: dict[str, Location],
@@ -95,16 +96,20 @@ def package_world_poses(state: CustodyState, locations: dict[str, Location],
 
 
 def apply_event(state: CustodyState, robot_index: int, robot: str, event: GripperEvent,
-                X_WB: RigidTransform, locations: dict[str, Location],
+                X_WB: RigidTransform, p_tcp: np.ndarray, locations: dict[str, Location],
                 package_info: tuple[PackageInfo, ...], body_poses_fn) -> CustodyState:
-    """Decide one gripper event of `robot` against the true geometry."""
+    """Decide one gripper event of `robot` against the true geometry.
+
+    Grasps and releases happen where the tool centre point really is
+    (`p_tcp`, world frame), not where the command said it should be.
+    """
     packages = list(state.packages)
     in_gripper = [i for i, c in enumerate(packages) if c.kind == "gripper" and c.holder == robot]
     counters = dict(picks=state.picks, failed_picks=state.failed_picks, places=state.places,
                     deliveries=state.deliveries, delivered_to_destination=state.delivered_to_destination)
     ok, reason = True, ""
     if event.kind == "grasp_at":
-        p = grasp_point_world(X_WB, event.tcp_in_base)
+        p = p_tcp
         best, best_d = -1, math.inf
         poses = body_poses_fn()
         for i, c in enumerate(packages):
@@ -150,7 +155,7 @@ def apply_event(state: CustodyState, robot_index: int, robot: str, event: Grippe
             ok, reason = False, "gripper is empty"
         else:
             i = in_gripper[0]
-            p = grasp_point_world(X_WB, event.tcp_in_base)
+            p = p_tcp
             taken = {c.holder for c in packages if c.kind == "location"}
             target = None
             for loc in locations.values():
@@ -300,7 +305,8 @@ class PackageCustody(LeafSystem):
                 continue
             if body_poses is None:
                 body_poses = self._body_poses.Eval(context)
-            new = apply_event(new, k, r.name, event, body_poses[r.base_body_index], self._locations,
+            new = apply_event(new, k, r.name, event, body_poses[r.base_body_index],
+                              tcp_world(r, body_poses), self._locations,
                               self._info, lambda s=new: package_world_poses(s, self._locations, self._robots,
                                                                               body_poses))
         if new is not custody:

@@ -15,7 +15,7 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import ModelInstanceIndex, PdControllerGains
+from pydrake.multibody.tree import BodyIndex, ModelInstanceIndex, PdControllerGains
 
 from troca_drake import paths, robot_geometry as geo
 from troca_drake.systems.ur5_kinematics import ACTUATOR_NAMES
@@ -44,6 +44,28 @@ def _parser(plant: MultibodyPlant) -> Parser:
     parser = Parser(plant)
     parser.SetAutoRenaming(True)
     return parser
+
+
+# The robot's AR tag is on both sides and the back of the base.
+ROBOT_TAG_SIDE = 0.22
+
+
+def add_robot_tags(plant: MultibodyPlant, handles: "RobotHandles", tag_id: int, dictionary: str,
+                   cache_dir: str) -> None:
+    """Mount the robot's AR tag on its left, right and rear faces."""
+    from pydrake.geometry import GeometryInstance, IllustrationProperties, Mesh, PerceptionProperties
+    from troca_drake.systems import tags
+    from troca_drake.systems.world import facing_tag_pose
+    mesh = Mesh(tags.tag_mesh(tag_id, dictionary, ROBOT_TAG_SIDE, cache_dir))
+    body = plant.get_body(BodyIndex(handles.base_body_index))
+    z = geo.DECK_HEIGHT / 2 + 0.02
+    for side, yaw, (x, y) in (("left", math.pi / 2, (0.0, geo.BASE_WIDTH / 2 + 0.002)),
+                              ("right", -math.pi / 2, (0.0, -geo.BASE_WIDTH / 2 - 0.002)),
+                              ("back", math.pi, (-geo.BASE_LENGTH / 2 - 0.002, 0.0))):
+        instance = GeometryInstance(facing_tag_pose(x, y, z, yaw), mesh, f"{handles.name}_tag_{side}")
+        instance.set_illustration_properties(IllustrationProperties())
+        instance.set_perception_properties(PerceptionProperties())
+        plant.RegisterVisualGeometry(body, instance)
 
 
 def add_robot(plant: MultibodyPlant, name: str, pose_xy_yaw) -> RobotHandles:

@@ -1,0 +1,192 @@
+"""FleetMetrics: polygon overlap, contacts, and the LeafSystem counting collision onsets."""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from troca_drake import robot_geometry as geo
+from troca_drake.scenario import rectangle, robot_footprint
+from troca_drake.systems import metrics as m
+
+UNIT = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+FLOOR = (12.0, 10.0)
+
+
+def shifted(poly, dx, dy=0.0):
+    return poly + [dx, dy]
+
+
+TOUCHING_BUG = pytest.mark.xfail(
+    strict=True, reason="metrics._inside counts a vertex lying on the other polygon's boundary as inside, "
+                        "so polygons that only touch are reported as overlapping")
+
+
+@pytest.mark.parametrize("other, expected", [
+    (shifted(UNIT, 0.5, 0.5), True),            # corner overlap
+    (shifted(UNIT, 0.5, 0.0), True),            # overlap with collinear edges
+    (UNIT * 0.5 + 0.25, True),                  # contained
+    (UNIT * 3.0 - 1.0, True),                   # containing
+    (UNIT.copy(), True),                        # identical
+    (shifted(UNIT, 2.0), False),                # disjoint
+    (shifted(UNIT, 1.0001), False),
+    (shifted(UNIT, 1.0001, 1.0001), False),
+    pytest.param(shifted(UNIT, 1.0), False, id="touching-edge-east", marks=TOUCHING_BUG),
+    pytest.param(shifted(UNIT, -1.0), False, id="touching-edge-west", marks=TOUCHING_BUG),
+    pytest.param(shifted(UNIT, 1.0, 0.5), False, id="touching-part-of-edge", marks=TOUCHING_BUG),
+    pytest.param(shifted(UNIT, 1.0, 1.0), False, id="touching-corner", marks=TOUCHING_BUG),
+])
+def test_polygons_overlap(other, expected):
+    assert m.polygons_overlap(UNIT, other) is expected
+    assert m.polygons_overlap(other, UNIT) is expected
+
+
+def test_crossing_without_vertices_inside():
+    # A plus sign: no vertex of one lies inside the other, but the edges cross.
+    wide = rectangle(0.0, 0.0, 0.0, 4.0, 1.0)
+    tall = rectangle(0.0, 0.0, 0.0, 1.0, 4.0)
+    assert m.polygons_overlap(wide, tall)
+    rotated = rectangle(0.0, 0.0, math.pi / 4, 4.0, 0.2)
+    assert m.polygons_overlap(wide, rotated)
+
+
+def test_contacts_robot_obstacle_robot_wall():
+    block = ("block", rectangle(5.0, 5.0, 0.0, 1.0, 1.0))
+    obstacles = [block]
+    free = [(2.0, 2.0, 0.0)]
+    assert m.contacts(free, obstacles, FLOOR) == set()
+    # Nose into the block: base centre 0.5 + 0.445 - 0.05 from its centre.
+    into = [(5.0 - 0.5 - geo.BASE_LENGTH / 2 + 0.05, 5.0, 0.0)]
+    assert m.contacts(into, obstacles, FLOOR) == {("0", "block")}
+    # Just clear of it.
+    clear = [(5.0 - 0.5 - geo.BASE_LENGTH / 2 - 0.01, 5.0, 0.0)]
+    assert m.contacts(clear, obstacles, FLOOR) == set()
+    # The same place, turned 90 degrees: the short side faces the block, clear.
+    assert m.contacts([(5.0 - 0.5 - geo.BASE_WIDTH / 2 - 0.01, 5.0, math.pi / 2)], obstacles, FLOOR) == set()
+    # Beyond the floor's edge: a wall contact.
+    assert m.contacts([(0.3, 5.0, 0.0)], [], FLOOR) == {("0", "wall")}
+    assert m.contacts([(6.0, FLOOR[1] - 0.2, 0.0)], [], FLOOR) == {("0", "wall")}
+    assert m.contacts([(0.5, 5.0, 0.0)], [], FLOOR) == set()
+
+
+def test_contacts_between_robots():
+    a, b = (5.0, 5.0, 0.0), (5.0 + geo.BASE_LENGTH - 0.05, 5.0, 0.0)
+    assert m.contacts([a, b], [], FLOOR) == {("0", "robot1")}
+    side = (5.0, 5.0 + geo.BASE_WIDTH + 0.01, 0.0)
+    assert m.contacts([a, side], [], FLOOR) == set()
+    crossed = (5.3, 5.3, math.pi / 2)
+    found = m.contacts([(2.0, 2.0, 0.0), a, crossed], [], FLOOR)
+    assert found == {("1", "robot2")}
+
+
+# ---------------------------------------------------------------- the LeafSystem
+
+
+@pytest.fixture()
+def fleet():
+    obstacles = [("block", rectangle(5.0, 8.0, 0.0, 1.0, 1.0))]
+    system = m.FleetMetrics(["r1", "r2"], obstacles, FLOOR, [0.8, 0.9], [(2.0, 2.0, 0.0), (2.0, 5.0, 0.0)],
+                            period=0.1)
+    ctx = system.CreateDefaultContext()
+    state = {"r1": [2.0, 2.0, 0.0], "r2": [2.0, 5.0, 0.0]}
+    battery = {"r1": 0.8, "r2": 0.9}
+    stop = {"r1": 0.0, "r2": 0.0}
+
+    def fix():
+        for name in ("r1", "r2"):
+            system.GetInputPort(f"{name}.base_state").FixValue(ctx, np.array([*state[name], 0, 0, 0]))
+            system.GetInputPort(f"{name}.battery").FixValue(ctx, [battery[name]])
+            if system.HasInputPort(f"{name}.protective_stop"):
+                system.GetInputPort(f"{name}.protective_stop").FixValue(ctx, [stop[name]])
+
+    fix()
+    return system, ctx, Simulator(system, ctx), state, battery, fix, stop
+
+
+def test_leaf_distance_and_min_battery(fleet):
+    system, ctx, sim, state, battery, fix, stop = fleet
+    sim.AdvanceTo(0.01)
+    s = system.summary(ctx)
+    assert s["robots.r1.distance_m"] == 0.0 and s["robots.r1.min_battery"] == pytest.approx(0.8)
+    for k in range(1, 11):
+        state["r1"] = [2.0 + 0.3 * k, 2.0, 0.0]
+        battery["r1"] = 0.8 - 0.01 * k
+        battery["r2"] = 0.9 + 0.005 * k        # charging does not raise the minimum
+        fix()
+        sim.AdvanceTo(0.1 * k + 0.01)
+    s = system.summary(ctx)
+    assert s["robots.r1.distance_m"] == pytest.approx(3.0)
+    assert s["robots.r2.distance_m"] == 0.0
+    assert s["robots.r1.min_battery"] == pytest.approx(0.7)
+    assert s["robots.r2.min_battery"] == pytest.approx(0.9)
+    assert s["safety.collisions"] == 0 and s["safety.collision_events"] == []
+
+
+def test_leaf_counts_each_contact_onset_once(fleet):
+    system, ctx, sim, state, battery, fix, stop = fleet
+    sim.AdvanceTo(0.01)
+    # r2 drives into r1's side and stays there for a second: one event.
+    state["r2"] = [2.0, 2.0 + geo.BASE_WIDTH - 0.05, 0.0]
+    fix()
+    sim.AdvanceTo(1.01)
+    s = system.summary(ctx)
+    assert s["safety.collisions"] == 1
+    assert s["safety.collision_events"] == [[0.1, "r1", "r2"]]
+    # Apart, then back in: a second onset.
+    state["r2"] = [2.0, 5.0, 0.0]
+    fix()
+    sim.AdvanceTo(1.51)
+    assert system.summary(ctx)["safety.collisions"] == 1
+    state["r2"] = [2.0, 2.0 + geo.BASE_WIDTH - 0.05, 0.0]
+    fix()
+    sim.AdvanceTo(2.01)
+    # r1 hits the block with r2 pushed up against its back: one new onset per pair.
+    state["r1"] = [5.0 - 0.5 - geo.BASE_LENGTH / 2 + 0.05, 8.0, 0.0]
+    state["r2"] = [state["r1"][0] - geo.BASE_LENGTH + 0.05, 8.0, 0.0]
+    fix()
+    sim.AdvanceTo(2.51)
+    s = system.summary(ctx)
+    assert s["safety.collisions"] == 3
+    # r1-r2 stayed in contact (no new onset although both moved); r1-block is new.
+    assert [e[1:] for e in s["safety.collision_events"]] == [["r1", "r2"], ["r1", "r2"], ["r1", "block"]]
+    state["r2"][1] = FLOOR[1] - 0.1
+    fix()
+    sim.AdvanceTo(3.01)
+    s = system.summary(ctx)
+    assert s["safety.collisions"] == 4
+    assert s["safety.collision_events"][-1][1:] == ["r2", "wall"]
+
+
+def test_leaf_keeps_at_most_max_events_but_counts_all(fleet):
+    system, ctx, sim, state, battery, fix, stop = fleet
+    t = 0.0
+    for k in range(m.MAX_EVENTS + 5):
+        state["r1"] = [0.2, 2.0, 0.0]   # into the west wall
+        fix()
+        t += 0.1
+        sim.AdvanceTo(t + 0.01)
+        state["r1"] = [2.0, 2.0, 0.0]
+        fix()
+        t += 0.1
+        sim.AdvanceTo(t + 0.01)
+    s = system.summary(ctx)
+    assert s["safety.collisions"] == m.MAX_EVENTS + 5
+    assert len(s["safety.collision_events"]) == m.MAX_EVENTS
+
+
+def test_leaf_counts_protective_stops(fleet):
+    system, ctx, sim, state, battery, fix, stop = fleet
+    if not system.HasInputPort("r1.protective_stop"):
+        pytest.skip("FleetMetrics has no protective_stop inputs")
+    sim.AdvanceTo(0.01)
+    # Two stops of r1: 0.5 s then 0.3 s.
+    for held, k in ((1.0, 5), (0.0, 3), (1.0, 3), (0.0, 2)):
+        stop["r1"] = held
+        fix()
+        sim.AdvanceTo(ctx.get_time() + 0.1 * k)
+    s = system.summary(ctx)
+    assert s["robots.r1.protective_stops"] == 2
+    assert s["robots.r1.protective_stop_s"] == pytest.approx(0.8)
+    assert s["robots.r2.protective_stops"] == 0 and s["robots.r2.protective_stop_s"] == 0.0
+    assert s["safety.protective_stops"] == 2
