@@ -105,7 +105,7 @@ def test_turning_robot_with_a_neighbour_in_its_sweep_stops():
 
 
 def test_two_robots_driving_head_on_both_stop():
-    robots = [state(5.0, 5.0), state(6.8, 5.0, math.pi)]
+    robots = [state(5.0, 5.0), state(6.4, 5.0, math.pi)]   # fronts 0.51 m apart
     assert sf.field_violations(robots, [driving(0.0, 1.0), driving(math.pi, 1.0)]) == [True, True]
 
 
