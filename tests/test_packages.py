@@ -44,10 +44,14 @@ def at_approach(locs, name, dx=0.0, dy=0.0):
     return X_WB, tuple(tcp)
 
 
-def apply(layout, state, kind, seq, X_WB=RigidTransform(), tcp=(0.0, 0.0, 0.0), slot=0):
+def apply(layout, state, kind, seq, X_WB=RigidTransform(), tcp=(0.0, 0.0, 0.0), slot=0, commanded=None):
+    """apply_event with the tool centre point really at `tcp` (base frame); the event may
+    carry a different `commanded` point."""
     one_cell, locs, info, handles = layout
-    body = [X_WB, X_WB]
-    return pk.apply_event(state, 0, ROBOT, GripperEvent(seq, kind, slot, tcp), X_WB, locs, info,
+    p_tcp = X_WB.multiply(np.array(tcp, dtype=float))
+    body = [X_WB, RigidTransform(p_tcp)]
+    event = GripperEvent(seq, kind, slot, tuple(commanded) if commanded is not None else tcp)
+    return pk.apply_event(state, 0, ROBOT, event, X_WB, p_tcp, locs, info,
                           lambda: pk.package_world_poses(state, locs, [handles], body))
 
 
@@ -77,6 +81,18 @@ def test_grasp_at_nothing_fails_and_leaves_the_package(layout):
     # At an empty spot (a_out): failed as well.
     X, tcp = at_approach(locs, "a_out")
     assert not apply(layout, state, GRASP_AT, 5, X, tcp).statuses[0].success
+
+
+def test_custody_decides_at_the_real_tool_centre_point(layout):
+    one_cell, locs, _, _ = layout
+    X, tcp = at_approach(locs, "a_in")
+    X_off, off = at_approach(locs, "a_in", dx=0.06)
+    # Commanded at the package, but the gripper really is 6 cm short: no pick.
+    missed = apply(layout, initial(one_cell), GRASP_AT, 1, X, off, commanded=tcp)
+    assert not missed.statuses[0].success and missed.packages[0].kind == "location"
+    # Commanded 6 cm off, but the gripper really is at the package: picked.
+    got = apply(layout, initial(one_cell), GRASP_AT, 1, X, tcp, commanded=off)
+    assert got.statuses[0].success and got.packages[0].kind == "gripper"
 
 
 def test_grasp_with_a_full_gripper_fails(layout):
@@ -235,7 +251,8 @@ def custody_system(layout, tmp_path):
                                dictionary, str(tmp_path))
     ctx = system.CreateDefaultContext()
     X = X_world_base(*locs["a_in"].approach)
-    system.GetInputPort("body_poses").FixValue(ctx, [X, X])
+    # Body 0: the base at a_in's approach pose; body 1: the tool, at a_in's grasp point.
+    system.GetInputPort("body_poses").FixValue(ctx, [X, RigidTransform(list(locs["a_in"].grasp[:3]))])
     system.GetInputPort(f"{ROBOT}.gripper_event").FixValue(ctx, None)
     return system, ctx, sg
 

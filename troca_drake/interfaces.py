@@ -20,6 +20,11 @@ slot_occupancy      output       vector, 1.0 where a deck slot holds a package
 battery             output       vector [state of charge in 0..1]
 odometry            output       vector [x, y, theta] wheel odometry, drifting
 protective_stop     output       vector [1.0 while the S300 protective field holds the base]
+scan_front          output       ``LaserScan`` of the front-left S300      (issue 3)
+scan_back           output       ``LaserScan`` of the rear-right S300      (issue 3)
+tag_detections      output       ``TagDetections`` of both cameras         (issue 3)
+aruco_json          output       the same, as the paper's ARUCO JSON string (issue 3)
+slam_pose           output       vector [x, y, theta] in the map frame     (issue 3)
 ==================  ===========  =====================================================
 """
 
@@ -120,3 +125,79 @@ class ActionFeedback:
     @property
     def concluded(self) -> bool:
         return self.status != RUNNING
+
+
+# ---- senses (paper 4.1.1, Figs. 4-7) ---------------------------------------------
+
+# SICK S300 scan geometry (the paper's 541-beam, 270-degree scans).
+SCAN_BEAMS = 541
+SCAN_FOV = math.radians(270.0)
+SCAN_ANGLE_MIN = -SCAN_FOV / 2
+SCAN_ANGLE_INCREMENT = SCAN_FOV / (SCAN_BEAMS - 1)   # 0.5 degree
+SCAN_RANGE_MAX = 30.0                               # m; a beam that hits nothing reads beyond it
+
+
+@dataclass(frozen=True)
+class LaserScan:
+    """One S300 scan, as a ROS sensor_msgs/LaserScan: ranges from angle_min, counter-clockwise.
+
+    Angles are in the scanner's frame (x along its axis).  `ranges[i]` is the
+    distance along the beam at angle_min + i * angle_increment; a beam that
+    hits nothing reads +inf (beyond range_max).
+    """
+
+    stamp: float = 0.0
+    frame_id: str = ""
+    ranges: tuple[float, ...] = ()
+    angle_min: float = SCAN_ANGLE_MIN
+    angle_increment: float = SCAN_ANGLE_INCREMENT
+    range_max: float = SCAN_RANGE_MAX
+
+
+@dataclass(frozen=True)
+class TagDetection:
+    """One AR tag seen by a camera: its id and Pose7 relative to the camera (paper 4.1.1)."""
+
+    id: int
+    pose: Pose7
+
+
+@dataclass(frozen=True)
+class TagDetections:
+    """What the ARUCO node publishes: the tags seen by the left and the right camera."""
+
+    stamp: float = 0.0
+    left: tuple[TagDetection, ...] = ()
+    right: tuple[TagDetection, ...] = ()
+
+    def to_json(self) -> str:
+        """The paper's ARUCO JSON string: [[left...],[right...]], each {"id", "pose"}."""
+        import json
+        side = lambda ds: [{"id": d.id, "pose": [round(float(v), 6) for v in d.pose]} for d in ds]
+        return json.dumps([side(self.left), side(self.right)], separators=(",", ":"))
+
+    @staticmethod
+    def from_json(text: str, stamp: float = 0.0) -> "TagDetections":
+        """Parse the ARUCO JSON string; raises ValueError naming what is malformed."""
+        import json
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as error:
+            raise ValueError(f"ARUCO JSON is not JSON: {error}") from None
+        if not isinstance(data, list) or len(data) != 2:
+            raise ValueError("ARUCO JSON must be a list of two lists [[left...],[right...]]")
+        sides = []
+        for k, side in enumerate(data):
+            if not isinstance(side, list):
+                raise ValueError(f"ARUCO JSON [{k}] must be a list of detections")
+            out = []
+            for j, entry in enumerate(side):
+                if not isinstance(entry, dict) or "id" not in entry or "pose" not in entry:
+                    raise ValueError(f"ARUCO JSON [{k}][{j}] must be an object with 'id' and 'pose'")
+                pose = entry["pose"]
+                if not isinstance(entry["id"], int) or not isinstance(pose, list) or len(pose) != 7 \
+                        or not all(isinstance(v, (int, float)) for v in pose):
+                    raise ValueError(f"ARUCO JSON [{k}][{j}]: 'id' must be an int and 'pose' 7 numbers")
+                out.append(TagDetection(entry["id"], tuple(float(v) for v in pose)))
+            sides.append(tuple(out))
+        return TagDetections(stamp, sides[0], sides[1])

@@ -118,6 +118,23 @@ class Robot:
 
 
 @dc.dataclass
+class Fault:
+    robot: str = ""               # robot name
+    sensor: str = ""              # one of SENSORS: a laser or camera, or "lasers" / "cameras" for both
+    start: float = 0.0            # s, the fault begins
+    end: float = 0.0              # s, the sensor works again
+
+
+@dc.dataclass
+class Sensing:
+    camera: str = "geometric"     # "rendered" (VTK images + cv2.aruco) or "geometric" (no pixels)
+    camera_rate_hz: float = 5.0   # ARUCO detections per second
+    laser_rate_hz: float = 12.5   # S300 scans per second
+    laser_noise_m: float = 0.01   # std of the Gaussian range noise, m
+    faults: list[Fault] = dc.field(default_factory=list)
+
+
+@dc.dataclass
 class Output:
     replay_fps: float = 4.0       # Meshcat recording frames per simulated second
     log_rate_hz: float = 5.0      # MCAP pose/battery topics
@@ -137,12 +154,15 @@ class Scenario:
     chargers: list[Charger] = dc.field(default_factory=list)
     packages: list[Package] = dc.field(default_factory=list)
     robots: list[Robot] = dc.field(default_factory=list)
+    sensing: Sensing = dc.field(default_factory=Sensing)
     output: Output = dc.field(default_factory=Output)
 
 
 # ---- layout constants ---------------------------------------------------------------
 
 CONTROLLERS = ("scripted", "baseline", "troca")
+CAMERA_MODES = ("rendered", "geometric")
+SENSORS = ("laser_front", "laser_back", "camera_left", "camera_right", "lasers", "cameras")
 SPOT_ROLES = ("pickup", "delivery", "both")
 # A spot's table: [along the spot's yaw, across] in m.  Its half-depth must stay
 # below APPROACH_STANDOFF - BASE_LENGTH / 2 (0.355 m) so the serving robot's
@@ -721,6 +741,25 @@ def _check_top_level(s: Scenario) -> None:
         _fail("floor.wall_thickness", f"must be >= 0 m, got {s.floor.wall_thickness}")
 
 
+def _check_sensing(s: Scenario) -> None:
+    sensing = s.sensing
+    if sensing.camera not in CAMERA_MODES:
+        _fail("sensing.camera", f"unknown camera mode '{sensing.camera}'; use one of {', '.join(CAMERA_MODES)}")
+    _check_positive(sensing.camera_rate_hz, "sensing.camera_rate_hz", " (Hz)")
+    _check_positive(sensing.laser_rate_hz, "sensing.laser_rate_hz", " (Hz)")
+    if not (_number(sensing.laser_noise_m) and sensing.laser_noise_m >= 0):
+        _fail("sensing.laser_noise_m", f"must be >= 0 m, got {sensing.laser_noise_m}")
+    robots = {r.name for r in s.robots}
+    for i, fault in enumerate(sensing.faults):
+        path = f"sensing.faults[{i}]"
+        if fault.robot not in robots:
+            _fail(f"{path}.robot", f"unknown robot '{fault.robot}'; robots are {', '.join(sorted(robots))}")
+        if fault.sensor not in SENSORS:
+            _fail(f"{path}.sensor", f"unknown sensor '{fault.sensor}'; use one of {', '.join(SENSORS)}")
+        if not (_number(fault.start) and _number(fault.end) and 0 <= fault.start < fault.end):
+            _fail(f"{path}.end", f"a fault needs 0 <= start < end, got start {fault.start}, end {fault.end}")
+
+
 def _check_shapes(s: Scenario) -> None:
     """Per-object numbers: pose lengths, polygons, sizes, enumerations."""
     for i, cell in enumerate(s.cells):
@@ -916,6 +955,7 @@ def _check_packages(s: Scenario) -> None:
 def validate(scenario: Scenario) -> None:
     """Raise ScenarioError naming the first problem found, or return."""
     _check_top_level(scenario)
+    _check_sensing(scenario)
     _check_shapes(scenario)
     _check_names(scenario)
     _tag_owners(scenario)

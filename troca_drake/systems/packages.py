@@ -233,7 +233,7 @@ class PackageCustody(LeafSystem):
                             ("front", RigidTransform(RotationMatrix.MakeYRotation(-math.pi / 2)
                                                      @ RotationMatrix.MakeZRotation(-math.pi / 2),
                                                      [-w / 2 - 0.001, 0, -h / 2]))):
-                tag = GeometryInstance(X, mesh, f"package_{p.tag}_tag_{side}")
+                tag = GeometryInstance(X, mesh, tags.tag_geometry_name(f"package_{p.tag}", p.tag, side))
                 tag.set_illustration_properties(IllustrationProperties())
                 tag.set_perception_properties(PerceptionProperties())
                 scene_graph.RegisterGeometry(self._source_id, frame, tag)

@@ -62,7 +62,8 @@ def add_robot_tags(plant: MultibodyPlant, handles: "RobotHandles", tag_id: int, 
     for side, yaw, (x, y) in (("left", math.pi / 2, (0.0, geo.BASE_WIDTH / 2 + 0.002)),
                               ("right", -math.pi / 2, (0.0, -geo.BASE_WIDTH / 2 - 0.002)),
                               ("back", math.pi, (-geo.BASE_LENGTH / 2 - 0.002, 0.0))):
-        instance = GeometryInstance(facing_tag_pose(x, y, z, yaw), mesh, f"{handles.name}_tag_{side}")
+        instance = GeometryInstance(facing_tag_pose(x, y, z, yaw), mesh,
+                                    tags.tag_geometry_name(handles.name, tag_id, side))
         instance.set_illustration_properties(IllustrationProperties())
         instance.set_perception_properties(PerceptionProperties())
         plant.RegisterVisualGeometry(body, instance)

@@ -16,6 +16,7 @@ marker's side, which is what ``solvePnP`` needs.
 
 from __future__ import annotations
 
+import re
 import os
 from pathlib import Path
 
@@ -199,3 +200,19 @@ def tag_mesh(tag_id: int, dictionary_name: str, side_m: float,
     obj = folder / tag_mesh_filename(side_m)
     _write_if_changed(obj, _obj_text(side_m).encode())
     return str(obj)
+
+
+# Every tag quad in the scene is named "<owner>/tag<ID>[/<side>]", so a sensor
+# model can find each tag and its id from the SceneGraph inspector alone.
+_TAG_NAME = re.compile(r"(?:^|/)tag(\d+)(?:/|$)")
+
+
+def tag_geometry_name(owner: str, tag_id: int, side: str = "") -> str:
+    """The geometry name of tag `tag_id` mounted on `owner` (one face `side`)."""
+    return f"{owner}/tag{int(tag_id)}" + (f"/{side}" if side else "")
+
+
+def tag_id_of_geometry(name: str) -> int | None:
+    """The tag id in a geometry name made by tag_geometry_name (any scope prefix), else None."""
+    match = _TAG_NAME.search(name)
+    return int(match.group(1)) if match else None

@@ -95,7 +95,7 @@ class _Registrar:
     def tag(self, name: str, tag_id: int, X: RigidTransform, side: float) -> None:
         """A tag quad; its mesh faces its local +z."""
         path = tags.tag_mesh(tag_id, self.dictionary, side, self.cache_dir)
-        instance = GeometryInstance(X, Mesh(path), f"{name}_tag")
+        instance = GeometryInstance(X, Mesh(path), tags.tag_geometry_name(name, tag_id))
         # The mesh's own material (its MTL and texture) only: no extra properties.
         instance.set_illustration_properties(IllustrationProperties())
         instance.set_perception_properties(PerceptionProperties())
