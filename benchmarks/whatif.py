@@ -17,6 +17,8 @@ Variants (combine with '+', e.g. immutable+discrete_plant):
                   custody period (0.05 s) instead of at every plant step, where
                   SceneGraph's pose update for the (filtered) contact query pulls it.
                   An estimate only: the cache lives on the system, not the context.
+  slow_rates      factory.DRIVER_PERIOD 0.05 -> 0.1 s (base and arm drivers, custody,
+                  protective fields) and BATTERY_PERIOD 0.1 -> 0.5 s: the lever of event rates
 """
 
 from __future__ import annotations
@@ -70,7 +72,13 @@ def patch_custody_rate() -> None:
     PackageCustody._calc_geometry_pose = cached
 
 
-PATCHES = {"baseline": lambda: None, "immutable": patch_immutable,
+def patch_slow_rates() -> None:
+    from troca_drake import factory
+    factory.DRIVER_PERIOD = 0.1
+    factory.BATTERY_PERIOD = 0.5
+
+
+PATCHES = {"slow_rates": patch_slow_rates, "baseline": lambda: None, "immutable": patch_immutable,
            "discrete_plant": patch_discrete_plant, "custody_rate": patch_custody_rate}
 
 
@@ -90,7 +98,8 @@ def main(argv=None) -> int:
     parser.add_argument("--robots", type=int, default=10)
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--variants", nargs="+", default=[
-        "baseline", "immutable", "discrete_plant", "custody_rate", "immutable+discrete_plant+custody_rate"])
+        "baseline", "immutable", "discrete_plant", "custody_rate", "slow_rates",
+        "immutable+discrete_plant+custody_rate", "immutable+discrete_plant+custody_rate+slow_rates"])
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:

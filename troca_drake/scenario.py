@@ -118,6 +118,22 @@ class Robot:
 
 
 @dc.dataclass
+class Operator:
+    user: str = ""                # login name, unique
+    role: str = "operator"        # "operator" or "supervisor"
+    contact: str = ""             # phone number or e-mail, for the registry
+    cell: str = ""                # the processing cell they work at ("" for none)
+    # No password here: the simulation derives each operator's password from the
+    # seed and the GM stores only its salted scrypt hash.
+
+
+@dc.dataclass
+class Network:
+    latency_s: float = 0.05       # one-way delivery latency, s
+    loss: float = 0.0             # probability that a message is lost, 0..1 (seeded)
+
+
+@dc.dataclass
 class Fault:
     robot: str = ""               # robot name
     sensor: str = ""              # one of SENSORS: a laser or camera, or "lasers" / "cameras" for both
@@ -154,6 +170,8 @@ class Scenario:
     chargers: list[Charger] = dc.field(default_factory=list)
     packages: list[Package] = dc.field(default_factory=list)
     robots: list[Robot] = dc.field(default_factory=list)
+    operators: list[Operator] = dc.field(default_factory=list)
+    network: Network = dc.field(default_factory=Network)
     sensing: Sensing = dc.field(default_factory=Sensing)
     output: Output = dc.field(default_factory=Output)
 
@@ -162,6 +180,7 @@ class Scenario:
 
 CONTROLLERS = ("scripted", "baseline", "troca")
 CAMERA_MODES = ("rendered", "geometric")
+OPERATOR_ROLES = ("operator", "supervisor")
 SENSORS = ("laser_front", "laser_back", "camera_left", "camera_right", "lasers", "cameras")
 SPOT_ROLES = ("pickup", "delivery", "both")
 # A spot's table: [along the spot's yaw, across] in m.  Its half-depth must stay
@@ -760,6 +779,26 @@ def _check_sensing(s: Scenario) -> None:
             _fail(f"{path}.end", f"a fault needs 0 <= start < end, got start {fault.start}, end {fault.end}")
 
 
+def _check_people_and_network(s: Scenario) -> None:
+    cells = {c.name for c in s.cells}
+    users: dict[str, int] = {}
+    for i, op in enumerate(s.operators):
+        path = f"operators[{i}]"
+        if not op.user or not re.fullmatch(r"[A-Za-z0-9_.-]+", op.user):
+            _fail(f"{path}.user", f"must be a non-empty login name of letters, digits, '_', '.', '-', got '{op.user}'")
+        if op.user in users:
+            _fail(f"{path}.user", f"duplicate user '{op.user}' (also operators[{users[op.user]}])")
+        users[op.user] = i
+        if op.role not in OPERATOR_ROLES:
+            _fail(f"{path}.role", f"unknown role '{op.role}'; use one of {', '.join(OPERATOR_ROLES)}")
+        if op.cell and op.cell not in cells:
+            _fail(f"{path}.cell", f"unknown cell '{op.cell}'; cells are {', '.join(sorted(cells)) or 'none'}")
+    if not (_number(s.network.latency_s) and s.network.latency_s >= 0):
+        _fail("network.latency_s", f"must be >= 0 s, got {s.network.latency_s}")
+    if not (_number(s.network.loss) and 0 <= s.network.loss < 1):
+        _fail("network.loss", f"must be in [0, 1), got {s.network.loss}")
+
+
 def _check_shapes(s: Scenario) -> None:
     """Per-object numbers: pose lengths, polygons, sizes, enumerations."""
     for i, cell in enumerate(s.cells):
@@ -956,6 +995,7 @@ def validate(scenario: Scenario) -> None:
     """Raise ScenarioError naming the first problem found, or return."""
     _check_top_level(scenario)
     _check_sensing(scenario)
+    _check_people_and_network(scenario)
     _check_shapes(scenario)
     _check_names(scenario)
     _tag_owners(scenario)
