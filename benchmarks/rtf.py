@@ -241,7 +241,7 @@ def table(results: list[Measurement]) -> str:
     return "\n".join(rows)
 
 
-def report(results: list[Measurement], argv: list[str]) -> str:
+def report(results: list[Measurement], argv: list[str], load: tuple[float, float]) -> str:
     info = machine()
     command = "python benchmarks/rtf.py" + ("" if not argv else " " + " ".join(argv))
     return "\n".join([
@@ -251,6 +251,8 @@ def report(results: list[Measurement], argv: list[str]) -> str:
         f"- machine: {info['nproc']} cores (nproc), {info['cpu']}, {info['platform']}",
         f"- python {info['python']}, drake {info['drake']}",
         f"- command: `{command}`",
+        f"- 1-min load average before / after: {load[0]:.2f} / {load[1]:.2f} (above ~1 means another",
+        "  process shared the 2 cores; rerun on a quiet machine)",
         "",
         "RTF = simulated seconds / wall seconds of Simulator.Initialize + AdvanceTo (build excluded).",
         "(a) bare plant with constant desired states; (b) factory.build(controller=\"none\") with every",
@@ -274,6 +276,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = parser.parse_args(argv)
 
+    load_before = os.getloadavg()[0]
     results: list[Measurement] = []
     for n in args.robots:
         duration = args.duration if n <= LONG_FLEET else min(args.duration, args.long_fleet_duration)
@@ -289,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
               f"RTF {m.rtf:6.1f}{'  FAILED: ' + m.failure if m.failure else ''}", flush=True)
         results.append(m)
 
-    text = report(results, argv)
+    text = report(results, argv, (load_before, os.getloadavg()[0]))
     print()
     print(table(results))
     args.out.parent.mkdir(parents=True, exist_ok=True)

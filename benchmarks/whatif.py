@@ -27,6 +27,7 @@ import argparse
 import dataclasses
 import importlib
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -105,6 +106,7 @@ def main(argv=None) -> int:
     if args.child:
         child(args.child, args.robots, args.duration)
         return 0
+    print(f"1-min load average at start: {os.getloadavg()[0]:.2f}\n")
     print(f"| variant | robots | RTF | wall s | solver failure | notes |\n| --- | ---: | ---: | ---: | --- | --- |")
     for variant in args.variants:
         out = subprocess.run([sys.executable, __file__, "--child", variant, "--robots", str(args.robots),

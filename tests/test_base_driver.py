@@ -405,3 +405,22 @@ def test_closed_loop_protective_stop_pauses_and_resumes(loop):
     fb = _run_until_concluded(sim, ctx, feedback, 20, 20.0)
     assert (fb.status, fb.request_id) == (SUCCEEDED, 20), fb.reason
     _assert_at(base, goal)
+
+
+@pytest.mark.xfail(strict=True, reason="a non-finite request keeps the pre-empted plan running, and its later "
+                                       "success reports the older request id after the newer one failed")
+def test_rejected_request_during_a_move_keeps_feedback_on_the_latest_id():
+    driver = bd.BaseDriver("r", START, seed=0)
+    desired = np.array([*START, 0, 0, 0])
+    mode = bd.BaseDriverState()
+    command = MoveToPosition(1, 6.5, 5.0, 0.0)
+    ids = []
+    for k in range(200):
+        if k == 10:
+            command = MoveToPosition(2, float("nan"), 5.0, 0.0)
+        base = np.array([*desired[:3], 0, 0, 0])       # perfect tracking
+        mode, desired = driver.step(k * 0.05, mode, command, base, 1.0, desired)
+        ids.append(mode.feedback.request_id)
+    assert ids[10] == 2 and mode.feedback.status == FAILED
+    # Feedback is for the latest request: its id never goes back to an older one.
+    assert all(b >= a for a, b in zip(ids, ids[1:])), sorted(set(ids))

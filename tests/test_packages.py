@@ -258,11 +258,14 @@ def custody_system(layout, tmp_path):
 
 
 def test_leaf_registers_package_geometry(custody_system):
+    from troca_drake.systems import tags
     system, _, sg = custody_system
     inspector = sg.model_inspector()
     names = {inspector.GetName(g) for g in inspector.GetAllGeometryIds()}
     for tag in (200, 201):
-        assert {f"package_{tag}", f"package_{tag}_tag_top", f"package_{tag}_tag_front"} <= names
+        assert {f"package_{tag}", tags.tag_geometry_name(f"package_{tag}", tag, "top"),
+                tags.tag_geometry_name(f"package_{tag}", tag, "front")} <= names
+        assert tags.tag_id_of_geometry(tags.tag_geometry_name(f"package_{tag}", tag, "top")) == tag
     assert inspector.num_frames() == 1 + 2     # the world frame + one per package
 
 
@@ -302,3 +305,14 @@ def test_leaf_outputs_follow_events(custody_system, layout):
     event_port.FixValue(ctx, GripperEvent(3, RELEASE_TO_SLOT, 0, (0.0, 0.0, 0.0)))
     sim.AdvanceTo(0.31)
     assert system.GetOutputPort(f"{ROBOT}.gripper_status").Eval(ctx) == GripperStatus(3, False, "gripper is empty")
+
+
+@pytest.mark.xfail(strict=True, reason="apply_event does not check the deck slot index: a release into "
+                                       "slot 7 of a 4-slot robot succeeds and makes the package unaccounted")
+def test_release_to_a_slot_that_does_not_exist_is_refused(layout):
+    one_cell, locs, _, _ = layout
+    X, tcp = at_approach(locs, "a_in")
+    held = apply(layout, initial(one_cell), GRASP_AT, 1, X, tcp)
+    new = apply(layout, held, RELEASE_TO_SLOT, 2, slot=7)
+    assert pk.unaccounted(new, locs, [ROBOT], {ROBOT: 4}) == 0
+    assert not new.statuses[0].success and new.packages == held.packages

@@ -82,10 +82,18 @@ def test_route_moves_without_a_route_raises(one_cell, grid):
         sc.route_moves(grid, (6.0, 5.0), (1.0, 1.0, 0.0))
 
 
+KIND_CODES = {"move": "m", "pick": "k", "place": "p", "wait": "w", "dwell": "d", "loop": "l"}
+
+
+def _kinds(script):
+    return "".join(KIND_CODES[s.kind] for s in script)
+
+
 def test_tour_script_on_one_cell(one_cell, script):
     import re
-    kinds = "".join({"move": "m", "pick": "k", "place": "p", "wait": "w"}[s.kind] for s in script)
-    assert re.fullmatch(r"m+km+pm+w", kinds), kinds
+    kinds = _kinds(script)
+    # Drive, pick, drive, place, drive to the charger; then wait there (or dwell and patrol for ever).
+    assert re.fullmatch(r"m+km+pm+(w|d(w|m+l))", kinds), kinds
     locs = location_by_name(one_cell)
     i_pick, i_place = kinds.index("k"), kinds.index("p")
     source, charger = locs["a_in"], one_cell.chargers[0]
@@ -101,17 +109,27 @@ def test_tour_script_on_one_cell(one_cell, script):
     assert script[i_place - 1].pose == pytest.approx(target.approach)
     assert place.pose == pytest.approx(sc.pose_in_robot(target.approach, target.grasp))
     assert place.slot == 0 and place.on_fail == -1
+    # The charger leg ends docked, exactly at the dock pose.
+    end_of_charger_leg = re.match(r"m+km+pm+", kinds).end() - 1
     cx, cy, cyaw = charger.pose
-    assert script[-2].pose == pytest.approx((cx, cy, math.radians(cyaw)))
+    assert script[end_of_charger_leg].pose == pytest.approx((cx, cy, math.radians(cyaw)))
+    if script[-1].kind == "loop":
+        # The patrol loops back to a move after the dwell, never into the tour.
+        assert script[end_of_charger_leg + 1].kind == "dwell"
+        assert end_of_charger_leg + 1 < script[-1].slot < len(script) - 1
+        assert script[script[-1].slot].kind == "move"
 
 
-def test_tour_script_without_work_just_docks(one_cell, grid):
+def test_tour_script_without_work(one_cell, grid):
     import dataclasses
+    import re
     no_packages = dataclasses.replace(one_cell, packages=[])
-    script = sc.tour_script(no_packages, 0, grid)
-    assert [s.kind for s in script[:-1]] == ["move"] * (len(script) - 1) and script[-1].kind == "wait"
+    kinds = _kinds(sc.tour_script(no_packages, 0, grid))
+    assert re.fullmatch(r"m+(w|d(w|m+l))", kinds), kinds
     nothing = dataclasses.replace(one_cell, packages=[], chargers=[])
-    assert sc.tour_script(nothing, 0, grid) == (sc.Step("wait"),)
+    kinds = _kinds(sc.tour_script(nothing, 0, grid))
+    assert "k" not in kinds and "p" not in kinds and "d" not in kinds
+    assert kinds[-1] in "wl"
 
 
 # ---------------------------------------------------------------- advance
@@ -188,6 +206,31 @@ def test_a_failed_move_goes_on_to_the_next_step():
             visited.append(s.step)
     assert visited == [0, 1, 2, 3, 4, 5]
     assert (s.succeeded, s.failed) == (2, 3)
+
+
+def test_advance_dwell_and_loop():
+    if not hasattr(sc.Step("dwell"), "seconds"):
+        pytest.skip("no dwell/loop steps")
+    script = (sc.Step("move", (1.0, 2.0, 0.0)), sc.Step("dwell", seconds=5.0),
+              sc.Step("move", (3.0, 2.0, 0.0)), sc.Step("loop", slot=1))
+    s = sc.advance(sc.ScriptState(), script, 0.0, NO_FB, NO_ARM)
+    s = sc.advance(s, script, 1.0, ActionFeedback("move", 1, SUCCEEDED), NO_ARM)
+    assert s.step == 1
+    s = sc.advance(s, script, 2.0, NO_FB, NO_ARM)            # the dwell starts at t = 2
+    for t in (2.5, 4.0, 6.9):
+        assert sc.advance(s, script, t, NO_FB, NO_ARM).step == 1
+    s = sc.advance(s, script, 7.0, NO_FB, NO_ARM)
+    assert s.step == 2
+    s = sc.advance(s, script, 7.1, NO_FB, NO_ARM)
+    assert s.move == MoveToPosition(2, 3.0, 2.0, 0.0)
+    s = sc.advance(s, script, 8.0, ActionFeedback("move", 2, SUCCEEDED), NO_ARM)
+    s = sc.advance(s, script, 8.1, NO_FB, NO_ARM)            # the loop jumps back to the dwell
+    assert s.step == 1
+    s = sc.advance(s, script, 8.2, NO_FB, NO_ARM)
+    s = sc.advance(s, script, 13.2, NO_FB, NO_ARM)
+    s = sc.advance(s, script, 13.3, ActionFeedback("move", 2, SUCCEEDED), NO_ARM)
+    # Round again: a fresh request id, not the old move's success.
+    assert s.step == 2 and s.move == MoveToPosition(3, 3.0, 2.0, 0.0)
 
 
 def test_advance_past_the_end_is_stable():

@@ -13,6 +13,7 @@ from pydrake.systems.framework import DiagramBuilder
 from troca_drake.scenario import (charger_rectangle, load_scenario, locations, shelf_rectangle,
                                   spot_table_rectangle)
 from troca_drake.systems import world as w
+from troca_drake.systems.tags import tag_geometry_name, tag_id_of_geometry
 
 
 def _world(scenario, cache_dir):
@@ -51,11 +52,12 @@ def test_every_object_has_geometry(one_cell, one_cell_world):
         assert len(prisms) >= 1 and all(proximity[n] == 1 for n in prisms)
         for spot in cell.spots:
             assert visual[f"spot_{spot.name}"] == 1 and proximity[f"spot_{spot.name}"] == 1
-            assert visual[f"spot_{spot.name}_tag"] == 1 and proximity[f"spot_{spot.name}_tag"] == 0
+            tag = tag_geometry_name(f"spot_{spot.name}", spot.tag)
+            assert visual[tag] == 1 and proximity[tag] == 0
     slots = [loc for loc in locations(one_cell) if loc.kind == "shelf_slot"]
     assert len(slots) == 9
     for loc in slots:
-        assert visual[f"slot_{loc.name}_tag"] == 1
+        assert visual[tag_geometry_name(f"slot_{loc.name}", loc.tag)] == 1
     for shelf in one_cell.warehouse.shelves:
         for level in range(len(shelf.levels)):
             assert proximity[f"shelf_{shelf.name}_board{level}"] == 1
@@ -64,10 +66,21 @@ def test_every_object_has_geometry(one_cell, one_cell_world):
         assert len(posts) == 4 and proximity[f"shelf_{shelf.name}_back"] == 1
     for charger in one_cell.chargers:
         assert proximity[f"charger_{charger.name}"] == 1
-        assert visual[f"charger_{charger.name}_tag"] == 1
+        assert visual[tag_geometry_name(f"charger_{charger.name}", charger.tag)] == 1
     # Every visual is also visible to cameras; names are unique per role.
     assert set(counts[Role.kPerception]) == set(visual)
     assert max(visual.values()) == 1 and max(proximity.values()) == 1
+
+
+def test_tag_geometry_names_carry_the_right_tag_ids(one_cell, one_cell_world):
+    _, scene_graph, _ = one_cell_world
+    _, counts = _names_by_role(scene_graph)
+    ids = sorted(i for i in (tag_id_of_geometry(n) for n in counts[Role.kIllustration]) if i is not None)
+    # Every spot, shelf slot and charger tag, once each (packages and robots are not world geometry).
+    expected = [s.tag for c in one_cell.cells for s in c.spots] + [c.tag for c in one_cell.chargers]
+    expected += [loc.tag for loc in locations(one_cell) if loc.kind == "shelf_slot"]
+    assert ids == sorted(expected)
+    assert tag_id_of_geometry("floor") is None
 
 
 def test_everything_is_anchored_to_the_world(one_cell_world):
@@ -116,7 +129,7 @@ def test_non_convex_cell_and_two_chargers(one_cell_text, tmp_path):
     prisms = [n for n in counts[Role.kProximity] if n.startswith("cell_cell_a_")]
     assert len(prisms) == 4           # a hexagon splits into 4 triangles
     assert counts[Role.kProximity]["charger_charger_2"] == 1
-    assert counts[Role.kIllustration]["charger_charger_2_tag"] == 1
+    assert counts[Role.kIllustration][tag_geometry_name("charger_charger_2", 31)] == 1
 
 
 # ---------------------------------------------------------------- prism_obj

@@ -31,10 +31,11 @@ FINAL_APPROACH = 0.6  # m
 
 @dataclass(frozen=True)
 class Step:
-    kind: str                      # "move", "pick", "place" or "wait"
+    kind: str                      # "move", "pick", "place", "dwell", "loop" or "wait"
     pose: tuple = ()               # move: (x, y, theta); pick/place: Pose7 in the robot frame
-    slot: int = -1
+    slot: int = -1                 # pick/place: deck slot; loop: the step to jump back to
     on_fail: int = -1              # step to jump to on failure (-1: the next one)
+    seconds: float = 0.0           # dwell: how long to stay
     note: str = ""
 
 
@@ -85,7 +86,9 @@ def tour_script(scenario: Scenario, robot_index: int, grid: OccupancyGrid) -> tu
 
     Robot i takes the i-th package standing at a cell spot and a free shelf
     slot on the i-th shelf (round robin), so tours never share a target and
-    robots do not work side by side at one shelf.
+    robots do not work side by side at one shelf.  After charging for a while it
+    patrols: round all the cells and shelves on one loop that every robot drives
+    in the same direction, so their cameras and scanners survey the whole floor.
     """
     robot = scenario.robots[robot_index]
     locs = {loc.name: loc for loc in locations(scenario)}
@@ -119,8 +122,55 @@ def tour_script(scenario: Scenario, robot_index: int, grid: OccupancyGrid) -> tu
         charger = scenario.chargers[robot_index % len(scenario.chargers)]
         cx, cy, cyaw = charger.pose
         steps += route_moves(grid, here, (cx, cy, math.radians(cyaw)))
-    steps.append(Step("wait"))
+        here = (cx, cy)
+        steps.append(Step("dwell", seconds=PATROL_DWELL))
+    ring = patrol_ring(scenario, grid)
+    if len(ring) < 2:
+        steps.append(Step("wait"))
+        return tuple(steps)
+    # Join the ring at its point nearest to here, then go round for ever.
+    start = min(range(len(ring)), key=lambda k: math.hypot(ring[k][0] - here[0], ring[k][1] - here[1]))
+    ring = ring[start:] + ring[:start]
+    loop_start = len(steps)
+    for point in ring + ring[:1]:
+        steps += _route_to_point(grid, here, point)
+        here = point
+    steps.append(Step("loop", slot=loop_start))
     return tuple(steps)
+
+
+# Seconds a robot charges after its delivery, before it starts patrolling.
+PATROL_DWELL = 20.0
+# The patrol ring keeps this far out from the approach poses it passes.
+PATROL_OFFSET = 1.2  # m
+
+
+def patrol_ring(scenario: Scenario, grid: OccupancyGrid) -> list[tuple[float, float]]:
+    """Points in front of every cell spot and shelf, ordered round the floor centre."""
+    sx, sy = scenario.floor.size
+    points = []
+    for loc in locations(scenario):
+        x, y, yaw = loc.approach
+        # Stand back from the approach pose, away from what it serves.
+        px, py = x - PATROL_OFFSET * math.cos(yaw), y - PATROL_OFFSET * math.sin(yaw)
+        if grid.is_free(grid.cell_of(px, py)):
+            points.append((px, py))
+    # One point per shelf face or spot: merge points closer than 2 m.
+    merged: list[tuple[float, float]] = []
+    for p in points:
+        if all(math.hypot(p[0] - q[0], p[1] - q[1]) > 2.0 for q in merged):
+            merged.append(p)
+    merged.sort(key=lambda p: math.atan2(p[1] - sy / 2, p[0] - sx / 2))
+    return merged
+
+
+def _route_to_point(grid: OccupancyGrid, start_xy, goal_xy) -> list[Step]:
+    waypoints = plan_route(grid, start_xy, goal_xy)
+    if not waypoints:
+        return []
+    points = [tuple(start_xy)] + [tuple(w) for w in waypoints]
+    return [Step("move", (float(b[0]), float(b[1]), math.atan2(b[1] - a[1], b[0] - a[0])))
+            for a, b in zip(points[:-1], points[1:]) if math.hypot(b[0] - a[0], b[1] - a[1]) >= 1e-3]
 
 
 def advance(state: ScriptState, script: tuple[Step, ...], t: float,
@@ -129,6 +179,12 @@ def advance(state: ScriptState, script: tuple[Step, ...], t: float,
     if state.step >= len(script) or script[state.step].kind == "wait":
         return state
     step = script[state.step]
+    if step.kind == "loop":
+        return replace(state, step=step.slot, issued_step=-1)
+    if step.kind == "dwell":
+        if state.issued_step != state.step:
+            return replace(state, issued_step=state.step, wait_until=t + step.seconds)
+        return replace(state, step=state.step + 1) if t >= state.wait_until else state
     if state.issued_step != state.step:
         rid = state.next_request_id
         if step.kind == "move":
