@@ -68,11 +68,17 @@ def test_full_run_delivers_safely(scripted_run):
     assert r["final_battery"] < 0.8 and r["energy_wh"] > 0
 
 
-@pytest.mark.xfail(strict=True, reason="FleetMetrics samples the battery one period late, so the run's "
-                                       "min_battery is above its final_battery")
-def test_min_battery_is_at_most_the_final_battery(scripted_run):
+@pytest.mark.xfail(strict=True, reason="FleetMetrics reads the battery output before the battery's own update "
+                                       "at the same instant, so min_battery misses the last update: one_cell's "
+                                       "60 s run reports min_battery 0.797297 > final_battery 0.797287")
+def test_min_battery_is_the_lowest_charge_reached(scripted_run):
+    from mcap.reader import make_reader
+    with open(Path(scripted_run.out_dir) / "log.mcap", "rb") as f:
+        logged = [json.loads(m.data)["percentage"] / 100.0
+                  for _, _, m in make_reader(f).iter_messages(topics=["/troca_1/battery"])]
     r = scripted_run.metrics["robots"]["troca_1"]
-    assert r["min_battery"] <= r["final_battery"]
+    lowest = min(logged + [r["final_battery"]])
+    assert r["min_battery"] <= lowest + 1e-6     # metrics.json rounds to 6 significant digits
 
 
 def test_full_run_writes_its_files(scripted_run):

@@ -7,7 +7,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from troca_drake import robot_geometry as geo
-from troca_drake.scenario import rectangle, robot_footprint
+from troca_drake.scenario import rectangle
 from troca_drake.systems import metrics as m
 
 UNIT = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])

@@ -1,7 +1,6 @@
 """The factory floor: add_world's SceneGraph geometry, prism_obj meshes, static_obstacles."""
 
 import collections
-import math
 
 import numpy as np
 import pytest

@@ -29,6 +29,7 @@ from troca_drake.systems.battery import Battery, BatteryParams
 from troca_drake.systems.display import RobotDisplay
 from troca_drake.systems.metrics import FleetMetrics
 from troca_drake.systems.packages import PackageCustody
+from troca_drake.systems.humans import HUMAN_RADIUS, HumanOperators
 from troca_drake.systems.safety import ProtectiveFields
 from troca_drake.systems.robot import RobotHandles, add_robot, add_robot_tags, set_arm_default
 from troca_drake.systems.scripted import ScriptedController, tour_script
@@ -75,6 +76,7 @@ class Factory:
     metrics: FleetMetrics
     controllers: dict[str, LeafSystem]
     traces: dict[str, VectorLogSink]
+    humans: HumanOperators | None
     visualizer: MeshcatVisualizer | None
     known_map: OccupancyGrid
     logger: mcap_log.McapLogger | None
@@ -135,14 +137,35 @@ def add_packages(builder, scene_graph, plant, scenario, world, robots: list[Robo
     custody = builder.AddSystem(PackageCustody(
         scene_graph, scenario.packages, world.locations, robots,
         {r.name: cfg.slots for r, cfg in zip(robots, scenario.robots)},
-        world.tag_dictionary, world.cache_dir, period=DRIVER_PERIOD))
+        world.tag_dictionary, world.cache_dir, people=scenario.humans.count, period=DRIVER_PERIOD))
     builder.Connect(custody.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(custody.source_id))
     builder.Connect(plant.get_body_poses_output_port(), custody.GetInputPort("body_poses"))
     return custody
 
 
-def add_protective_fields(builder, plant, robots: dict[str, RobotHardware]) -> ProtectiveFields:
-    fields = builder.AddSystem(ProtectiveFields(list(robots), period=DRIVER_PERIOD))
+def add_humans(builder, plant, scene_graph, scenario: Scenario, world: WorldInfo,
+               robots: dict[str, RobotHardware], custody: PackageCustody) -> HumanOperators | None:
+    """The people on the floor, wired to package custody (they move packages too)."""
+    if scenario.humans.count == 0:
+        return None
+    humans = builder.AddSystem(HumanOperators(
+        scene_graph, scenario, world.locations, static_obstacles(scenario),
+        [hw.handles.base_body_index for hw in robots.values()], tuple(p.tag for p in scenario.packages)))
+    builder.Connect(humans.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(humans.source_id))
+    builder.Connect(plant.get_body_poses_output_port(), humans.GetInputPort("body_poses"))
+    builder.Connect(custody.GetOutputPort("custody"), humans.GetInputPort("custody"))
+    builder.Connect(custody.GetOutputPort("human_status"), humans.GetInputPort("human_status"))
+    builder.Connect(humans.GetOutputPort("human_event"), custody.GetInputPort("human_event"))
+    builder.Connect(humans.GetOutputPort("human_poses"), custody.GetInputPort("human_poses"))
+    return humans
+
+
+def add_protective_fields(builder, plant, robots: dict[str, RobotHardware],
+                          humans: HumanOperators | None) -> ProtectiveFields:
+    fields = builder.AddSystem(ProtectiveFields(list(robots), people=humans.count if humans else 0,
+                                                period=DRIVER_PERIOD))
+    if humans is not None:
+        builder.Connect(humans.GetOutputPort("human_poses"), fields.GetInputPort("human_poses"))
     for name, hw in robots.items():
         builder.Connect(plant.get_state_output_port(hw.handles.base), fields.GetInputPort(f"{name}.base_state"))
         builder.Connect(hw.base_driver.GetOutputPort("motion_intent"), fields.GetInputPort(f"{name}.motion_intent"))
@@ -194,12 +217,16 @@ def export_interface(builder, robots: dict[str, RobotHardware], controllers) -> 
             builder.ExportInput(inp, f"{name}.{port}")
 
 
-def add_metrics(builder, plant, scenario: Scenario, robots: dict[str, RobotHardware]) -> FleetMetrics:
+def add_metrics(builder, plant, scenario: Scenario, robots: dict[str, RobotHardware],
+                humans: HumanOperators | None) -> FleetMetrics:
     names = [r.name for r in scenario.robots]
     metrics = builder.AddSystem(FleetMetrics(
         names, static_obstacles(scenario), tuple(scenario.floor.size),
         [r.battery.initial for r in scenario.robots], [r.pose for r in scenario.robots],
+        people=humans.count if humans else 0, person_radius=HUMAN_RADIUS,
         period=1.0 / scenario.output.metrics_rate_hz))
+    if humans is not None:
+        builder.Connect(humans.GetOutputPort("human_poses"), metrics.GetInputPort("human_poses"))
     for name in names:
         hw = robots[name]
         builder.Connect(plant.get_state_output_port(hw.handles.base), metrics.GetInputPort(f"{name}.base_state"))
@@ -288,12 +315,13 @@ def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat
     robots = {h.name: add_robot_hardware(builder, plant, h, scenario, i) for i, h in enumerate(handles)}
     for hw in robots.values():
         connect_custody(builder, custody, hw)
-    add_protective_fields(builder, plant, robots)
+    humans = add_humans(builder, plant, scene_graph, scenario, world, robots, custody)
+    add_protective_fields(builder, plant, robots, humans)
     grid = known_map(scenario)
     controllers = add_controllers(builder, scenario, robots, grid, controller)
     export_interface(builder, robots, controllers)
     builder.ExportOutput(custody.GetOutputPort("custody"), "package_custody")
-    metrics = add_metrics(builder, plant, scenario, robots)
+    metrics = add_metrics(builder, plant, scenario, robots, humans)
     traces = add_traces(builder, plant, robots)
     logger = add_mcap_log(builder, plant, scenario, robots, custody, log_path) if log_path else None
     visualizer = None
@@ -305,4 +333,4 @@ def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat
     diagram = builder.Build()
     diagram.set_name(scenario.name)
     return Factory(scenario, diagram, plant, scene_graph, world, robots, custody, metrics, controllers,
-                   traces, visualizer, grid, logger)
+                   traces, humans, visualizer, grid, logger)

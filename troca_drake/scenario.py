@@ -128,6 +128,14 @@ class Operator:
 
 
 @dc.dataclass
+class Humans:
+    count: int = 0                # people walking the open space
+    speed: float = 1.2            # walking speed, m/s
+    perturbations_per_hour: float = 0.0  # packages taken off or moved between shelf slots, fleet-wide
+    pause_s: float = 5.0          # how long a person lingers at each destination, s
+
+
+@dc.dataclass
 class Network:
     latency_s: float = 0.05       # one-way delivery latency, s
     loss: float = 0.0             # probability that a message is lost, 0..1 (seeded)
@@ -171,6 +179,7 @@ class Scenario:
     packages: list[Package] = dc.field(default_factory=list)
     robots: list[Robot] = dc.field(default_factory=list)
     operators: list[Operator] = dc.field(default_factory=list)
+    humans: Humans = dc.field(default_factory=Humans)
     network: Network = dc.field(default_factory=Network)
     sensing: Sensing = dc.field(default_factory=Sensing)
     output: Output = dc.field(default_factory=Output)
@@ -793,6 +802,14 @@ def _check_people_and_network(s: Scenario) -> None:
             _fail(f"{path}.role", f"unknown role '{op.role}'; use one of {', '.join(OPERATOR_ROLES)}")
         if op.cell and op.cell not in cells:
             _fail(f"{path}.cell", f"unknown cell '{op.cell}'; cells are {', '.join(sorted(cells)) or 'none'}")
+    if not (isinstance(s.humans.count, int) and 0 <= s.humans.count <= 50):
+        _fail("humans.count", f"must be a whole number from 0 to 50, got {s.humans.count}")
+    if not (_number(s.humans.speed) and 0.2 <= s.humans.speed <= 2.5):
+        _fail("humans.speed", f"must be a walking speed from 0.2 to 2.5 m/s, got {s.humans.speed}")
+    if not (_number(s.humans.perturbations_per_hour) and s.humans.perturbations_per_hour >= 0):
+        _fail("humans.perturbations_per_hour", f"must be >= 0, got {s.humans.perturbations_per_hour}")
+    if not (_number(s.humans.pause_s) and s.humans.pause_s >= 0):
+        _fail("humans.pause_s", f"must be >= 0 s, got {s.humans.pause_s}")
     if not (_number(s.network.latency_s) and s.network.latency_s >= 0):
         _fail("network.latency_s", f"must be >= 0 s, got {s.network.latency_s}")
     if not (_number(s.network.loss) and 0 <= s.network.loss < 1):

@@ -89,7 +89,10 @@ def collect_metrics(factory: Factory, context) -> dict:
     flat.update(factory.metrics.summary(factory.metrics.GetMyContextFromRoot(context)))
     for name, hw in factory.robots.items():
         battery_ctx = hw.battery.GetMyContextFromRoot(context)
-        flat[f"robots.{name}.final_battery"] = float(hw.battery.GetOutputPort("battery").Eval(battery_ctx)[0])
+        final = float(hw.battery.GetOutputPort("battery").Eval(battery_ctx)[0])
+        flat[f"robots.{name}.final_battery"] = final
+        # FleetMetrics samples the battery before its own update at the same instant.
+        flat[f"robots.{name}.min_battery"] = min(flat[f"robots.{name}.min_battery"], final)
         flat[f"robots.{name}.energy_wh"] = float(hw.battery.GetOutputPort("energy_used").Eval(battery_ctx)[0]) / 3600.0
         if name in factory.controllers:
             progress = factory.controllers[name].progress(factory.controllers[name].GetMyContextFromRoot(context))

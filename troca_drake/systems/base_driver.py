@@ -294,8 +294,9 @@ class BaseDriver(LeafSystem):
             return mode, np.array([*desired[:3], 0.0, 0.0, 0.0])
         if command is not None and command.request_id != mode.last_request_id:
             if not all(math.isfinite(v) for v in (command.x, command.y, command.theta)):
+                # The new request replaces the running one: fail it and hold here.
                 fb = ActionFeedback("move", command.request_id, FAILED, "target pose is not finite", t)
-                return BaseDriverState(command.request_id, mode.plan, fb), desired
+                return BaseDriverState(command.request_id, None, fb), np.array([*desired[:3], 0.0, 0.0, 0.0])
             # Plan from the current desired pose (the PD setpoint), so a request that
             # pre-empts a running motion continues smoothly from where the robot is headed.
             start = (float(base[0]), float(base[1]), float(desired[2])) if mode.plan is None \

@@ -20,7 +20,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from troca_drake import robot_geometry as geo
-from troca_drake.scenario import robot_footprint
+from troca_drake.scenario import OVERLAP_AREA_TOLERANCE, overlap_area, robot_footprint
 
 
 # Collision events kept for the report (the count is kept in full).
@@ -29,41 +29,37 @@ MAX_EVENTS = 20
 PER_ROBOT = 7
 
 
-def _inside(point: np.ndarray, polygon: np.ndarray) -> bool:
-    """Even-odd point-in-polygon test."""
-    x, y = point
-    inside = False
-    n = len(polygon)
+def polygons_overlap(convex: np.ndarray, other: np.ndarray) -> bool:
+    """True where a convex CCW polygon (a footprint or field) and any simple polygon
+    share area; polygons that only touch at an edge or corner do not overlap."""
+    return overlap_area(other, convex) > OVERLAP_AREA_TOLERANCE
+
+
+def footprint_distance(footprint: np.ndarray, x: float, y: float) -> float:
+    """Distance from a point to a convex CCW polygon (0 inside)."""
+    inside = True
+    best = math.inf
+    n = len(footprint)
     for i in range(n):
-        x1, y1 = polygon[i]
-        x2, y2 = polygon[(i + 1) % n]
-        if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
-            inside = not inside
-    return inside
-
-
-def _segments_cross(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> bool:
-    def orient(p, q, r):
-        return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
-    return (orient(a, b, c) * orient(a, b, d) < 0) and (orient(c, d, a) * orient(c, d, b) < 0)
-
-
-def polygons_overlap(p: np.ndarray, q: np.ndarray) -> bool:
-    """True where two simple polygons share interior (touching edges do not count)."""
-    if any(_inside(v, q) for v in p) or any(_inside(v, p) for v in q):
-        return True
-    for i in range(len(p)):
-        for j in range(len(q)):
-            if _segments_cross(p[i], p[(i + 1) % len(p)], q[j], q[(j + 1) % len(q)]):
-                return True
-    return False
+        a, b = footprint[i], footprint[(i + 1) % n]
+        ab = b - a
+        if ab[0] * (y - a[1]) - ab[1] * (x - a[0]) < 0:
+            inside = False
+        u = np.clip(((x - a[0]) * ab[0] + (y - a[1]) * ab[1]) / float(ab @ ab), 0.0, 1.0)
+        best = min(best, math.hypot(x - a[0] - u * ab[0], y - a[1] - u * ab[1]))
+    return 0.0 if inside else best
 
 
 def contacts(poses: list[tuple[float, float, float]], obstacles: list[tuple[str, np.ndarray]],
-             floor_size: tuple[float, float]) -> set[tuple[str, str]]:
-    """Every robot-obstacle, robot-robot and robot-wall overlap, as (robot index, other) pairs."""
+             floor_size: tuple[float, float], people_xy=(), person_radius: float = 0.25) -> set[tuple[str, str]]:
+    """Every robot-obstacle, robot-robot, robot-person and robot-wall overlap,
+    as (robot index, other) pairs."""
     found: set[tuple[str, str]] = set()
     prints = [robot_footprint(*p) for p in poses]
+    for i, fp in enumerate(prints):
+        for k, (hx, hy) in enumerate(people_xy):
+            if footprint_distance(fp, hx, hy) < person_radius:
+                found.add((str(i), f"person_{k}"))
     radius = geo.FOOTPRINT_RADIUS
     sx, sy = floor_size
     for i, fp in enumerate(prints):
@@ -89,7 +85,7 @@ class FleetMetrics(LeafSystem):
 
     def __init__(self, robot_names: list[str], obstacles: list[tuple[str, np.ndarray]],
                  floor_size: tuple[float, float], initial_batteries: list[float], initial_poses,
-                 period: float = 0.1):
+                 people: int = 0, person_radius: float = 0.25, period: float = 0.1):
         super().__init__()
         self.set_name("fleet_metrics")
         self._names = list(robot_names)
@@ -107,6 +103,10 @@ class FleetMetrics(LeafSystem):
             per_robot[PER_ROBOT * i + 2: PER_ROBOT * i + 4] = initial_poses[i][:2]
         self._robots = self.DeclareDiscreteState(per_robot)
         self._collisions = self.DeclareDiscreteState(np.zeros(1))
+        # Closest approach of any robot footprint to any person's body, m.
+        self._people, self._person_radius = people, person_radius
+        self._human_poses = self.DeclareVectorInputPort("human_poses", 2 * people)
+        self._min_human = self.DeclareDiscreteState(np.array([math.inf]))
         # The set of active contacts, and the first collision events (time, robot, other).
         self._active = self.DeclareAbstractState(_abstract(frozenset()))
         self._events = self.DeclareAbstractState(_abstract(()))
@@ -130,7 +130,13 @@ class FleetMetrics(LeafSystem):
             robots[k + 6] = 1.0 if stopped else 0.0
             poses.append((x, float(base[1]), float(base[2])))
         state.get_mutable_discrete_state(self._robots).set_value(robots)
-        active = frozenset(contacts(poses, self._obstacles, self._floor))
+        people = self._human_poses.Eval(context).reshape(-1, 2) if self._people else np.zeros((0, 2))
+        if len(people):
+            closest = min(footprint_distance(robot_footprint(*p), hx, hy) - self._person_radius
+                          for p in poses for hx, hy in people)
+            previous_min = context.get_discrete_state(self._min_human).get_value()[0]
+            state.get_mutable_discrete_state(self._min_human).set_value([min(previous_min, closest)])
+        active = frozenset(contacts(poses, self._obstacles, self._floor, people, self._person_radius))
         previous = context.get_abstract_state(int(self._active)).get_value()
         new_events = sorted(active - previous)
         if new_events:
@@ -138,8 +144,8 @@ class FleetMetrics(LeafSystem):
             state.get_mutable_discrete_state(self._collisions).set_value([count])
             events = context.get_abstract_state(int(self._events)).get_value()
             t = round(context.get_time(), 3)
-            events += tuple((t, self._names[int(i)], other if not other.startswith("robot")
-                             else self._names[int(other[5:])]) for i, other in new_events)
+            events += tuple((t, self._names[int(i)], self._names[int(other[5:])] if other.startswith("robot")
+                             else other) for i, other in new_events)
             state.get_mutable_abstract_state(int(self._events)).set_value(events[:MAX_EVENTS])
         if active != previous:
             state.get_mutable_abstract_state(int(self._active)).set_value(active)
@@ -155,6 +161,8 @@ class FleetMetrics(LeafSystem):
             out[f"robots.{name}.min_battery"] = float(robots[k + 1])
             out[f"robots.{name}.protective_stops"] = int(robots[k + 4])
             out[f"robots.{name}.protective_stop_s"] = float(robots[k + 5])
+        if self._people:
+            out["safety.min_human_distance_m"] = float(context.get_discrete_state(self._min_human).get_value()[0])
         out["safety.protective_stops"] = int(sum(robots[PER_ROBOT * i + 4] for i in range(len(self._names))))
         return out
 

@@ -33,18 +33,20 @@ from troca_drake.interfaces import abstract_value
 from troca_drake.scenario import Location
 from troca_drake.systems import tags
 from troca_drake.systems.arm_driver import GripperEvent, GripperStatus
+from troca_drake.systems.humans import HumanEvent, HumanStatus, person_name
 from troca_drake.systems.robot import RobotHandles
 
 PACKAGE_COLOR = [0.72, 0.55, 0.35, 1.0]
 PACKAGE_TAG_SIDE = 0.12
+CARRY_HEIGHT = 1.1  # m, top of a package a person carries
 
 
 @dataclass(frozen=True)
 class Custody:
-    """Where one package is.  kind: "location", "slot", "gripper" or "loose"."""
+    """Where one package is.  kind: "location", "slot", "gripper", "carrier" or "loose"."""
 
     kind: str
-    holder: str                 # location name, or robot name
+    holder: str                 # location name, robot name, or person name (carrier)
     slot: int = -1              # deck slot, for kind "slot"
     pose: tuple = ()            # (x, y, z, yaw) of the grasp point, for kind "loose"
     origin: str = ""            # the location it was last picked from
@@ -54,6 +56,7 @@ class Custody:
 class CustodyState:
     packages: tuple[Custody, ...]             # in scenario package order
     statuses: tuple[GripperStatus, ...]       # per robot, the last event's outcome
+    human_status: HumanStatus = HumanStatus()  # the people's last custody event's outcome
     picks: int = 0
     failed_picks: int = 0
     places: int = 0
@@ -73,11 +76,18 @@ def tcp_world(robot: RobotHandles, body_poses) -> np.ndarray:
 
 
 def package_world_poses(state: CustodyState, locations: dict[str, Location],
-                        robots: list[RobotHandles], body_poses) -> list[RigidTransform]:
-    """The world pose of each package's grasp frame, from custody and the robots' true poses."""
+                        robots: list[RobotHandles], body_poses, human_xy=()) -> list[RigidTransform]:
+    """The world pose of each package's grasp frame, from custody and the true poses
+    of the robots and people."""
     index = {r.name: r for r in robots}
     poses = []
     for c in state.packages:
+        if c.kind == "carrier":
+            k = int(c.holder.rsplit("_", 1)[1])
+            # Held in front of the person's chest.
+            x, y = (human_xy[2 * k], human_xy[2 * k + 1]) if len(human_xy) > 2 * k else (0.0, 0.0)
+            poses.append(RigidTransform([x + 0.3, y, CARRY_HEIGHT]))
+            continue
         if c.kind == "location":
             x, y, z, yaw = locations[c.holder].grasp
             poses.append(RigidTransform(RotationMatrix.MakeZRotation(yaw), [x, y, z]))
@@ -97,7 +107,7 @@ def package_world_poses(state: CustodyState, locations: dict[str, Location],
 
 def apply_event(state: CustodyState, robot_index: int, robot: str, event: GripperEvent,
                 X_WB: RigidTransform, p_tcp: np.ndarray, locations: dict[str, Location],
-                package_info: tuple[PackageInfo, ...], body_poses_fn) -> CustodyState:
+                package_info: tuple[PackageInfo, ...], body_poses_fn, n_slots: int = 4) -> CustodyState:
     """Decide one gripper event of `robot` against the true geometry.
 
     Grasps and releases happen where the tool centre point really is
@@ -132,7 +142,9 @@ def apply_event(state: CustodyState, robot_index: int, robot: str, event: Grippe
     elif event.kind == "release_to_slot":
         occupied = [i for i, c in enumerate(packages) if c.kind == "slot" and c.holder == robot
                     and c.slot == event.slot]
-        if not in_gripper:
+        if not 0 <= event.slot < n_slots:
+            ok, reason = False, f"slot {event.slot} does not exist (the robot has {n_slots})"
+        elif not in_gripper:
             ok, reason = False, "gripper is empty"
         elif occupied:
             ok, reason = False, f"slot {event.slot} already holds package {package_info[occupied[0]].tag}"
@@ -143,7 +155,9 @@ def apply_event(state: CustodyState, robot_index: int, robot: str, event: Grippe
     elif event.kind == "take_from_slot":
         held = [i for i, c in enumerate(packages) if c.kind == "slot" and c.holder == robot
                 and c.slot == event.slot]
-        if in_gripper:
+        if not 0 <= event.slot < n_slots:
+            ok, reason = False, f"slot {event.slot} does not exist (the robot has {n_slots})"
+        elif in_gripper:
             ok, reason = False, f"gripper already holds package {package_info[in_gripper[0]].tag}"
         elif not held:
             ok, reason = False, f"slot {event.slot} is empty"
@@ -181,7 +195,39 @@ def apply_event(state: CustodyState, robot_index: int, robot: str, event: Grippe
     return CustodyState(tuple(packages), tuple(statuses), **counters)
 
 
-def unaccounted(state: CustodyState, locations: dict[str, Location], robots: list[str], n_slots: dict[str, int]) -> int:
+def apply_human_event(state: CustodyState, event: HumanEvent, locations: dict[str, Location],
+                      package_info: tuple[PackageInfo, ...]) -> CustodyState:
+    """A person takes the package at a location, or puts the one they carry there."""
+    packages = list(state.packages)
+    person = person_name(event.person)
+    ok, reason = True, ""
+    if event.location not in locations:
+        ok, reason = False, f"unknown location {event.location!r}"
+    elif event.kind == "take":
+        here = [i for i, c in enumerate(packages) if c.kind == "location" and c.holder == event.location]
+        carried = [i for i, c in enumerate(packages) if c.kind == "carrier" and c.holder == person]
+        if carried:
+            ok, reason = False, f"{person} already carries package {package_info[carried[0]].tag}"
+        elif not here:
+            ok, reason = False, f"no package at {event.location}"
+        else:
+            packages[here[0]] = Custody("carrier", person, origin=event.location)
+    elif event.kind == "put":
+        carried = [i for i, c in enumerate(packages) if c.kind == "carrier" and c.holder == person]
+        taken = any(c.kind == "location" and c.holder == event.location for c in packages)
+        if not carried:
+            ok, reason = False, f"{person} carries nothing"
+        elif taken:
+            ok, reason = False, f"{event.location} is occupied"
+        else:
+            packages[carried[0]] = Custody("location", event.location)
+    else:
+        ok, reason = False, f"unknown human event kind {event.kind!r}"
+    return replace(state, packages=tuple(packages), human_status=HumanStatus(event.seq, ok, reason))
+
+
+def unaccounted(state: CustodyState, locations: dict[str, Location], robots: list[str], n_slots: dict[str, int],
+                people: int = 0) -> int:
     """Packages whose custody is not one valid, exclusive place (0 in a sound run)."""
     seen: set = set()
     bad = 0
@@ -194,6 +240,9 @@ def unaccounted(state: CustodyState, locations: dict[str, Location], robots: lis
             key, valid = ("gripper", c.holder), c.holder in robots
         elif c.kind == "loose":
             key, valid = ("loose", c.pose), len(c.pose) == 4
+        elif c.kind == "carrier":
+            key = ("carrier", c.holder)
+            valid = c.holder in {person_name(k) for k in range(people)}
         else:
             key, valid = ("?",), False
         if not valid or key in seen:
@@ -207,12 +256,13 @@ class PackageCustody(LeafSystem):
 
     def __init__(self, scene_graph: SceneGraph, packages, locations: tuple[Location, ...],
                  robots: list[RobotHandles], n_slots: dict[str, int], tag_dictionary: str,
-                 cache_dir: str, period: float = 0.05):
+                 cache_dir: str, people: int = 0, period: float = 0.05):
         super().__init__()
         self.set_name("package_custody")
         self._locations = {loc.name: loc for loc in locations}
         self._robots = list(robots)
         self._n_slots = dict(n_slots)
+        self._people = people
         self._info = tuple(PackageInfo(p.tag, p.destination) for p in packages)
         self._source_id = scene_graph.RegisterSource("packages")
         self._frames = []
@@ -246,11 +296,17 @@ class PackageCustody(LeafSystem):
             "body_poses", AbstractValue.Make([RigidTransform()]))
         self._events = [self.DeclareAbstractInputPort(f"{r.name}.gripper_event", abstract_value(None))
                         for r in robots]
+        self._human_event = self.DeclareAbstractInputPort("human_event", abstract_value(None))
+        self._human_poses = self.DeclareVectorInputPort("human_poses", 2 * people)
         self.DeclareAbstractOutputPort(
             "geometry_pose", lambda: AbstractValue.Make(FramePoseVector()), self._calc_geometry_pose,
             prerequisites_of_calc={self.abstract_state_ticket(self._state),
-                                   self._body_poses.ticket()})
+                                   self._body_poses.ticket(), self._human_poses.ticket()})
         self.DeclareStateOutputPort("custody", self._state)
+        self.DeclareAbstractOutputPort(
+            "human_status", lambda: abstract_value(HumanStatus()),
+            lambda ctx, out: out.set_value(self._custody(ctx).human_status),
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)})
         for k, r in enumerate(robots):
             self.DeclareAbstractOutputPort(
                 f"{r.name}.gripper_status", lambda: abstract_value(GripperStatus(0, True, "")),
@@ -285,11 +341,12 @@ class PackageCustody(LeafSystem):
         return occ
 
     def unaccounted(self, state: CustodyState) -> int:
-        return unaccounted(state, self._locations, [r.name for r in self._robots], self._n_slots)
+        return unaccounted(state, self._locations, [r.name for r in self._robots], self._n_slots, self._people)
 
     def _calc_geometry_pose(self, context, output):
+        human_xy = self._human_poses.Eval(context) if self._people else ()
         poses = package_world_poses(self._custody(context), self._locations, self._robots,
-                                    self._body_poses.Eval(context))
+                                    self._body_poses.Eval(context), human_xy)
         fpv = output.get_mutable_value()
         fpv.clear()
         for frame, X in zip(self._frames, poses):
@@ -299,6 +356,7 @@ class PackageCustody(LeafSystem):
         custody = self._custody(context)
         new = custody
         body_poses = None
+        human_xy = self._human_poses.Eval(context) if self._people else ()
         for k, r in enumerate(self._robots):
             event = self._events[k].Eval(context)
             if event is None or event.seq <= new.statuses[k].seq:
@@ -308,6 +366,11 @@ class PackageCustody(LeafSystem):
             new = apply_event(new, k, r.name, event, body_poses[r.base_body_index],
                               tcp_world(r, body_poses), self._locations,
                               self._info, lambda s=new: package_world_poses(s, self._locations, self._robots,
-                                                                              body_poses))
+                                                                              body_poses, human_xy),
+                              n_slots=self._n_slots[r.name])
+        if self._people:
+            event = self._human_event.Eval(context)
+            if event is not None and event.seq > new.human_status.seq:
+                new = apply_human_event(new, event, self._locations, self._info)
         if new is not custody:
             state.get_mutable_abstract_state(int(self._state)).set_value(new)

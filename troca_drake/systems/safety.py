@@ -16,7 +16,7 @@ robot keeps its field; while turning in place, the circle it sweeps.
 
 Ports:
   inputs   <robot>.base_state (6) and <robot>.motion_intent (3: phase, heading,
-           planned speed) per robot
+           planned speed) per robot; human_poses (2 x people: x, y of each person)
   outputs  <robot>.protective_stop (1: 1.0 while the field is violated), from state
 """
 
@@ -29,6 +29,7 @@ from pydrake.systems.framework import LeafSystem
 
 from troca_drake import robot_geometry as geo
 from troca_drake.scenario import rectangle, robot_footprint
+from troca_drake.systems.humans import HUMAN_RADIUS
 from troca_drake.systems.metrics import polygons_overlap
 
 RESPONSE_TIME = 0.08      # s, S300 basic response time
@@ -60,16 +61,26 @@ def protective_field(x: float, y: float, intent: np.ndarray) -> np.ndarray | Non
     return None
 
 
-def field_violations(states: list[np.ndarray], intents: list[np.ndarray]) -> list[bool]:
-    """For each robot, whether another robot's footprint lies in its protective field."""
+def circle(x: float, y: float, r: float, n: int = 12) -> np.ndarray:
+    """A CCW n-gon circumscribing the circle (x, y, r)."""
+    angles = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    R = r / math.cos(math.pi / n)
+    return np.c_[x + R * np.cos(angles), y + R * np.sin(angles)]
+
+
+def field_violations(states: list[np.ndarray], intents: list[np.ndarray],
+                     people_xy: np.ndarray = np.zeros((0, 2)), person_radius: float = 0.25) -> list[bool]:
+    """For each robot, whether another robot's footprint or a person lies in its protective field."""
     prints = [robot_footprint(float(s[0]), float(s[1]), float(s[2])) for s in states]
+    prints += [circle(float(p[0]), float(p[1]), person_radius) for p in people_xy]
+    centres = [(float(s[0]), float(s[1])) for s in states] + [(float(p[0]), float(p[1])) for p in people_xy]
     stops = []
     for i, (s, intent) in enumerate(zip(states, intents)):
         field = protective_field(float(s[0]), float(s[1]), intent)
         hit = False
         if field is not None:
             reach = float(np.max(np.hypot(field[:, 0] - s[0], field[:, 1] - s[1])))
-            for j, other in enumerate(states):
+            for j, other in enumerate(centres):
                 if j != i and math.hypot(other[0] - s[0], other[1] - s[1]) < reach + geo.FOOTPRINT_RADIUS \
                         and polygons_overlap(field, prints[j]):
                     hit = True
@@ -81,12 +92,14 @@ def field_violations(states: list[np.ndarray], intents: list[np.ndarray]) -> lis
 class ProtectiveFields(LeafSystem):
     """Every robot's S300 protective field (see module doc)."""
 
-    def __init__(self, robot_names: list[str], period: float = 0.05):
+    def __init__(self, robot_names: list[str], people: int = 0, period: float = 0.05):
         super().__init__()
         self.set_name("protective_fields")
         self._names = list(robot_names)
         self._inputs = [self.DeclareVectorInputPort(f"{r}.base_state", 6) for r in robot_names]
         self._intents = [self.DeclareVectorInputPort(f"{r}.motion_intent", 3) for r in robot_names]
+        self._people = people
+        self._human_poses = self.DeclareVectorInputPort("human_poses", 2 * people)
         self._stops = [self.DeclareDiscreteState(1) for _ in robot_names]
         for name, index in zip(robot_names, self._stops):
             self.DeclareStateOutputPort(f"{name}.protective_stop", index)
@@ -95,5 +108,6 @@ class ProtectiveFields(LeafSystem):
     def _update(self, context, discrete_state):
         states = [port.Eval(context) for port in self._inputs]
         intents = [port.Eval(context) for port in self._intents]
-        for index, stop in zip(self._stops, field_violations(states, intents)):
+        people = self._human_poses.Eval(context).reshape(-1, 2) if self._people else np.zeros((0, 2))
+        for index, stop in zip(self._stops, field_violations(states, intents, people, HUMAN_RADIUS)):
             discrete_state.get_mutable_vector(index).SetAtIndex(0, 1.0 if stop else 0.0)

@@ -1,0 +1,315 @@
+"""Human operators' bodies on the factory floor (paper 3 and 5.4).
+
+People walk the open space between the cells and the warehouse, linger, and
+now and then take a package off a shelf or move it to another slot without
+telling the General Manager — the perturbations the robots' inventory task must
+discover.  Their bodies are a SceneGraph source (upright cylinders), so the
+lasers and cameras see them; the truth of every perturbation is recorded for
+the metrics.  People give way: a person stands still while a robot is close
+ahead of them.
+
+Ports:
+  inputs   body_poses (the plant's, for where robots are), custody (abstract
+           CustodyState, which slots hold packages), human_status (abstract
+           HumanStatus from package custody)
+  outputs  geometry_pose (FramePoseVector), human_poses (vector 2 x count:
+           x, y of each person), human_event (abstract HumanEvent for custody),
+           humans (abstract HumansState, ground truth for metrics)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import (Cylinder, FramePoseVector, GeometryFrame, GeometryInstance,
+                              MakePhongIllustrationProperties, PerceptionProperties, ProximityProperties,
+                              Rgba, SceneGraph, Sphere)
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import LeafSystem
+
+from troca_drake.interfaces import abstract_value
+from troca_drake.navigation import OccupancyGrid, grid_from_polygons, inflate, plan_route
+from troca_drake.noise import rng_for
+from troca_drake.scenario import Location, Scenario
+
+HUMAN_RADIUS = 0.25        # m, body cylinder
+HUMAN_HEIGHT = 1.70        # m
+HUMAN_COLOR = [0.95, 0.45, 0.1, 1.0]   # high-visibility vest orange
+# A person yields while a robot's centre is this close ahead of them.
+YIELD_DISTANCE = 1.4       # m
+YIELD_HALF_ANGLE = math.radians(70)
+# People stand this far out from a shelf slot's grasp point to handle its package.
+HANDLING_STANDOFF = 0.55   # m
+# Humans plan on a coarser grid than robots: they are small and patient.
+HUMAN_GRID = 0.2           # m
+UNIFORM_TABLE = 1 << 14
+
+
+@dataclass(frozen=True)
+class HumanEvent:
+    """A person taking a package from, or putting one at, a location."""
+
+    seq: int
+    person: int
+    kind: str          # "take" or "put"
+    location: str
+
+
+@dataclass(frozen=True)
+class HumanStatus:
+    seq: int = 0
+    success: bool = True
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """The truth of one inventory perturbation, for the metrics."""
+
+    time: float
+    person: int
+    package: int       # tag
+    kind: str          # "moved" or "removed"
+    source: str
+    target: str = ""   # for "moved"
+
+
+@dataclass(frozen=True)
+class Person:
+    x: float
+    y: float
+    yaw: float
+    route: tuple = ()          # remaining waypoints
+    mode: str = "deciding"     # "deciding", "walking", "lingering", "handling"
+    until: float = 0.0
+    errand: tuple = ()         # ("take", location) or ("put", location), while walking to it
+    carrying: int = -1         # package tag
+    keeps: bool = False        # a taken package is carried away rather than moved
+
+
+@dataclass(frozen=True)
+class HumansState:
+    people: tuple[Person, ...]
+    counter: int = 0
+    event: HumanEvent | None = None
+    next_perturbation: int = 0
+    perturbations: tuple[Perturbation, ...] = ()
+    taken_from: str = ""       # source of the package in hand, for the record
+    event_seq: int = 0         # seq of the last custody event asked for
+
+
+def person_name(k: int) -> str:
+    return f"person_{k}"
+
+
+def perturbation_times(rate_per_hour: float, duration: float, seed: int) -> tuple[float, ...]:
+    """A seeded Poisson stream of perturbation times over the run."""
+    if rate_per_hour <= 0:
+        return ()
+    rng = rng_for(seed, "humans.perturbations")
+    times, t = [], 0.0
+    while True:
+        t += float(rng.exponential(3600.0 / rate_per_hour))
+        if t >= duration:
+            return tuple(times)
+        times.append(round(t, 3))
+
+
+def walk(person: Person, speed: float, dt: float, robots_xy: np.ndarray) -> Person:
+    """Advance along the route by speed*dt, unless a robot is close ahead."""
+    if not person.route:
+        return person
+    tx, ty = person.route[0]
+    dx, dy = tx - person.x, ty - person.y
+    dist = math.hypot(dx, dy)
+    heading = math.atan2(dy, dx) if dist > 1e-9 else person.yaw
+    for rx, ry in robots_xy:
+        ox, oy = rx - person.x, ry - person.y
+        d = math.hypot(ox, oy)
+        if d < YIELD_DISTANCE and abs(math.remainder(math.atan2(oy, ox) - heading, 2 * math.pi)) < YIELD_HALF_ANGLE:
+            return replace(person, yaw=heading)
+    step = speed * dt
+    if step >= dist:
+        return replace(person, x=tx, y=ty, yaw=heading, route=person.route[1:])
+    return replace(person, x=person.x + dx / dist * step, y=person.y + dy / dist * step, yaw=heading)
+
+
+class HumanOperators(LeafSystem):
+    """The people on the floor (see module doc)."""
+
+    def __init__(self, scene_graph: SceneGraph, scenario: Scenario, locations: tuple[Location, ...],
+                 obstacles: list[tuple[str, np.ndarray]], robot_body_indices: list[int],
+                 package_tags: tuple[int, ...], period: float = 0.1):
+        super().__init__()
+        self.set_name("human_operators")
+        cfg = scenario.humans
+        self._speed, self._pause, self._period = cfg.speed, cfg.pause_s, period
+        self._robots = list(robot_body_indices)
+        self._tags = tuple(package_tags)
+        self._slots = tuple(loc for loc in locations if loc.kind == "shelf_slot")
+        self._grid = inflate(grid_from_polygons(scenario.floor.size, [p for _, p in obstacles],
+                                                resolution=HUMAN_GRID), HUMAN_RADIUS + 0.15)
+        free = np.argwhere(~self._grid.occupied)
+        self._free_cells = free[np.lexsort((free[:, 1], free[:, 0]))]
+        self._uniform = rng_for(scenario.seed, "humans").random(UNIFORM_TABLE)
+        self._schedule = perturbation_times(cfg.perturbations_per_hour, scenario.duration, scenario.seed)
+        self._n = cfg.count
+
+        self._source_id = scene_graph.RegisterSource("humans")
+        self._frames = []
+        for k in range(self._n):
+            frame = scene_graph.RegisterFrame(self._source_id, GeometryFrame(person_name(k)))
+            self._frames.append(frame)
+            for name, shape, X in (("body", Cylinder(HUMAN_RADIUS, HUMAN_HEIGHT - 0.25),
+                                    RigidTransform([0, 0, (HUMAN_HEIGHT - 0.25) / 2])),
+                                   ("head", Sphere(0.12), RigidTransform([0, 0, HUMAN_HEIGHT - 0.12]))):
+                geometry = GeometryInstance(X, shape, f"{person_name(k)}/{name}")
+                geometry.set_illustration_properties(MakePhongIllustrationProperties(HUMAN_COLOR))
+                geometry.set_proximity_properties(ProximityProperties())
+                perception = PerceptionProperties()
+                perception.AddProperty("phong", "diffuse", Rgba(*HUMAN_COLOR))
+                geometry.set_perception_properties(perception)
+                scene_graph.RegisterGeometry(self._source_id, frame, geometry)
+
+        people = []
+        for k in range(self._n):
+            row, col = self._free_cells[int(self._uniform[k] * len(self._free_cells))]
+            x, y = self._grid.center_of((int(row), int(col)))
+            people.append(Person(float(x), float(y), 0.0))
+        self._state = self.DeclareAbstractState(abstract_value(HumansState(tuple(people), counter=self._n)))
+        self._body_poses = self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
+        self._custody = self.DeclareAbstractInputPort("custody", abstract_value(None))
+        self._status = self.DeclareAbstractInputPort("human_status", abstract_value(HumanStatus()))
+        state_ticket = {self.abstract_state_ticket(self._state)}
+        self.DeclareAbstractOutputPort("geometry_pose", lambda: AbstractValue.Make(FramePoseVector()),
+                                       self._calc_geometry_pose, prerequisites_of_calc=state_ticket)
+        self.DeclareVectorOutputPort("human_poses", 2 * self._n, self._calc_human_poses,
+                                     prerequisites_of_calc=state_ticket)
+        self.DeclareAbstractOutputPort("human_event", lambda: abstract_value(None),
+                                       lambda ctx, out: out.set_value(self._humans(ctx).event),
+                                       prerequisites_of_calc=state_ticket)
+        self.DeclareStateOutputPort("humans", self._state)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+
+    @property
+    def source_id(self):
+        return self._source_id
+
+    @property
+    def count(self) -> int:
+        return self._n
+
+    def _humans(self, context) -> HumansState:
+        return context.get_abstract_state(int(self._state)).get_value()
+
+    def _calc_geometry_pose(self, context, output):
+        fpv = output.get_mutable_value()
+        fpv.clear()
+        for frame, p in zip(self._frames, self._humans(context).people):
+            fpv.set_value(frame, RigidTransform([p.x, p.y, 0.0]))
+
+    def _calc_human_poses(self, context, output):
+        people = self._humans(context).people
+        output.SetFromVector(np.array([v for p in people for v in (p.x, p.y)], dtype=float))
+
+    # -- decisions ---------------------------------------------------------------
+
+    def _u(self, state: HumansState) -> tuple[float, HumansState]:
+        return float(self._uniform[state.counter % UNIFORM_TABLE]), replace(state, counter=state.counter + 1)
+
+    def _stand_point(self, loc: Location) -> tuple[float, float]:
+        x, y, _, yaw = loc.grasp
+        # The package faces the aisle with its yaw + pi side; stand in the aisle.
+        return (x - HANDLING_STANDOFF * math.cos(yaw), y - HANDLING_STANDOFF * math.sin(yaw))
+
+    def _route(self, person: Person, goal) -> tuple:
+        route = plan_route(self._grid, (person.x, person.y), goal)
+        return tuple(tuple(float(v) for v in w) for w in route) if route else ()
+
+    def decide(self, k: int, person: Person, state: HumansState, t: float, custody) -> tuple[Person, HumansState]:
+        """Choose what person k does next: an errand if one is due, else a stroll."""
+        occupied = {c.holder for c in custody.packages if c.kind == "location"} if custody is not None else set()
+        if person.carrying >= 0 and not person.keeps:
+            free = [s for s in self._slots if s.name not in occupied]
+            if free:
+                u, state = self._u(state)
+                target = free[int(u * len(free))]
+                return replace(person, route=self._route(person, self._stand_point(target)), mode="walking",
+                               errand=("put", target.name)), state
+        due = (state.next_perturbation < len(self._schedule) and t >= self._schedule[state.next_perturbation]
+               and state.next_perturbation % max(self._n, 1) == k and person.carrying < 0)
+        if due:
+            stocked = [s for s in self._slots if s.name in occupied]
+            state = replace(state, next_perturbation=state.next_perturbation + 1)
+            if stocked:
+                u, state = self._u(state)
+                target = stocked[int(u * len(stocked))]
+                return replace(person, route=self._route(person, self._stand_point(target)), mode="walking",
+                               errand=("take", target.name)), state
+        u, state = self._u(state)
+        row, col = self._free_cells[int(u * len(self._free_cells))]
+        goal = self._grid.center_of((int(row), int(col)))
+        return replace(person, route=self._route(person, goal), mode="walking", errand=()), state
+
+    def _update(self, context, state_out):
+        t = context.get_time()
+        state = self._humans(context)
+        poses = self._body_poses.Eval(context)
+        robots_xy = np.array([poses[i].translation()[:2] for i in self._robots]).reshape(-1, 2)
+        custody = self._custody.Eval(context)
+        status = self._status.Eval(context)
+        people = list(state.people)
+        for k, person in enumerate(people):
+            if person.mode == "handling":
+                event = state.event
+                if event is None or status is None or status.seq != event.seq:
+                    continue
+                if event.kind == "take":
+                    tag = self._tag_at(custody, k, event.location)
+                    if status.success and tag >= 0:
+                        u, state = self._u(state)
+                        keeps = u < 0.5
+                        record = Perturbation(t, k, tag, "removed", event.location) if keeps else None
+                        person = replace(person, carrying=tag, keeps=keeps, mode="lingering", until=t + self._pause)
+                        state = replace(state, taken_from=event.location,
+                                        perturbations=state.perturbations + ((record,) if record else ()))
+                    else:
+                        person = replace(person, mode="lingering", until=t + self._pause)
+                else:
+                    if status.success:
+                        record = Perturbation(t, k, person.carrying, "moved", state.taken_from, event.location)
+                        state = replace(state, perturbations=state.perturbations + (record,))
+                        person = replace(person, carrying=-1)
+                    person = replace(person, mode="lingering", until=t + self._pause)
+                state = replace(state, event=None)
+            elif person.mode == "lingering":
+                if t >= person.until:
+                    person = replace(person, mode="deciding")
+            elif person.mode == "walking":
+                person = walk(person, self._speed, self._period, robots_xy)
+                if not person.route:
+                    if person.errand and state.event is None:
+                        event = HumanEvent(state.event_seq + 1, k, person.errand[0], person.errand[1])
+                        state = replace(state, event=event, event_seq=event.seq)
+                        person = replace(person, mode="handling", errand=())
+                    elif person.errand:
+                        continue  # wait for the other person's handling to finish
+                    else:
+                        person = replace(person, mode="lingering", until=t + self._pause)
+            if person.mode == "deciding":
+                person, state = self.decide(k, person, state, t, custody)
+            people[k] = person
+        state = replace(state, people=tuple(people))
+        state_out.get_mutable_abstract_state(int(self._state)).set_value(state)
+
+    def _tag_at(self, custody, k: int, location: str) -> int:
+        """The tag of the package person k just took from `location` (now in their hands)."""
+        if custody is None:
+            return -1
+        for tag, c in zip(self._tags, custody.packages):
+            if c.kind == "carrier" and c.holder == person_name(k) and c.origin == location:
+                return tag
+        return -1
