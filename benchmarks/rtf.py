@@ -49,7 +49,7 @@ from troca_drake import factory as factory_mod
 from troca_drake import paths, simulation
 from troca_drake.interfaces import RUNNING, SUCCEEDED, DisplayText, MoveToPosition, abstract_value
 from troca_drake.scenario import Scenario
-from troca_drake.systems.robot import add_robot, set_arm_default
+from troca_drake.systems.robot import add_robot_footprint, add_robot, set_arm_default
 from troca_drake.systems.ur5_kinematics import Q_HOME
 from troca_drake.systems.world import add_world
 
@@ -102,10 +102,13 @@ def bare_plant(scenario: Scenario):
     """The factory's plant alone, each model instance held at its initial pose."""
     builder = DiagramBuilder()
     plant, scene_graph = factory_mod.add_plant(builder, scenario)
-    add_world(plant, scenario)
+    # The same geometry as the factory: proximity under SceneGraph sources, not the plant's.
+    add_world(plant, scenario, scene_graph=scene_graph)
     handles = [add_robot(plant, r.name, (r.pose[0], r.pose[1], math.radians(r.pose[2])))
                for r in scenario.robots]
     plant.Finalize()
+    for h in handles:
+        add_robot_footprint(plant, scene_graph, h)
     for h, r in zip(handles, scenario.robots):
         set_arm_default(plant, h, Q_HOME)
         base = np.array([r.pose[0], r.pose[1], math.radians(r.pose[2]), 0.0, 0.0, 0.0])
@@ -114,7 +117,6 @@ def bare_plant(scenario: Scenario):
             source = builder.AddSystem(ConstantVectorSource(xd))
             source.set_name(f"{plant.GetModelInstanceName(instance)}.desired_state")
             builder.Connect(source.get_output_port(), plant.get_desired_state_input_port(instance))
-    factory_mod.filter_all_contact(scene_graph)
     return builder.Build()
 
 

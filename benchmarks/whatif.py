@@ -57,6 +57,22 @@ def patch_discrete_plant() -> None:
     factory.add_plant = add_plant
 
 
+def patch_no_plant_collision() -> None:
+    """The plant registers no proximity geometry, so it never evaluates the contact query."""
+    from pydrake.multibody.plant import MultibodyPlant
+    from troca_drake.systems import world
+    world._Registrar.solid_orig = world._Registrar.solid
+    def solid(self, name, X, shape, color, collide=True):
+        return world._Registrar.solid_orig(self, name, X, shape, color, collide=False)
+    world._Registrar.solid = solid
+    MultibodyPlant.RegisterCollisionGeometry = lambda *a, **k: None
+    import troca_drake.paths as paths, tempfile, re
+    text = re.sub(r"<collision.*?</collision>", "", paths.MIR100_URDF.read_text(), flags=re.S)
+    tmp = Path(tempfile.mkdtemp()) / "mir100.urdf"
+    tmp.write_text(text)
+    paths.MIR100_URDF = tmp
+
+
 def patch_custody_rate() -> None:
     from troca_drake.systems.packages import PackageCustody
     original = PackageCustody._calc_geometry_pose
@@ -80,7 +96,8 @@ def patch_slow_rates() -> None:
 
 
 PATCHES = {"slow_rates": patch_slow_rates, "baseline": lambda: None, "immutable": patch_immutable,
-           "discrete_plant": patch_discrete_plant, "custody_rate": patch_custody_rate}
+           "discrete_plant": patch_discrete_plant, "custody_rate": patch_custody_rate,
+           "no_plant_collision": patch_no_plant_collision}
 
 
 def child(variant: str, robots: int, duration: float) -> None:

@@ -301,7 +301,6 @@ def _closed_loop(pose=START):
     from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
     from pydrake.systems.framework import DiagramBuilder
 
-    from troca_drake.factory import filter_all_contact
     from troca_drake.systems.robot import add_robot, set_arm_default
     from troca_drake.systems.ur5_kinematics import Q_HOME
 
@@ -317,7 +316,6 @@ def _closed_loop(pose=START):
     for port in ("move_to_position", "battery", "protective_stop"):
         builder.ExportInput(driver.GetInputPort(port), port)
     builder.ExportInput(plant.get_desired_state_input_port(handles.arm), "arm_desired")
-    filter_all_contact(scene_graph)
     diagram = builder.Build()
     sim = Simulator(diagram)
     ctx = sim.get_mutable_context()
@@ -407,8 +405,6 @@ def test_closed_loop_protective_stop_pauses_and_resumes(loop):
     _assert_at(base, goal)
 
 
-@pytest.mark.xfail(strict=True, reason="a non-finite request keeps the pre-empted plan running, and its later "
-                                       "success reports the older request id after the newer one failed")
 def test_rejected_request_during_a_move_keeps_feedback_on_the_latest_id():
     driver = bd.BaseDriver("r", START, seed=0)
     desired = np.array([*START, 0, 0, 0])

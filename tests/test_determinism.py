@@ -68,9 +68,6 @@ def test_full_run_delivers_safely(scripted_run):
     assert r["final_battery"] < 0.8 and r["energy_wh"] > 0
 
 
-@pytest.mark.xfail(strict=True, reason="FleetMetrics reads the battery output before the battery's own update "
-                                       "at the same instant, so min_battery misses the last update: one_cell's "
-                                       "60 s run reports min_battery 0.797297 > final_battery 0.797287")
 def test_min_battery_is_the_lowest_charge_reached(scripted_run):
     from mcap.reader import make_reader
     with open(Path(scripted_run.out_dir) / "log.mcap", "rb") as f:

@@ -18,9 +18,6 @@ def shifted(poly, dx, dy=0.0):
     return poly + [dx, dy]
 
 
-TOUCHING_BUG = pytest.mark.xfail(
-    strict=True, reason="metrics._inside counts a vertex lying on the other polygon's boundary as inside, "
-                        "so polygons that only touch are reported as overlapping")
 
 
 @pytest.mark.parametrize("other, expected", [
@@ -32,10 +29,10 @@ TOUCHING_BUG = pytest.mark.xfail(
     (shifted(UNIT, 2.0), False),                # disjoint
     (shifted(UNIT, 1.0001), False),
     (shifted(UNIT, 1.0001, 1.0001), False),
-    pytest.param(shifted(UNIT, 1.0), False, id="touching-edge-east", marks=TOUCHING_BUG),
-    pytest.param(shifted(UNIT, -1.0), False, id="touching-edge-west", marks=TOUCHING_BUG),
-    pytest.param(shifted(UNIT, 1.0, 0.5), False, id="touching-part-of-edge", marks=TOUCHING_BUG),
-    pytest.param(shifted(UNIT, 1.0, 1.0), False, id="touching-corner", marks=TOUCHING_BUG),
+    pytest.param(shifted(UNIT, 1.0), False, id="touching-edge-east"),
+    pytest.param(shifted(UNIT, -1.0), False, id="touching-edge-west"),
+    pytest.param(shifted(UNIT, 1.0, 0.5), False, id="touching-part-of-edge"),
+    pytest.param(shifted(UNIT, 1.0, 1.0), False, id="touching-corner"),
 ])
 def test_polygons_overlap(other, expected):
     assert m.polygons_overlap(UNIT, other) is expected

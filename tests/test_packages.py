@@ -307,8 +307,6 @@ def test_leaf_outputs_follow_events(custody_system, layout):
     assert system.GetOutputPort(f"{ROBOT}.gripper_status").Eval(ctx) == GripperStatus(3, False, "gripper is empty")
 
 
-@pytest.mark.xfail(strict=True, reason="apply_event does not check the deck slot index: a release into "
-                                       "slot 7 of a 4-slot robot succeeds and makes the package unaccounted")
 def test_release_to_a_slot_that_does_not_exist_is_refused(layout):
     one_cell, locs, _, _ = layout
     X, tcp = at_approach(locs, "a_in")

@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.geometry import (CollisionFilterDeclaration, GeometrySet, Meshcat, MeshcatVisualizer,
+from pydrake.geometry import (Meshcat, MeshcatVisualizer,
                               MeshcatVisualizerParams, Role, SceneGraph)
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
@@ -31,15 +31,16 @@ from troca_drake.systems.metrics import FleetMetrics
 from troca_drake.systems.packages import PackageCustody
 from troca_drake.systems.humans import HUMAN_RADIUS, HumanOperators
 from troca_drake.systems.safety import ProtectiveFields
-from troca_drake.systems.robot import RobotHandles, add_robot, add_robot_tags, set_arm_default
+from troca_drake.systems.robot import (RobotHandles, add_robot, add_robot_footprint, add_robot_tags,
+                                      set_arm_default)
 from troca_drake.systems.scripted import ScriptedController, tour_script
 from troca_drake.systems.ur5_kinematics import Q_HOME
 from troca_drake.systems.world import WorldInfo, add_world, static_obstacles
 
 CONTROLLERS = ("scripted", "baseline", "troca", "none")
 # Driver and sensor rates (s).
-DRIVER_PERIOD = 0.05
-BATTERY_PERIOD = 0.1
+DRIVER_PERIOD = 0.1
+BATTERY_PERIOD = 0.5
 # Ground-truth log rate for plots (s).
 TRACE_PERIOD = 0.5
 # SAP fails to converge once a robot comes to rest with joint velocities of
@@ -83,7 +84,10 @@ class Factory:
 
 
 def add_plant(builder: DiagramBuilder, scenario: Scenario) -> tuple[MultibodyPlant, SceneGraph]:
-    config = MultibodyPlantConfig(time_step=scenario.time_step, discrete_contact_approximation=PLANT_SOLVER)
+    # Unsampled output ports: the plant steps as a discrete update, and the
+    # simulator need not redo its per-step bookkeeping for sampled outputs.
+    config = MultibodyPlantConfig(time_step=scenario.time_step, discrete_contact_approximation=PLANT_SOLVER,
+                                  use_sampled_output_ports=False)
     # Gravity stays on: with zero gravity a robot at rest gives SAP an all-zero
     # momentum scale and it stops converging (seen at rest after ~90 s).
     return AddMultibodyPlant(config, builder)
@@ -294,23 +298,18 @@ def add_mcap_log(builder, plant, scenario: Scenario, robots: dict[str, RobotHard
     return logger
 
 
-def filter_all_contact(scene_graph: SceneGraph) -> None:
-    """Nothing in the factory is meant to touch: collisions are counted geometrically
-    by FleetMetrics, so the plant need not compute contact forces at all."""
-    ids = scene_graph.model_inspector().GetAllGeometryIds(Role.kProximity)
-    scene_graph.collision_filter_manager().Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(ids)))
-
-
 def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat | None = None,
           cache_dir: str | None = None, log_path: str | None = None) -> Factory:
     """The whole factory of `scenario` as one Diagram."""
     builder = DiagramBuilder()
     plant, scene_graph = add_plant(builder, scenario)
-    world = add_world(plant, scenario, cache_dir)
+    world = add_world(plant, scenario, cache_dir, scene_graph=scene_graph)
     handles = [add_robot(plant, r.name, (r.pose[0], r.pose[1], math.radians(r.pose[2]))) for r in scenario.robots]
     for h, r in zip(handles, scenario.robots):
         add_robot_tags(plant, h, r.tag, world.tag_dictionary, world.cache_dir)
     plant.Finalize()
+    for h in handles:
+        add_robot_footprint(plant, scene_graph, h)
     custody = add_packages(builder, scene_graph, plant, scenario, world, handles)
     robots = {h.name: add_robot_hardware(builder, plant, h, scenario, i) for i, h in enumerate(handles)}
     for hw in robots.values():
@@ -329,7 +328,6 @@ def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat
         visualizer = MeshcatVisualizer.AddToBuilder(
             builder, scene_graph, meshcat,
             MeshcatVisualizerParams(publish_period=1.0 / scenario.output.replay_fps, role=Role.kIllustration))
-    filter_all_contact(scene_graph)
     diagram = builder.Build()
     diagram.set_name(scenario.name)
     return Factory(scenario, diagram, plant, scene_graph, world, robots, custody, metrics, controllers,

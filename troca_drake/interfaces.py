@@ -44,6 +44,19 @@ SENSOR_PORTS = ("move_feedback", "arm_feedback", "slot_occupancy", "battery", "o
                 "protective_stop")
 
 
+def value_type(cls):
+    """`@dataclass(frozen=True)` for values that live in Drake contexts.
+
+    Drake clones a Python abstract value with copy.deepcopy before every
+    unrestricted update.  These values are immutable all the way down (numbers,
+    strings, tuples, other value types), so a copy is the value itself.
+    """
+    cls = dataclass(frozen=True)(cls)
+    cls.__copy__ = lambda self: self
+    cls.__deepcopy__ = lambda self, memo: self
+    return cls
+
+
 def abstract_value(model) -> AbstractValue:
     """An AbstractValue holding any Python value (None included)."""
     return Value[object](model)
@@ -60,7 +73,7 @@ def yaw_of_pose7(pose: Pose7) -> float:
     return math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
 
 
-@dataclass(frozen=True)
+@value_type
 class MoveToPosition:
     """moveToPosition(x, y, theta): drive the base to a pose in the world (map) frame."""
 
@@ -70,7 +83,7 @@ class MoveToPosition:
     theta: float  # rad
 
 
-@dataclass(frozen=True)
+@value_type
 class PickCommand:
     """pickCommand(pose, slot): pick the package at `pose7_in_robot` into deck slot `slot`.
 
@@ -83,7 +96,7 @@ class PickCommand:
     slot: int
 
 
-@dataclass(frozen=True)
+@value_type
 class PlaceCommand:
     """placeCommand(pose, slot): place the package in deck slot `slot` at `pose7_in_robot`."""
 
@@ -95,7 +108,7 @@ class PlaceCommand:
 ArmCommand = PickCommand | PlaceCommand
 
 
-@dataclass(frozen=True)
+@value_type
 class DisplayText:
     """The text on the robot's display (paper 4.1.3, Display Motor Codelet)."""
 
@@ -108,7 +121,7 @@ SUCCEEDED = "succeeded"
 FAILED = "failed"
 
 
-@dataclass(frozen=True)
+@value_type
 class ActionFeedback:
     """`<action> concluded` feedback (paper 4.1.3), for the latest request id.
 
@@ -137,7 +150,7 @@ SCAN_ANGLE_INCREMENT = SCAN_FOV / (SCAN_BEAMS - 1)   # 0.5 degree
 SCAN_RANGE_MAX = 30.0                               # m; a beam that hits nothing reads beyond it
 
 
-@dataclass(frozen=True)
+@value_type
 class LaserScan:
     """One S300 scan, as a ROS sensor_msgs/LaserScan: ranges from angle_min, counter-clockwise.
 
@@ -154,7 +167,7 @@ class LaserScan:
     range_max: float = SCAN_RANGE_MAX
 
 
-@dataclass(frozen=True)
+@value_type
 class TagDetection:
     """One AR tag seen by a camera: its id and Pose7 relative to the camera (paper 4.1.1)."""
 
@@ -162,7 +175,7 @@ class TagDetection:
     pose: Pose7
 
 
-@dataclass(frozen=True)
+@value_type
 class TagDetections:
     """What the ARUCO node publishes: the tags seen by the left and the right camera."""
 

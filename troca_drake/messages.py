@@ -521,3 +521,12 @@ def fingerprint(value: Any) -> str:
     text = re.sub(r" at 0x[0-9a-fA-F]+", "", text)
     kind = f"{type(value).__module__}.{type(value).__qualname__}"
     return f"{kind}:{len(text)}:{zlib.crc32(text.encode('utf-8', 'replace')):08x}"
+
+
+def append_window(window: tuple, items, capacity: int) -> Window:
+    """`window` with `items` appended, keeping the most recent `capacity` entries."""
+    items = tuple(items)
+    if not items:
+        return window if isinstance(window, Window) else Window(window)
+    merged = tuple(window) + items
+    return Window(merged[-capacity:] if capacity > 0 else merged)

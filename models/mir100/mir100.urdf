@@ -113,10 +113,6 @@
       <geometry><box size="0.05 0.09 0.04"/></geometry>
       <material name="camera_black"><color rgba="0.05 0.05 0.05 1"/></material>
     </visual>
-    <collision name="footprint">
-      <origin xyz="0 0 0.176"/>
-      <geometry><box size="0.89 0.58 0.352"/></geometry>
-    </collision>
   </link>
   <joint name="x" type="prismatic">
     <parent link="world"/><child link="base_x"/>

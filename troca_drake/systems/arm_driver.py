@@ -75,7 +75,7 @@ TAKE_FROM_SLOT = "take_from_slot"
 RELEASE_AT = "release_at"
 
 
-@dataclass(frozen=True)
+@itf.value_type
 class GripperEvent:
     """A request to the package-custody system; `seq` grows by one per event (0 = none)."""
 
@@ -85,7 +85,7 @@ class GripperEvent:
     tcp_in_base: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
-@dataclass(frozen=True)
+@itf.value_type
 class GripperStatus:
     """The custody system's answer to the gripper event with the same `seq`."""
 
@@ -94,14 +94,14 @@ class GripperStatus:
     reason: str = ""
 
 
-@dataclass(frozen=True)
+@itf.value_type
 class Move:
     """A joint path through `waypoints` (tuples of 6 angles), stopping at the last."""
 
     waypoints: tuple[tuple[float, ...], ...]
 
 
-@dataclass(frozen=True)
+@itf.value_type
 class Grip:
     """Emit a gripper event and wait for its status."""
 
@@ -110,7 +110,7 @@ class Grip:
     tcp_in_base: tuple[float, float, float]
 
 
-@dataclass(frozen=True)
+@itf.value_type
 class ArmTask:
     """What the driver remembers: the running script and where it stands."""
 
@@ -125,7 +125,7 @@ class ArmTask:
     hold: tuple[float, ...] = tuple(kin.Q_HOME)   # joint target when not moving
 
 
-@dataclass(frozen=True)
+@itf.value_type
 class ArmInputs:
     command: object                      # PickCommand | PlaceCommand | None
     q: tuple[float, ...]                 # measured joint angles
@@ -422,16 +422,19 @@ class ArmDriver(LeafSystem):
             np.concatenate([q, np.zeros(6)]))
 
     def _Update(self, context, state):
+        task = context.get_abstract_state(self._task).get_value()
+        command = self._command.Eval(context)
+        if not task.steps and (command is None or command.request_id == task.last_request):
+            return  # idle, holding: the state copy Drake made is already the answer
         x = self._arm_state.Eval(context)
         inputs = ArmInputs(
-            command=self._command.Eval(context),
+            command=command,
             q=_tup(x[:6]),
             status=self._status.Eval(context),
             occupancy=_tup(self._occupancy.Eval(context)),
             battery=float(self._battery.Eval(context)[0]))
         task, feedback, event, q_d, v_d = arm_update(
-            context.get_time(),
-            context.get_abstract_state(self._task).get_value(),
+            context.get_time(), task,
             context.get_abstract_state(self._fb).get_value(),
             context.get_abstract_state(self._ev).get_value(),
             inputs, self._timer, self._q_home, lookahead=self._period / 2)

@@ -29,7 +29,7 @@ from pydrake.systems.framework import LeafSystem
 from ruckig import InputParameter, Ruckig, Trajectory
 
 from troca_drake import robot_geometry as geo
-from troca_drake.interfaces import (FAILED, RUNNING, SUCCEEDED, ActionFeedback,
+from troca_drake.interfaces import (value_type, FAILED, RUNNING, SUCCEEDED, ActionFeedback,
                                     MoveToPosition, abstract_value)
 from troca_drake.noise import NormalTable
 from troca_drake.systems.robot import wrap_angle
@@ -48,7 +48,7 @@ RESUME_RAMP = 1.0  # s
 BLOCKED_TIMEOUT = 30.0  # s
 
 
-@dataclass(frozen=True)
+@value_type
 class OdometryNoise:
     """Wheel-odometry error model: a per-robot scale and heading bias, plus noise."""
 
@@ -59,7 +59,7 @@ class OdometryNoise:
     yaw_drift_per_m: float = 0.002     # std of a per-robot heading drift, rad per m
 
 
-@dataclass(frozen=True)
+@value_type
 class MovePlan:
     """A rotate-drive-rotate motion, fully determined by these values."""
 
@@ -73,7 +73,7 @@ class MovePlan:
     turn2: float     # rad, heading -> goal yaw
 
 
-@dataclass(frozen=True)
+@value_type
 class BaseDriverState:
     last_request_id: int = 0
     plan: MovePlan | None = None
@@ -257,13 +257,18 @@ class BaseDriver(LeafSystem):
         command = self._command.Eval(context)
         desired = context.get_discrete_state(self._desired).get_value()
         stop = self._protective_stop.HasValue(context) and self._protective_stop.Eval(context)[0] > 0.5
-        new_mode, new_desired = self.step(t, mode, command, base, battery, desired, stop)
-        if new_mode is not mode:
-            state.get_mutable_abstract_state(int(self._mode)).set_value(new_mode)
-        state.get_mutable_discrete_state(self._desired).set_value(new_desired)
-        state.get_mutable_discrete_state(self._intent).set_value(self.intent(new_mode))
+        idle = mode.plan is None and (command is None or command.request_id == mode.last_request_id) \
+            and battery > 0.0
+        if not idle:
+            new_mode, new_desired = self.step(t, mode, command, base, battery, desired, stop)
+            if new_mode is not mode:
+                state.get_mutable_abstract_state(int(self._mode)).set_value(new_mode)
+            state.get_mutable_discrete_state(self._desired).set_value(new_desired)
+            state.get_mutable_discrete_state(self._intent).set_value(self.intent(new_mode))
 
         memory = context.get_discrete_state(self._odometry_memory).get_value()
+        if idle and memory[0] == base[0] and memory[1] == base[1] and memory[2] == base[2]:
+            return  # standing still: nothing to integrate, and the state copy is already right
         odo = context.get_discrete_state(self._odometry).get_value()
         counter = int(memory[3])
         new_odo = odometry_step(odo, memory[:3], base[:3], self._noise.draw(counter, 2),

@@ -70,6 +70,7 @@ CORNER_REFINEMENT = cv2.aruco.CORNER_REFINE_CONTOUR
 # pixels outward along its two edges before solvePnP, which is the same as
 # calibrating the marker side against its border, for every distance at once.
 CORNER_OFFSET_PX = 0.5
+MIN_MARKER_DISTANCE_RATE = 0.01
 
 
 def camera_info(width: int = IMAGE_WIDTH, height: int = IMAGE_HEIGHT, fov_y: float = FOV_Y) -> CameraInfo:
@@ -176,6 +177,10 @@ def marker_object_points(marker_side: float) -> np.ndarray:
 def make_aruco_detector(dictionary_name: str) -> cv2.aruco.ArucoDetector:
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = CORNER_REFINEMENT
+    # The default (0.125 of the perimeter) drops a close marker's outer contour
+    # in favour of its own inner bit contours when seen at an angle (a 0.16 m
+    # tag at 1.1 m was missed); duplicates of an id are dropped in decode_image.
+    params.minMarkerDistanceRate = MIN_MARKER_DISTANCE_RATE
     return cv2.aruco.ArucoDetector(tags.aruco_dictionary(dictionary_name), params)
 
 
@@ -242,7 +247,7 @@ class GeometricParams:
     """
 
     max_range: float = 6.0
-    min_edge_px: float = 14.0
+    min_edge_px: float = 11.0
     max_incidence: float = math.radians(70.0)
     image_margin_px: float = 2.0
     depth_px: float = 0.3

@@ -30,7 +30,7 @@ from pydrake.geometry import (Cylinder, FramePoseVector, GeometryFrame, Geometry
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
-from troca_drake.interfaces import abstract_value
+from troca_drake.interfaces import value_type, abstract_value
 from troca_drake.navigation import OccupancyGrid, grid_from_polygons, inflate, plan_route
 from troca_drake.noise import rng_for
 from troca_drake.scenario import Location, Scenario
@@ -48,7 +48,7 @@ HUMAN_GRID = 0.2           # m
 UNIFORM_TABLE = 1 << 14
 
 
-@dataclass(frozen=True)
+@value_type
 class HumanEvent:
     """A person taking a package from, or putting one at, a location."""
 
@@ -58,14 +58,14 @@ class HumanEvent:
     location: str
 
 
-@dataclass(frozen=True)
+@value_type
 class HumanStatus:
     seq: int = 0
     success: bool = True
     reason: str = ""
 
 
-@dataclass(frozen=True)
+@value_type
 class Perturbation:
     """The truth of one inventory perturbation, for the metrics."""
 
@@ -77,7 +77,7 @@ class Perturbation:
     target: str = ""   # for "moved"
 
 
-@dataclass(frozen=True)
+@value_type
 class Person:
     x: float
     y: float
@@ -90,7 +90,7 @@ class Person:
     keeps: bool = False        # a taken package is carried away rather than moved
 
 
-@dataclass(frozen=True)
+@value_type
 class HumansState:
     people: tuple[Person, ...]
     counter: int = 0
@@ -179,13 +179,15 @@ class HumanOperators(LeafSystem):
             row, col = self._free_cells[int(self._uniform[k] * len(self._free_cells))]
             x, y = self._grid.center_of((int(row), int(col)))
             people.append(Person(float(x), float(y), 0.0))
-        self._state = self.DeclareAbstractState(abstract_value(HumansState(tuple(people), counter=self._n)))
+        self._initial = HumansState(tuple(people), counter=self._n)
+        self._state = self.DeclareAbstractState(abstract_value(self._initial))
         self._body_poses = self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
         self._custody = self.DeclareAbstractInputPort("custody", abstract_value(None))
         self._status = self.DeclareAbstractInputPort("human_status", abstract_value(HumanStatus()))
         state_ticket = {self.abstract_state_ticket(self._state)}
-        self.DeclareAbstractOutputPort("geometry_pose", lambda: AbstractValue.Make(FramePoseVector()),
-                                       self._calc_geometry_pose, prerequisites_of_calc=state_ticket)
+        # Body poses are state too: SceneGraph pulls them at every plant step.
+        self._poses = self.DeclareAbstractState(AbstractValue.Make(self._frame_poses(self._initial.people)))
+        self.DeclareStateOutputPort("geometry_pose", self._poses)
         self.DeclareVectorOutputPort("human_poses", 2 * self._n, self._calc_human_poses,
                                      prerequisites_of_calc=state_ticket)
         self.DeclareAbstractOutputPort("human_event", lambda: abstract_value(None),
@@ -205,11 +207,11 @@ class HumanOperators(LeafSystem):
     def _humans(self, context) -> HumansState:
         return context.get_abstract_state(int(self._state)).get_value()
 
-    def _calc_geometry_pose(self, context, output):
-        fpv = output.get_mutable_value()
-        fpv.clear()
-        for frame, p in zip(self._frames, self._humans(context).people):
+    def _frame_poses(self, people) -> FramePoseVector:
+        fpv = FramePoseVector()
+        for frame, p in zip(self._frames, people):
             fpv.set_value(frame, RigidTransform([p.x, p.y, 0.0]))
+        return fpv
 
     def _calc_human_poses(self, context, output):
         people = self._humans(context).people
@@ -304,6 +306,7 @@ class HumanOperators(LeafSystem):
             people[k] = person
         state = replace(state, people=tuple(people))
         state_out.get_mutable_abstract_state(int(self._state)).set_value(state)
+        state_out.get_mutable_abstract_state(int(self._poses)).set_value(self._frame_poses(state.people))
 
     def _tag_at(self, custody, k: int, location: str) -> int:
         """The tag of the package person k just took from `location` (now in their hands)."""

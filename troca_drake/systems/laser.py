@@ -33,6 +33,7 @@ its proximity geometry version changes), never state.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Iterable, Sequence
@@ -51,7 +52,6 @@ from troca_drake.noise import NormalTable
 CIRCLE_SIDES = 48
 # The two scanners of a robot: name -> (x, y, z, yaw) mount in the base frame.
 SCANNERS = (("laser_front", geo.LASER_FRONT), ("laser_back", geo.LASER_BACK))
-_EPS = 1e-9
 
 Segments = np.ndarray  # (N, 4) float: x1, y1, x2, y2
 
@@ -329,6 +329,15 @@ def beam_angles(n_beams: int = SCAN_BEAMS, angle_min: float = SCAN_ANGLE_MIN,
     return angle_min + angle_increment * np.arange(n_beams)
 
 
+@functools.lru_cache(maxsize=8)
+def _beam_table(n_beams: int, angle_min: float, angle_increment: float) -> tuple[np.ndarray, np.ndarray]:
+    a = beam_angles(n_beams, angle_min, angle_increment)
+    c, s = np.cos(a), np.sin(a)
+    c.flags.writeable = False
+    s.flags.writeable = False
+    return c, s
+
+
 def cast_many(origins_xy, yaws, segments: Segments, *, n_beams: int = SCAN_BEAMS,
               angle_min: float = SCAN_ANGLE_MIN, angle_increment: float = SCAN_ANGLE_INCREMENT,
               range_max: float = SCAN_RANGE_MAX, exclude: np.ndarray | None = None,
@@ -343,9 +352,11 @@ def cast_many(origins_xy, yaws, segments: Segments, *, n_beams: int = SCAN_BEAMS
     about twice as fast.
 
     All scanners and segments are handled at once: each visible (scanner,
-    segment) pair spans a run of beams (two when it straddles the blind sector's
-    wrap), the runs are expanded with np.repeat into (beam, segment) pairs, every
-    pair is intersected, and np.minimum.at keeps the nearest hit per beam.
+    segment) pair spans a run of beams (two when it straddles the wrap at
+    angle_min + 2 pi), the runs are expanded with np.repeat into (beam, segment)
+    pairs, every pair is intersected, and np.minimum.at keeps the nearest hit
+    per beam.  A beam inside a segment's angular span always crosses it, so a
+    pair needs only its distance along the beam.
     """
     origins = np.asarray(origins_xy, dtype=float).reshape(-1, 2)
     yaws = np.asarray(yaws, dtype=float).reshape(-1)
@@ -355,55 +366,50 @@ def cast_many(origins_xy, yaws, segments: Segments, *, n_beams: int = SCAN_BEAMS
     if K == 0 or len(seg) == 0:
         return out
     c, s = np.cos(yaws)[:, None], np.sin(yaws)[:, None]
-    dx1, dy1 = seg[None, :, 0] - origins[:, :1], seg[None, :, 1] - origins[:, 1:]
-    dx2, dy2 = seg[None, :, 2] - origins[:, :1], seg[None, :, 3] - origins[:, 1:]
-    # Endpoints in each scanner's frame (K x N).
-    x1, y1 = c * dx1 + s * dy1, c * dy1 - s * dx1
-    x2, y2 = c * dx2 + s * dy2, c * dy2 - s * dx2
-    ex, ey = x2 - x1, y2 - y1
-    cr = x1 * ey - y1 * ex          # cross(P1, E) < 0: the scanner is on the segment's right (outside)
+    ox, oy = origins[:, :1], origins[:, 1:]
+    # Segment vector (world) and cross(P1 - O, E), both rotation invariant.
+    ex_w, ey_w = seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]
+    cr = (seg[None, :, 0] - ox) * ey_w - (seg[None, :, 1] - oy) * ex_w   # K x N
+    # cr < 0: the scanner is on the segment's right, outside the solid it bounds.
     keep = (cr < -1e-15) if one_sided else (np.abs(cr) > 1e-15)
-    # Distance culling: the segment's nearest point beyond range_max.
-    ee = ex * ex + ey * ey
-    u = np.clip(-(x1 * ex + y1 * ey) / np.where(ee > 0, ee, 1.0), 0.0, 1.0)
-    keep &= np.hypot(x1 + u * ex, y1 + u * ey) <= range_max
+    # The segment's line lies beyond range_max: nothing on it can be seen.
+    keep &= cr * cr <= (range_max * range_max) * (ex_w * ex_w + ey_w * ey_w)
     if exclude is not None:
         keep &= ~np.asarray(exclude, dtype=bool).reshape(K, len(seg))
     kk, jj = np.nonzero(keep)
     if len(kk) == 0:
         return out
-    X1, Y1, EX, EY, CR = x1[kk, jj], y1[kk, jj], ex[kk, jj], ey[kk, jj], cr[kk, jj]
-    a1, a2 = np.arctan2(Y1, X1), np.arctan2(Y1 + EY, X1 + EX)
+    ck, sk = c[kk, 0], s[kk, 0]
+    dx1, dy1 = seg[jj, 0] - ox[kk, 0], seg[jj, 1] - oy[kk, 0]
+    dx2, dy2 = seg[jj, 2] - ox[kk, 0], seg[jj, 3] - oy[kk, 0]
+    EX, EY = ex_w[jj] * ck + ey_w[jj] * sk, ey_w[jj] * ck - ex_w[jj] * sk   # E in the scanner frame
+    CR = cr[kk, jj]
+    a1 = np.arctan2(dy1 * ck - dx1 * sk, dx1 * ck + dy1 * sk)
+    a2 = np.arctan2(dy2 * ck - dx2 * sk, dx2 * ck + dy2 * sk)
     d = np.remainder(a2 - a1 + math.pi, 2 * math.pi) - math.pi
     width = np.abs(d)
     phi = np.remainder(np.where(d >= 0, a1, a2) - angle_min, 2 * math.pi)
-    tau = 2 * math.pi
     tol = 1e-9
-    starts, counts = [], []
-    for shift in (0.0, tau):
-        j0 = np.maximum(np.ceil((phi - shift - tol) / angle_increment), 0).astype(np.int64)
-        j1 = np.minimum(np.floor((phi + width - shift + tol) / angle_increment), n_beams - 1).astype(np.int64)
-        starts.append(j0)
-        counts.append(np.maximum(j1 - j0 + 1, 0))
-    run_start = np.concatenate(starts)
-    run_count = np.concatenate(counts)
-    run_pair = np.concatenate([np.arange(len(kk))] * 2)
+    j0 = np.maximum(np.ceil((phi - tol) / angle_increment), 0).astype(np.int64)
+    j1 = np.minimum(np.floor((phi + width + tol) / angle_increment), n_beams - 1).astype(np.int64)
+    run_pair, run_start, run_count = np.arange(len(kk)), j0, np.maximum(j1 - j0 + 1, 0)
+    wrap = np.nonzero(phi + width + tol > 2 * math.pi)[0]
+    if len(wrap):
+        w1 = np.minimum(np.floor((phi[wrap] + width[wrap] - 2 * math.pi + tol) / angle_increment),
+                        n_beams - 1).astype(np.int64)
+        run_pair = np.concatenate([run_pair, wrap])
+        run_start = np.concatenate([run_start, np.zeros(len(wrap), dtype=np.int64)])
+        run_count = np.concatenate([run_count, np.maximum(w1 + 1, 0)])
     total = int(run_count.sum())
     if total == 0:
         return out
     first = np.cumsum(run_count) - run_count
     pair = np.repeat(run_pair, run_count)
     beam = np.repeat(run_start - first, run_count) + np.arange(total)
-    theta = angle_min + angle_increment * beam
-    dx, dy = np.cos(theta), np.sin(theta)
-    ex_p, ey_p, x_p, y_p = EX[pair], EY[pair], X1[pair], Y1[pair]
-    den = dx * ey_p - dy * ex_p
-    safe = np.where(den != 0, den, 1.0)
-    t = CR[pair] / safe
-    v = (x_p * dy - y_p * dx) / safe
-    hit = (den != 0) & (t > 0) & (v >= -tol) & (v <= 1 + tol) & (t <= range_max)
-    flat = kk[pair] * n_beams + beam
-    np.minimum.at(out.reshape(-1), flat[hit], t[hit])
+    cb, sb = _beam_table(n_beams, float(angle_min), float(angle_increment))
+    t = CR[pair] / (cb[beam] * EY[pair] - sb[beam] * EX[pair])
+    np.minimum.at(out.reshape(-1), kk[pair] * n_beams + beam, t)
+    out[(out > range_max) | (out <= 0)] = np.inf
     return out
 
 
@@ -516,7 +522,9 @@ class S300Scanners(LeafSystem):
         self._mounts = np.array([m for *_, m in self._rows], dtype=float).reshape(-1, 4)
         self._row_robot = np.array([k for k, *_ in self._rows], dtype=int)
         self._windows = tuple(fault_windows(faults, name, s_name) for _, name, s_name, _ in self._rows)
-        self._noise = tuple(NormalTable(seed, fid) for fid in self._frame_ids)
+        # Each scanner reads its own table (seeded by (seed, frame id)), all in one gather.
+        tables = [NormalTable(seed, fid) for fid in self._frame_ids]
+        self._noise = np.array([t.samples for t in tables]) if tables else np.zeros((0, 1))
         self._section: SceneSection | None = None
         self._frame_owner = np.zeros(0, dtype=int)
 
@@ -588,9 +596,8 @@ class S300Scanners(LeafSystem):
         ranges = np.full((K, n), np.inf)
         if valid.any():
             true = self.true_ranges(self._query.Eval(context))
-            for row in range(K):
-                if valid[row]:
-                    ranges[row] = add_range_noise(true[row], self._noise[row].draw(counter * n, n), self._sigma)
+            normals = self._noise[:, (counter * n + np.arange(n)) % self._noise.shape[1]]
+            ranges = np.where(valid[:, None] > 0.5, add_range_noise(true, normals, self._sigma), np.inf)
         discrete_state.get_mutable_vector(self._ranges).SetFromVector(ranges.reshape(-1))
         discrete_state.get_mutable_vector(self._valid).SetFromVector(valid)
         discrete_state.get_mutable_vector(self._clock).SetFromVector([t, counter + 1])

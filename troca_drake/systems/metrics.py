@@ -50,12 +50,23 @@ def footprint_distance(footprint: np.ndarray, x: float, y: float) -> float:
     return 0.0 if inside else best
 
 
+def obstacle_boxes(obstacles: list[tuple[str, np.ndarray]]) -> np.ndarray:
+    """Axis-aligned bounding boxes (N x 4: x0, y0, x1, y1) of the obstacles."""
+    if not obstacles:
+        return np.zeros((0, 4))
+    return np.array([[*poly.min(axis=0), *poly.max(axis=0)] for _, poly in obstacles])
+
+
 def contacts(poses: list[tuple[float, float, float]], obstacles: list[tuple[str, np.ndarray]],
-             floor_size: tuple[float, float], people_xy=(), person_radius: float = 0.25) -> set[tuple[str, str]]:
+             floor_size: tuple[float, float], people_xy=(), person_radius: float = 0.25,
+             boxes: np.ndarray | None = None) -> set[tuple[str, str]]:
     """Every robot-obstacle, robot-robot, robot-person and robot-wall overlap,
-    as (robot index, other) pairs."""
+    as (robot index, other) pairs.  `boxes` (N x 4: x0, y0, x1, y1 of each
+    obstacle) may be passed precomputed."""
     found: set[tuple[str, str]] = set()
     prints = [robot_footprint(*p) for p in poses]
+    if boxes is None:
+        boxes = obstacle_boxes(obstacles)
     for i, fp in enumerate(prints):
         for k, (hx, hy) in enumerate(people_xy):
             if footprint_distance(fp, hx, hy) < person_radius:
@@ -65,12 +76,12 @@ def contacts(poses: list[tuple[float, float, float]], obstacles: list[tuple[str,
     for i, fp in enumerate(prints):
         if fp[:, 0].min() < 0 or fp[:, 1].min() < 0 or fp[:, 0].max() > sx or fp[:, 1].max() > sy:
             found.add((str(i), "wall"))
-        for name, poly in obstacles:
-            # Cheap reject on bounding circles before the exact test.
-            lo, hi = poly.min(axis=0), poly.max(axis=0)
-            if (poses[i][0] < lo[0] - radius or poses[i][0] > hi[0] + radius
-                    or poses[i][1] < lo[1] - radius or poses[i][1] > hi[1] + radius):
-                continue
+        # Cheap reject on bounding boxes grown by the footprint radius, then the exact test.
+        x, y = poses[i][0], poses[i][1]
+        near = np.nonzero((x > boxes[:, 0] - radius) & (x < boxes[:, 2] + radius)
+                          & (y > boxes[:, 1] - radius) & (y < boxes[:, 3] + radius))[0]
+        for k in near:
+            name, poly = obstacles[k]
             if polygons_overlap(fp, poly):
                 found.add((str(i), name))
         for j in range(i + 1, len(prints)):
@@ -90,6 +101,7 @@ class FleetMetrics(LeafSystem):
         self.set_name("fleet_metrics")
         self._names = list(robot_names)
         self._obstacles = [(name, np.asarray(poly, dtype=float)) for name, poly in obstacles]
+        self._boxes = obstacle_boxes(self._obstacles)
         self._floor = tuple(floor_size)
         n = len(robot_names)
         self._base = [self.DeclareVectorInputPort(f"{r}.base_state", 6) for r in robot_names]
@@ -136,7 +148,8 @@ class FleetMetrics(LeafSystem):
                           for p in poses for hx, hy in people)
             previous_min = context.get_discrete_state(self._min_human).get_value()[0]
             state.get_mutable_discrete_state(self._min_human).set_value([min(previous_min, closest)])
-        active = frozenset(contacts(poses, self._obstacles, self._floor, people, self._person_radius))
+        active = frozenset(contacts(poses, self._obstacles, self._floor, people, self._person_radius,
+                                    self._boxes))
         previous = context.get_abstract_state(int(self._active)).get_value()
         new_events = sorted(active - previous)
         if new_events:

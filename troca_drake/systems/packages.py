@@ -29,7 +29,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from troca_drake import robot_geometry as geo
-from troca_drake.interfaces import abstract_value
+from troca_drake.interfaces import value_type, abstract_value
 from troca_drake.scenario import Location
 from troca_drake.systems import tags
 from troca_drake.systems.arm_driver import GripperEvent, GripperStatus
@@ -39,9 +39,11 @@ from troca_drake.systems.robot import RobotHandles
 PACKAGE_COLOR = [0.72, 0.55, 0.35, 1.0]
 PACKAGE_TAG_SIDE = 0.12
 CARRY_HEIGHT = 1.1  # m, top of a package a person carries
+# Custody kinds whose package moves with its holder.
+MOVING = ("slot", "gripper", "carrier")
 
 
-@dataclass(frozen=True)
+@value_type
 class Custody:
     """Where one package is.  kind: "location", "slot", "gripper", "carrier" or "loose"."""
 
@@ -52,7 +54,7 @@ class Custody:
     origin: str = ""            # the location it was last picked from
 
 
-@dataclass(frozen=True)
+@value_type
 class CustodyState:
     packages: tuple[Custody, ...]             # in scenario package order
     statuses: tuple[GripperStatus, ...]       # per robot, the last event's outcome
@@ -64,7 +66,7 @@ class CustodyState:
     delivered_to_destination: int = 0
 
 
-@dataclass(frozen=True)
+@value_type
 class PackageInfo:
     tag: int
     destination: str
@@ -298,10 +300,10 @@ class PackageCustody(LeafSystem):
                         for r in robots]
         self._human_event = self.DeclareAbstractInputPort("human_event", abstract_value(None))
         self._human_poses = self.DeclareVectorInputPort("human_poses", 2 * people)
-        self.DeclareAbstractOutputPort(
-            "geometry_pose", lambda: AbstractValue.Make(FramePoseVector()), self._calc_geometry_pose,
-            prerequisites_of_calc={self.abstract_state_ticket(self._state),
-                                   self._body_poses.ticket(), self._human_poses.ticket()})
+        # Package poses are state, refreshed by the periodic update: SceneGraph
+        # pulls them at every plant step, and a state output costs no Python there.
+        self._poses = self.DeclareAbstractState(AbstractValue.Make(self._frame_poses(initial, None, ())))
+        self.DeclareStateOutputPort("geometry_pose", self._poses)
         self.DeclareStateOutputPort("custody", self._state)
         self.DeclareAbstractOutputPort(
             "human_status", lambda: abstract_value(HumanStatus()),
@@ -343,14 +345,12 @@ class PackageCustody(LeafSystem):
     def unaccounted(self, state: CustodyState) -> int:
         return unaccounted(state, self._locations, [r.name for r in self._robots], self._n_slots, self._people)
 
-    def _calc_geometry_pose(self, context, output):
-        human_xy = self._human_poses.Eval(context) if self._people else ()
-        poses = package_world_poses(self._custody(context), self._locations, self._robots,
-                                    self._body_poses.Eval(context), human_xy)
-        fpv = output.get_mutable_value()
-        fpv.clear()
-        for frame, X in zip(self._frames, poses):
+    def _frame_poses(self, custody: CustodyState, body_poses, human_xy) -> FramePoseVector:
+        fpv = FramePoseVector()
+        for frame, X in zip(self._frames, package_world_poses(custody, self._locations, self._robots,
+                                                              body_poses, human_xy)):
             fpv.set_value(frame, X)
+        return fpv
 
     def _update(self, context, state):
         custody = self._custody(context)
@@ -374,3 +374,9 @@ class PackageCustody(LeafSystem):
                 new = apply_human_event(new, event, self._locations, self._info)
         if new is not custody:
             state.get_mutable_abstract_state(int(self._state)).set_value(new)
+        # Only packages riding on robots or people move between custody changes.
+        if new is not custody or any(c.kind in MOVING for c in new.packages):
+            if body_poses is None:
+                body_poses = self._body_poses.Eval(context)
+            state.get_mutable_abstract_state(int(self._poses)).set_value(
+                self._frame_poses(new, body_poses, human_xy))

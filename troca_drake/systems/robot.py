@@ -69,6 +69,20 @@ def add_robot_tags(plant: MultibodyPlant, handles: "RobotHandles", tag_id: int, 
         plant.RegisterVisualGeometry(body, instance)
 
 
+def add_robot_footprint(plant: MultibodyPlant, scene_graph, handles: "RobotHandles") -> None:
+    """The base's proximity box, for the laser ray casters.
+
+    Registered with SceneGraph directly on the plant's base frame rather than
+    as plant collision geometry, so the plant computes no contact queries.
+    """
+    from pydrake.geometry import Box, GeometryInstance, ProximityProperties
+    frame = plant.GetBodyFrameIdOrThrow(BodyIndex(handles.base_body_index))
+    instance = GeometryInstance(RigidTransform([0, 0, geo.DECK_HEIGHT / 2]),
+                                Box(geo.BASE_LENGTH, geo.BASE_WIDTH, geo.DECK_HEIGHT), f"{handles.name}/footprint")
+    instance.set_proximity_properties(ProximityProperties())
+    scene_graph.RegisterGeometry(plant.get_source_id(), frame, instance)
+
+
 def add_robot(plant: MultibodyPlant, name: str, pose_xy_yaw) -> RobotHandles:
     """Add the robot `name` standing at (x, y, yaw) and return its handles."""
     base, = _parser(plant).AddModels(str(paths.MIR100_URDF))

@@ -71,9 +71,17 @@ def circle(x: float, y: float, r: float, n: int = 12) -> np.ndarray:
 def field_violations(states: list[np.ndarray], intents: list[np.ndarray],
                      people_xy: np.ndarray = np.zeros((0, 2)), person_radius: float = 0.25) -> list[bool]:
     """For each robot, whether another robot's footprint or a person lies in its protective field."""
-    prints = [robot_footprint(float(s[0]), float(s[1]), float(s[2])) for s in states]
-    prints += [circle(float(p[0]), float(p[1]), person_radius) for p in people_xy]
     centres = [(float(s[0]), float(s[1])) for s in states] + [(float(p[0]), float(p[1])) for p in people_xy]
+    prints: dict[int, np.ndarray] = {}
+
+    def outline(j: int) -> np.ndarray:  # built only for bodies near a field
+        if j not in prints:
+            if j < len(states):
+                prints[j] = robot_footprint(float(states[j][0]), float(states[j][1]), float(states[j][2]))
+            else:
+                p = people_xy[j - len(states)]
+                prints[j] = circle(float(p[0]), float(p[1]), person_radius)
+        return prints[j]
     stops = []
     for i, (s, intent) in enumerate(zip(states, intents)):
         field = protective_field(float(s[0]), float(s[1]), intent)
@@ -82,7 +90,7 @@ def field_violations(states: list[np.ndarray], intents: list[np.ndarray],
             reach = float(np.max(np.hypot(field[:, 0] - s[0], field[:, 1] - s[1])))
             for j, other in enumerate(centres):
                 if j != i and math.hypot(other[0] - s[0], other[1] - s[1]) < reach + geo.FOOTPRINT_RADIUS \
-                        and polygons_overlap(field, prints[j]):
+                        and polygons_overlap(field, outline(j)):
                     hit = True
                     break
         stops.append(hit)

@@ -20,7 +20,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from troca_drake import robot_geometry as geo
-from troca_drake.interfaces import (SUCCEEDED, ActionFeedback, MoveToPosition, PickCommand,
+from troca_drake.interfaces import (value_type, SUCCEEDED, ActionFeedback, MoveToPosition, PickCommand,
                                     PlaceCommand, abstract_value, pose7_from_xyz_yaw)
 from troca_drake.navigation import OccupancyGrid, plan_route
 from troca_drake.scenario import Location, Scenario, locations
@@ -29,7 +29,7 @@ from troca_drake.scenario import Location, Scenario, locations
 FINAL_APPROACH = 0.6  # m
 
 
-@dataclass(frozen=True)
+@value_type
 class Step:
     kind: str                      # "move", "pick", "place", "dwell", "loop" or "wait"
     pose: tuple = ()               # move: (x, y, theta); pick/place: Pose7 in the robot frame
@@ -39,7 +39,7 @@ class Step:
     note: str = ""
 
 
-@dataclass(frozen=True)
+@value_type
 class ScriptState:
     step: int = 0
     next_request_id: int = 1

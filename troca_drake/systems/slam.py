@@ -101,11 +101,13 @@ SCAN_VOXEL = 0.10               # m; the matching cloud keeps one centroid per v
 MATCH_SOURCE_POINTS = 160       # at most this many points of the scan being matched
 MATCH_TARGET_POINTS = 400       # at most this many points of the keyframe matched against
 MATCH_MIN_POINTS = 30           # fewer points than this: no scan factor
-NORMAL_RADIUS = 0.30            # m; neighbours that fit a target point's local line
-NORMAL_MIN_NEIGHBOURS = 3
+NORMAL_BEAMS = 3                # beams each side that fit a return's local line ...
+NORMAL_RADIUS = 0.25            # m ... if they lie this close to it
+NORMAL_MIN_NEIGHBOURS = 3       # returns (itself included) a line needs
 ICP_ITERATIONS = 25
 ICP_CORRESPONDENCE_START = 0.6  # m; correspondence gate of the first iteration ...
-ICP_CORRESPONDENCE_END = 0.15   # m ... shrinking to this
+ICP_CORRESPONDENCE_END = 0.15   # m ... shrinking to this ...
+ICP_GATE_ITERATIONS = 4         # ... over this many iterations
 ICP_HUBER = 0.03                # m; point-to-line residual where ICP weights start to fall
 ICP_CONVERGED = 1e-4            # m and rad; an ICP step this small has converged
 ICP_INLIER_DISTANCE = 0.10      # m; a matched point this close counts as an inlier
@@ -134,6 +136,7 @@ MAP_LOG_ODDS_MIN, MAP_LOG_ODDS_MAX = -2.0, 3.5
 MAP_OCCUPIED_LOG_ODDS = 0.6       # log odds above which a cell counts as occupied (p > 0.65)
 MAP_FREE_RANGE = 8.0              # m; beams are traced free up to this (no-return beams too)
 MAP_BEAM_STRIDE = 2               # every n-th beam is traced for free space
+MAP_POSE_QUANTUM = np.array([0.005, 0.005, 0.001])  # m, m, rad: keyframe poses snapped for the map
 MAP_DEFAULT_HALF_SIZE = 25.0      # m around the initial pose when no map extent is given
 
 
@@ -252,14 +255,6 @@ def _on_robot(points: np.ndarray) -> np.ndarray:
             & (np.abs(points[:, 1]) <= geo.BASE_WIDTH / 2 + SELF_MARGIN))
 
 
-def scan_points(scans: Sequence[ScanRays]) -> np.ndarray:
-    """The returns of all scans merged in the base frame, the robot's own body dropped."""
-    if not scans:
-        return np.zeros((0, 2))
-    points = np.concatenate([s.ends[s.hit] for s in scans])
-    return points[~_on_robot(points)]
-
-
 def _rot_z(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -344,19 +339,6 @@ class ScanMatch:
     iterations: int
 
 
-def voxel_downsample(points: np.ndarray, voxel: float = SCAN_VOXEL) -> np.ndarray:
-    """One centroid per occupied voxel, in voxel order (deterministic)."""
-    if len(points) == 0:
-        return points.reshape(0, 2)
-    cells = np.floor(points / voxel).astype(np.int64)
-    keys, inverse = np.unique(cells, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    counts = np.bincount(inverse, minlength=len(keys)).astype(float)
-    cx = np.bincount(inverse, weights=points[:, 0], minlength=len(keys)) / counts
-    cy = np.bincount(inverse, weights=points[:, 1], minlength=len(keys)) / counts
-    return np.column_stack([cx, cy])
-
-
 def _thin(points: np.ndarray, limit: int) -> np.ndarray:
     if len(points) <= limit:
         return points
@@ -369,25 +351,57 @@ def _squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return d2
 
 
-def match_cloud(points: np.ndarray) -> Optional[MatchCloud]:
-    """The keyframe cloud to match later scans against, or None if too few points."""
-    pts = _thin(voxel_downsample(points), MATCH_TARGET_POINTS)
-    if len(pts) < MATCH_MIN_POINTS:
-        return None
-    near = (_squared_distances(pts, pts) <= NORMAL_RADIUS ** 2).astype(float)
-    n = near.sum(axis=1)
-    mx = (near * pts[None, :, 0]).sum(axis=1) / n
-    my = (near * pts[None, :, 1]).sum(axis=1) / n
-    sxx = (near * pts[None, :, 0] ** 2).sum(axis=1) / n - mx * mx
-    syy = (near * pts[None, :, 1] ** 2).sum(axis=1) / n - my * my
-    sxy = (near * (pts[None, :, 0] * pts[None, :, 1])).sum(axis=1) / n - mx * my
+def _beam_normals(rays: ScanRays) -> tuple[np.ndarray, np.ndarray]:
+    """(points, normal angles) of a scan's returns, each normal fitted to the beams beside it.
+
+    Neighbours in beam order are neighbours on the surface, so the local line
+    costs O(beams) rather than a search over all points.
+    """
+    P, hit = rays.ends, rays.hit
+    n = len(P)
+    offsets = np.arange(-NORMAL_BEAMS, NORMAL_BEAMS + 1)
+    idx = np.clip(np.arange(n)[:, None] + offsets[None, :], 0, n - 1)
+    Q = P[idx]                                                    # (n, 2K+1, 2)
+    near = (hit[idx] & hit[:, None]
+            & (((Q - P[:, None, :]) ** 2).sum(axis=2) <= NORMAL_RADIUS ** 2)).astype(float)
+    count = near.sum(axis=1)
+    keep = hit & (count >= NORMAL_MIN_NEIGHBOURS)
+    count = np.maximum(count, 1.0)
+    mx, my = (near * Q[:, :, 0]).sum(axis=1) / count, (near * Q[:, :, 1]).sum(axis=1) / count
+    dx, dy = Q[:, :, 0] - mx[:, None], Q[:, :, 1] - my[:, None]
+    sxx, syy, sxy = (near * dx * dx).sum(axis=1), (near * dy * dy).sum(axis=1), (near * dx * dy).sum(axis=1)
     # The normal is the direction of least spread: the line direction plus 90 degrees.
     angle = 0.5 * np.arctan2(2 * sxy, sxx - syy) + math.pi / 2
-    keep = n >= NORMAL_MIN_NEIGHBOURS
-    if keep.sum() < MATCH_MIN_POINTS:
+    return P[keep], angle[keep]
+
+
+def match_cloud(scans: Sequence[ScanRays]) -> Optional[MatchCloud]:
+    """A keyframe's cloud to match later scans against (None if too few points).
+
+    One point per voxel: the centroid of the returns in it, with their mean
+    line normal (averaged as a doubled angle, so opposite normals agree).
+    """
+    if not scans:
         return None
-    normals = np.column_stack([np.cos(angle), np.sin(angle)])
-    return MatchCloud(pts[keep], normals[keep])
+    fitted = [_beam_normals(s) for s in scans]
+    points = np.concatenate([f[0] for f in fitted])
+    angle = np.concatenate([f[1] for f in fitted])
+    mine = ~_on_robot(points)
+    points, angle = points[mine], angle[mine]
+    if len(points) < MATCH_MIN_POINTS:
+        return None
+    cells = np.floor(points / SCAN_VOXEL).astype(np.int64)
+    keys, inverse = np.unique((cells[:, 0] << 32) + (cells[:, 1] & 0xFFFFFFFF), return_inverse=True)
+    inverse = inverse.reshape(-1)
+    m = len(keys)
+    count = np.bincount(inverse, minlength=m).astype(float)
+    mean = lambda v: np.bincount(inverse, weights=v, minlength=m) / count
+    a = 0.5 * np.arctan2(mean(np.sin(2 * angle)), mean(np.cos(2 * angle)))
+    pts = np.column_stack([mean(points[:, 0]), mean(points[:, 1])])
+    keep = _thin(np.arange(m), MATCH_TARGET_POINTS)
+    if len(keep) < MATCH_MIN_POINTS:
+        return None
+    return MatchCloud(pts[keep], np.column_stack([np.cos(a[keep]), np.sin(a[keep])]))
 
 
 def icp(source: np.ndarray, target: MatchCloud, guess) -> ScanMatch:
@@ -398,7 +412,7 @@ def icp(source: np.ndarray, target: MatchCloud, guess) -> ScanMatch:
     iterations = 0
     for it in range(ICP_ITERATIONS):
         iterations = it + 1
-        frac = min(1.0, it / (ICP_ITERATIONS // 3))
+        frac = min(1.0, it / ICP_GATE_ITERATIONS)
         gate = ICP_CORRESPONDENCE_START * (ICP_CORRESPONDENCE_END / ICP_CORRESPONDENCE_START) ** frac
         P = transform_points((x, y, th), source)
         d2 = _squared_distances(P, q)
@@ -519,6 +533,7 @@ class SlamGraph:
         self.poses = np.zeros((0, 3))                     # keyframe estimates
         self.landmark_ids: list[int] = []                 # sorted
         self.landmark_z: dict[int, list[float]] = {}
+        self.landmark_last_seen: dict[int, int] = {}
         self.landmark_poses = np.zeros((0, 3))
         self.last_loop_closure = -LOOP_CLOSURE_SPACING
         self.loop_closures = 0
@@ -542,7 +557,7 @@ class SlamGraph:
             delta = between(self.journal[-1].odometry, kf.odometry)
             guess = compose(self.poses[k - 1], delta)
             add_odometry_factor(graph, k - 1, k, delta)
-        cloud = match_cloud(scan_points(kf.scans))
+        cloud = match_cloud(kf.scans)
         loop_closed = False
         if cloud is not None:
             source = _thin(cloud.points, MATCH_SOURCE_POINTS)
@@ -554,9 +569,9 @@ class SlamGraph:
                 values.insert(L(tag.tag_id), gtsam.Pose2(*compose(guess, (tag.x, tag.y, tag.theta))))
                 self.landmark_z[tag.tag_id] = []
                 self.landmark_ids = sorted(self.landmark_z)
-                loop_closed = loop_closed  # a first sighting closes nothing
-            else:
-                loop_closed = True
+            elif k - self.landmark_last_seen[tag.tag_id] > LOOP_CLOSURE_MIN_GAP:
+                loop_closed = True   # a tag seen again after a while closes a loop
+            self.landmark_last_seen[tag.tag_id] = k
             self.landmark_z[tag.tag_id].append(tag.z)
             add_tag_factor(graph, k, tag)
         self.isam.update(graph, values)
@@ -657,7 +672,10 @@ class _MapCounts:
         cols = np.floor((xy[:, 0] - self.origin[0]) / self.resolution).astype(np.int64)
         rows = np.floor((xy[:, 1] - self.origin[1]) / self.resolution).astype(np.int64)
         inside = (rows >= 0) & (rows < self.shape[0]) & (cols >= 0) & (cols < self.shape[1])
-        return np.unique(rows[inside] * self.shape[1] + cols[inside])
+        # Marking a flat mask is O(samples + cells), far cheaper than sorting the samples.
+        mark = np.zeros(self.hits.shape, dtype=bool)
+        mark[rows[inside] * self.shape[1] + cols[inside]] = True
+        return np.flatnonzero(mark)
 
     def contribution(self, kf: KeyframeInput, pose) -> tuple[np.ndarray, np.ndarray]:
         hits, free = [], []
@@ -681,18 +699,21 @@ class _MapCounts:
             free.append(np.column_stack([px[along], py[along]]))
         hit_cells = self._cells(np.concatenate(hits)) if hits else np.zeros(0, np.int64)
         free_cells = self._cells(np.concatenate(free)) if free else np.zeros(0, np.int64)
-        return hit_cells, np.setdiff1d(free_cells, hit_cells, assume_unique=True)
+        return hit_cells, free_cells[~np.isin(free_cells, hit_cells, assume_unique=True)]
 
     def build(self, journal: Sequence[KeyframeInput], poses: np.ndarray) -> OccupancyMap:
+        # Scans are traced at the keyframe pose snapped to MAP_POSE_QUANTUM: a pure
+        # function of the estimate, so a keyframe that moved less is not redone.
+        snapped = np.round(poses / MAP_POSE_QUANTUM) * MAP_POSE_QUANTUM
         for k, kf in enumerate(journal):
-            key = poses[k].tobytes()
+            key = snapped[k].tobytes()
             if k < len(self.applied):
                 if self.applied[k][0] == key:
                     continue
                 _, old_hits, old_free = self.applied[k]
                 self.hits[old_hits] -= 1
                 self.misses[old_free] -= 1
-            hit_cells, free_cells = self.contribution(kf, poses[k])
+            hit_cells, free_cells = self.contribution(kf, snapped[k])
             self.hits[hit_cells] += 1
             self.misses[free_cells] += 1
             entry = (key, hit_cells, free_cells)
@@ -782,6 +803,7 @@ class Slam(LeafSystem):
             map_extent = (x - h, y - h, x + h, y + h)
         self._graph_args = (self._initial_pose, map_resolution, tuple(map_extent))
         self._graph = SlamGraph(*self._graph_args)
+        self._empty_map = self._graph.occupancy_map()
         self._laser_mounts = tuple(tuple(m) for m in laser_mounts)
         self._camera_mounts = tuple(tuple(m) for m in camera_mounts)
         self._landmark_tags = None if landmark_tags is None else frozenset(landmark_tags)
@@ -847,13 +869,17 @@ class Slam(LeafSystem):
         state.get_mutable_discrete_state(self._pose).set_value(np.array(pose))
         state.get_mutable_discrete_state(self._degraded).set_value(np.array([1.0 if degraded else 0.0]))
 
+    # Outputs of an initial state leave the graph alone: a context made only to
+    # look at the ports must not reset the graph of a simulation in progress.
+
     def _calc_landmarks(self, context, output):
         slam_state = context.get_abstract_state(int(self._state)).get_value()
-        output.set_value(self.graph_for(slam_state).landmarks())
+        output.set_value(() if slam_state.keyframes == 0 else self.graph_for(slam_state).landmarks())
 
     def _calc_map(self, context, output):
         slam_state = context.get_abstract_state(int(self._state)).get_value()
-        output.set_value(self.graph_for(slam_state).occupancy_map())
+        output.set_value(self._empty_map if slam_state.keyframes == 0
+                         else self.graph_for(slam_state).occupancy_map())
 
 
 # ---- metrics (pure) ----------------------------------------------------------------------

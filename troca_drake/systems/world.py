@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import (Box, Convex, GeometryInstance, IllustrationProperties, Mesh,
-                              PerceptionProperties)
+                              PerceptionProperties, ProximityProperties, SceneGraph)
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
 
@@ -75,19 +75,34 @@ def prism_obj(polygon: np.ndarray, height: float, cache_dir: str) -> str:
 
 
 class _Registrar:
-    """Registers anchored visual + proximity geometry with unique names."""
+    """Registers anchored visual + proximity geometry with unique names.
 
-    def __init__(self, plant: MultibodyPlant, dictionary: str, cache_dir: str):
+    Visuals go on the plant's world body.  Proximity geometry (what the laser
+    ray caster sees) is registered under a SceneGraph source of its own: the
+    plant then owns no collision geometry and never evaluates the contact query
+    at its steps, which nothing in the factory needs (see docs/architecture.md).
+    """
+
+    def __init__(self, plant: MultibodyPlant, scene_graph: SceneGraph | None, dictionary: str, cache_dir: str):
         self.plant = plant
+        self.scene_graph = scene_graph
+        self.source_id = scene_graph.RegisterSource("world_proximity") if scene_graph is not None else None
         self.body = plant.world_body()
         self.dictionary = dictionary
         self.cache_dir = cache_dir
-        self.friction = CoulombFriction(0.5, 0.5)
+
+    def proximity(self, name: str, X: RigidTransform, shape) -> None:
+        if self.scene_graph is None:  # no SceneGraph given: plant collision geometry
+            self.plant.RegisterCollisionGeometry(self.body, X, shape, name, CoulombFriction(0.5, 0.5))
+            return
+        instance = GeometryInstance(X, shape, name)
+        instance.set_proximity_properties(ProximityProperties())
+        self.scene_graph.RegisterAnchoredGeometry(self.source_id, instance)
 
     def solid(self, name: str, X: RigidTransform, shape, color, collide: bool = True) -> None:
         self.plant.RegisterVisualGeometry(self.body, X, shape, name, np.array(color))
         if collide:
-            self.plant.RegisterCollisionGeometry(self.body, X, shape, name, self.friction)
+            self.proximity(name, X, shape)
 
     def box(self, name: str, X: RigidTransform, size, color, collide: bool = True) -> None:
         self.solid(name, X, Box(*size), color, collide)
@@ -118,11 +133,12 @@ def all_tag_ids(scenario: Scenario) -> list[int]:
     return ids
 
 
-def add_world(plant: MultibodyPlant, scenario: Scenario, cache_dir: str | None = None) -> WorldInfo:
+def add_world(plant: MultibodyPlant, scenario: Scenario, cache_dir: str | None = None, *,
+              scene_graph: SceneGraph | None = None) -> WorldInfo:
     """Register the whole static factory on the plant's world body."""
     cache_dir = cache_dir or tags.default_cache_dir()
     _, dictionary = tags.dictionary_for(max(all_tag_ids(scenario), default=0))
-    reg = _Registrar(plant, dictionary, cache_dir)
+    reg = _Registrar(plant, scene_graph, dictionary, cache_dir)
     sx, sy = scenario.floor.size
     t, h = scenario.floor.wall_thickness, scenario.floor.wall_height
 
@@ -140,7 +156,7 @@ def add_world(plant: MultibodyPlant, scenario: Scenario, cache_dir: str | None =
             name = f"cell_{cell.name}_{k}"
             reg.plant.RegisterVisualGeometry(reg.body, RigidTransform(), Mesh(mesh), name,
                                              np.array(CELL_COLORS[i % len(CELL_COLORS)]))
-            reg.plant.RegisterCollisionGeometry(reg.body, RigidTransform(), Convex(mesh), name, reg.friction)
+            reg.proximity(name, RigidTransform(), Convex(mesh))
 
     locs = locations(scenario)
     for loc in locs:

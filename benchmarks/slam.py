@@ -1,0 +1,82 @@
+"""SLAM cost per keyframe and accuracy on the synthetic loop of tests/test_slam.py.
+
+    python benchmarks/slam.py [--laps 2] [--map-every-keyframe]
+
+Prints the median and 90th-percentile wall time of one keyframe update
+(factors, ICP, iSAM2 update, estimate), of a non-keyframe SLAM period, of the
+occupancy map brought up to date after each keyframe (integer counts, only
+moved keyframes redone), and the ATE of SLAM against the drifting odometry.
+Target: a median keyframe update <= 10 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+import test_slam as T  # noqa: E402  (the synthetic room, loop and sensors)
+
+from troca_drake import robot_geometry as geo  # noqa: E402
+from troca_drake.systems import slam as S  # noqa: E402
+
+
+def measure(laps: int, map_every_keyframe: bool) -> dict:
+    samples = T.synthetic_run(laps)
+    graph = S.SlamGraph(T.START, 0.05, T.MAP_EXTENT)
+    state = S.SlamState(keyframe_odometry=T.START, keyframe_pose=T.START)
+    tags = frozenset(T.TAGS)
+    keyframe_ms, period_ms, map_ms, poses = [], [], [], []
+    for s in samples:
+        t0 = time.perf_counter()
+        scans = [r for r in (S.scan_rays(s.scan_front, geo.LASER_FRONT),
+                             S.scan_rays(s.scan_back, geo.LASER_BACK)) if r is not None]
+        meas = S.tag_measurements(s.detections, (geo.CAMERA_LEFT, geo.CAMERA_RIGHT), tags)
+        before = graph.keyframes
+        state, pose, _ = S.slam_step(graph, state, s.t, s.odometry, scans, meas)
+        dt = (time.perf_counter() - t0) * 1000
+        (keyframe_ms if graph.keyframes > before else period_ms).append(dt)
+        if map_every_keyframe and graph.keyframes > before:
+            t0 = time.perf_counter()
+            graph.occupancy_map()
+            map_ms.append((time.perf_counter() - t0) * 1000)
+        poses.append((*pose[:2], s.t))
+    truth = np.array([(*s.truth[:2], s.t) for s in samples])
+    odometry = np.array([(*s.odometry[:2], s.t) for s in samples])
+    t0 = time.perf_counter()
+    occupancy = graph.occupancy_map()
+    final_map_ms = (time.perf_counter() - t0) * 1000
+    return dict(
+        samples=len(samples), keyframes=graph.keyframes, loop_closures=graph.loop_closures,
+        keyframe_ms=keyframe_ms, period_ms=period_ms, map_ms=map_ms, final_map_ms=final_map_ms,
+        ate_slam=S.ate_rmse(truth, poses), ate_odometry=S.ate_rmse(truth, odometry),
+        walls=S.map_cells_on_walls_occupied(occupancy, T.WALLS))
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--laps", type=int, default=2)
+    parser.add_argument("--map-every-keyframe", action="store_true",
+                        help="also bring the occupancy map up to date after every keyframe")
+    args = parser.parse_args(argv)
+    r = measure(args.laps, args.map_every_keyframe)
+    pct = lambda xs, q: float(np.percentile(xs, q)) if xs else float("nan")
+    print(f"loop: {args.laps} laps, {r['samples']} periods of {T.PERIOD} s, "
+          f"{r['keyframes']} keyframes, {r['loop_closures']} loop closures")
+    print(f"keyframe update   median {pct(r['keyframe_ms'], 50):6.2f} ms   p90 {pct(r['keyframe_ms'], 90):6.2f} ms"
+          f"   max {max(r['keyframe_ms']):6.2f} ms   (target median <= 10 ms)")
+    print(f"other periods     median {pct(r['period_ms'], 50):6.2f} ms")
+    if r["map_ms"]:
+        print(f"map per keyframe  median {pct(r['map_ms'], 50):6.2f} ms   p90 {pct(r['map_ms'], 90):6.2f} ms")
+    else:
+        print(f"map from scratch  {r['final_map_ms']:6.1f} ms ({r['keyframes']} keyframes)")
+    print(f"ATE  SLAM {r['ate_slam']:.3f} m   odometry {r['ate_odometry']:.3f} m   "
+          f"wall cells occupied {r['walls']:.3f}")
+
+
+if __name__ == "__main__":
+    main()
