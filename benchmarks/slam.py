@@ -60,15 +60,22 @@ def measure(laps: int, map_every_keyframe: bool) -> dict:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--laps", type=int, default=2)
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="runs to pool (the machine is shared; the keyframe median is over all)")
     parser.add_argument("--map-every-keyframe", action="store_true",
                         help="also bring the occupancy map up to date after every keyframe")
     args = parser.parse_args(argv)
-    r = measure(args.laps, args.map_every_keyframe)
+    runs = [measure(args.laps, args.map_every_keyframe) for _ in range(args.repeat)]
+    r = runs[0]
+    for key in ("keyframe_ms", "period_ms", "map_ms"):
+        r[key] = [v for run in runs for v in run[key]]
+    best = min(float(np.median(run["keyframe_ms"])) for run in runs)
     pct = lambda xs, q: float(np.percentile(xs, q)) if xs else float("nan")
-    print(f"loop: {args.laps} laps, {r['samples']} periods of {T.PERIOD} s, "
+    print(f"loop: {args.laps} laps, {args.repeat} runs, {r['samples']} periods of {T.PERIOD} s, "
           f"{r['keyframes']} keyframes, {r['loop_closures']} loop closures")
     print(f"keyframe update   median {pct(r['keyframe_ms'], 50):6.2f} ms   p90 {pct(r['keyframe_ms'], 90):6.2f} ms"
-          f"   max {max(r['keyframe_ms']):6.2f} ms   (target median <= 10 ms)")
+          f"   max {max(r['keyframe_ms']):6.2f} ms   best-run median {best:6.2f} ms"
+          f"   (target median <= 10 ms)")
     print(f"other periods     median {pct(r['period_ms'], 50):6.2f} ms")
     if r["map_ms"]:
         print(f"map per keyframe  median {pct(r['map_ms'], 50):6.2f} ms   p90 {pct(r['map_ms'], 90):6.2f} ms")

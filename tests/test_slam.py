@@ -329,6 +329,18 @@ def test_scan_fault_runs_on_odometry_and_recovers():
     assert final < 0.15
 
 
+def test_tags_alone_close_the_loop_when_every_scan_is_faulted():
+    samples = synthetic_run(2, (0.0, math.inf))
+    graph, _, poses, degraded = run_pure(samples)
+    truth = _truth_xyt(samples)
+    ate_odo = S.ate_rmse(truth, np.array([(*s.odometry[:2], s.t) for s in samples]))
+    ate = S.ate_rmse(truth, poses[:, [0, 1, 3]])
+    print(f"\nno scans, tags only: ATE SLAM {ate:.3f} m, odometry {ate_odo:.3f} m")
+    assert degraded[poses[:, 3] > S.SCAN_TIMEOUT].all()
+    assert graph.scan_matches == 0 and len(graph.landmarks()) >= 4
+    assert ate < ate_odo / 3
+
+
 def test_unconnected_and_empty_inputs_do_not_crash():
     system = make_system()
     context = system.CreateDefaultContext()
@@ -482,3 +494,12 @@ def test_ate_and_wall_metrics():
     assert S.map_cells_on_walls_occupied(grid, [((0.0, 1.05), (2.0, 1.05))]) == 1.0
     assert S.map_cells_on_walls_occupied(grid, [((0.0, 1.55), (2.0, 1.55))], 0) == 0.0
     assert S.map_cells_on_walls_occupied(grid.to_grid(), [((0.0, 1.05), (1.0, 1.05))]) == 1.0
+
+
+def test_static_landmark_tags_leave_out_packages_and_robots(one_cell):
+    from troca_drake.scenario import all_tags
+    tags = S.static_landmark_tags(one_cell)
+    owners = all_tags(one_cell)
+    assert tags and tags <= set(owners)
+    assert all(not owners[t].startswith(("package", "robot")) for t in tags)
+    assert any(owners[t].startswith("package") for t in owners)

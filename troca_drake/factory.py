@@ -21,7 +21,7 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from troca_drake import robot_geometry as geo
 from troca_drake.navigation import OccupancyGrid, grid_from_polygons, inflate
 from troca_drake.scenario import Scenario
-from troca_drake.interfaces import ActionFeedback
+from troca_drake.interfaces import SCAN_ANGLE_MIN, SCAN_FOV, ActionFeedback, pose7_from_xyz_yaw
 from troca_drake.systems import logging as mcap_log
 from troca_drake.systems.arm_driver import ArmDriver
 from troca_drake.systems.base_driver import BaseDriver
@@ -30,6 +30,7 @@ from troca_drake.systems.display import RobotDisplay
 from troca_drake.systems.metrics import FleetMetrics
 from troca_drake.systems.packages import PackageCustody
 from troca_drake.systems.humans import HUMAN_RADIUS, HumanOperators
+from troca_drake.systems.laser import add_lasers
 from troca_drake.systems.safety import ProtectiveFields
 from troca_drake.systems.robot import (RobotHandles, add_robot, add_robot_footprint, add_robot_tags,
                                       set_arm_default)
@@ -257,8 +258,11 @@ def add_mcap_log(builder, plant, scenario: Scenario, robots: dict[str, RobotHard
     body_poses = plant.get_body_poses_output_port()
     frames = [(f"{name}/base_link", hw.handles.base_body_index) for name, hw in robots.items()]
     tf = mcap_log.frame_transforms_topic("/tf")
+    # The scanners' mounts too, so Foxglove can place the scans on the robots.
+    mounts = [(f"{name}/base_link", f"{name}/laser_{side}", pose7_from_xyz_yaw(*mount))
+              for name in robots for side, mount in (("front", geo.LASER_FRONT), ("back", geo.LASER_BACK))]
     tf_spec = mcap_log.TopicSpec(tf.topic, tf.schema_name, tf.schema, lambda poses, t, f=tf.to_message: f(
-        [("map", child, poses[i]) for child, i in frames], t))
+        [("map", child, poses[i]) for child, i in frames] + mounts, t))
     builder.Connect(body_poses, logger.add_abstract_topic(tf_spec, body_poses.Allocate()))
     for name, hw in robots.items():
         base = plant.get_state_output_port(hw.handles.base)
@@ -286,6 +290,14 @@ def add_mcap_log(builder, plant, scenario: Scenario, robots: dict[str, RobotHard
             if port in hw.command_sources:
                 spec = mcap_log.json_topic(topic, schema, {"type": "None"})
                 builder.Connect(hw.command_sources[port], logger.add_abstract_topic(spec, None, only_on_change=True))
+        for scanner, mount in (("scan_front", geo.LASER_FRONT), ("scan_back", geo.LASER_BACK)):
+            spec = mcap_log.laser_scan_topic(f"/{name}/{scanner}", f"{name}/laser_{scanner[5:]}",
+                                             SCAN_ANGLE_MIN, SCAN_ANGLE_MIN + SCAN_FOV)
+            scan_spec = mcap_log.TopicSpec(spec.topic, spec.schema_name, spec.schema,
+                                           lambda v, t, f=spec.to_message: f(v.ranges, v.stamp))
+            # One scan a second is plenty to look at and keeps the log small.
+            builder.Connect(hw.outputs[scanner], logger.add_abstract_topic(
+                scan_spec, None, every=max(1, round(scenario.output.log_rate_hz))))
         text = mcap_log.json_topic(f"/{name}/display", "troca.DisplayText", {"lines": ["text"]},
                                    lambda v, t: {"lines": list(v.lines)})
         builder.Connect(hw.display.GetOutputPort("shown_text"), logger.add_abstract_topic(text, None, only_on_change=True))
@@ -316,6 +328,8 @@ def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat
         connect_custody(builder, custody, hw)
     humans = add_humans(builder, plant, scene_graph, scenario, world, robots, custody)
     add_protective_fields(builder, plant, robots, humans)
+    for name, ports in add_lasers(builder, plant, scene_graph, robots, scenario).items():
+        robots[name].outputs.update(ports)
     grid = known_map(scenario)
     controllers = add_controllers(builder, scenario, robots, grid, controller)
     export_interface(builder, robots, controllers)

@@ -309,6 +309,7 @@ class _Channel:
     spec: TopicSpec
     port: InputPort
     only_on_change: bool
+    every: int = 1                 # write every n-th publish (bulky topics such as scans)
     channel_id: int = -1
     sequence: int = 0
     last_value: Any = None
@@ -352,6 +353,7 @@ class McapLogger(LeafSystem):
         self._writer: Writer | None = None
         self._closed = False
         self._last_time_ns: int | None = None
+        self._publishes = -1
         self.DeclarePeriodicPublishEvent(period_s, 0.0, self._Publish)
         self.DeclareForcedPublishEvent(self._Publish)
 
@@ -368,7 +370,7 @@ class McapLogger(LeafSystem):
         return port
 
     def add_abstract_topic(self, spec: TopicSpec, model_value=None,
-                           only_on_change: bool = False) -> InputPort:
+                           only_on_change: bool = False, every: int = 1) -> InputPort:
         """An abstract input port logged on ``spec.topic``.
 
         ``model_value`` is an ``AbstractValue`` or a plain Python model value.
@@ -379,7 +381,7 @@ class McapLogger(LeafSystem):
         if not isinstance(model_value, AbstractValue):
             model_value = abstract_value(model_value)
         port = self.DeclareAbstractInputPort(port_name_for(spec.topic), model_value)
-        self._channels.append(_Channel(spec, port, only_on_change))
+        self._channels.append(_Channel(spec, port, only_on_change, max(1, int(every))))
         return port
 
     def _check_new_topic(self, spec: TopicSpec) -> None:
@@ -415,7 +417,10 @@ class McapLogger(LeafSystem):
         if self._writer is None:
             self._start()
         self._last_time_ns = stamp
+        self._publishes = getattr(self, "_publishes", -1) + 1
         for channel in self._channels:
+            if self._publishes % channel.every:
+                continue
             value = channel.port.Eval(context)
             if channel.only_on_change:
                 if channel.written and _same(value, channel.last_value):

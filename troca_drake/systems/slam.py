@@ -778,6 +778,17 @@ def slam_step(graph: SlamGraph, state: SlamState, t: float, odometry,
     return state, pose, t - last_scan_time > SCAN_TIMEOUT
 
 
+def static_landmark_tags(scenario) -> frozenset[int]:
+    """The tag ids that never move (spots, shelf slots, chargers): the `landmark_tags` to map.
+
+    Package tags travel with their packages and robot tags with the robots, so
+    they would drag the map along; they are left out.
+    """
+    from troca_drake.scenario import all_tags
+    return frozenset(tag for tag, what in all_tags(scenario).items()
+                     if not what.startswith(("package", "robot")))
+
+
 class SlamContextMismatch(RuntimeError):
     """The context's SLAM state is not one this system's graph was built through."""
 
