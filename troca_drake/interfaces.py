@@ -41,7 +41,7 @@ Pose7 = tuple[float, float, float, float, float, float, float]
 # Names of the per-robot interface ports, in the order above.
 COMMAND_PORTS = ("move_to_position", "arm_command", "display_text")
 SENSOR_PORTS = ("move_feedback", "arm_feedback", "slot_occupancy", "battery", "odometry",
-                "protective_stop")
+                "protective_stop", "scan_front", "scan_back")
 
 
 def value_type(cls):

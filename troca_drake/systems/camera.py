@@ -250,9 +250,9 @@ class GeometricParams:
     min_edge_px: float = 11.0
     max_incidence: float = math.radians(70.0)
     image_margin_px: float = 2.0
-    depth_px: float = 0.3
+    depth_px: float = 0.2
     lateral_px: float = 0.3
-    rot_px: float = 1.0
+    rot_px: float = 0.6
 
 
 @dataclass(frozen=True)

@@ -57,7 +57,7 @@ from gtsam.symbol_shorthand import L, X
 from pydrake.systems.framework import LeafSystem
 
 from troca_drake import robot_geometry as geo
-from troca_drake.interfaces import LaserScan, TagDetections, abstract_value
+from troca_drake.interfaces import LaserScan, TagDetections, abstract_value, value_type
 
 # ---- keyframes -------------------------------------------------------------------
 
@@ -171,7 +171,7 @@ def transform_points(pose, points: np.ndarray) -> np.ndarray:
 # ---- frozen output values ------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@value_type
 class Landmark:
     """An AR tag in the semantic map: its pose in the map frame and its uncertainty.
 
@@ -202,6 +202,13 @@ class OccupancyMap:
         grid = np.array(self.log_odds, dtype=float, copy=True)
         grid.setflags(write=False)
         object.__setattr__(self, "log_odds", grid)
+
+    # Immutable all the way down (the array is read-only): Drake's copies are the value.
+    def __copy__(self):
+        return self
+
+    def __deepcopy__(self, memo):
+        return self
 
     def probability(self) -> np.ndarray:
         return 1.0 - 1.0 / (1.0 + np.exp(self.log_odds))
@@ -729,7 +736,7 @@ class _MapCounts:
 # ---- the step: when to make a keyframe, and the pose between keyframes --------------------
 
 
-@dataclass(frozen=True)
+@value_type
 class SlamState:
     """What the context holds (small): enough to check the graph and give the pose."""
 

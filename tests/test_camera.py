@@ -1,0 +1,222 @@
+"""The cameras and the ARUCO node (systems/camera.py), in both modes.
+
+A one-robot scene with tags placed relative to the left camera: decoded poses
+at 1, 2 and 3 m, occlusion by a box, out-of-view tags, fault windows, the
+paper's JSON format and the geometric mode's determinism.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import types
+
+import numpy as np
+import pytest
+from pydrake.geometry import Box, GeometryInstance, IllustrationProperties, Mesh, PerceptionProperties
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from troca_drake.interfaces import TagDetections
+from troca_drake.scenario import Fault, Robot, Scenario, Sensing
+from troca_drake.systems import camera, tags
+from troca_drake.systems.robot import add_robot, set_arm_default
+from troca_drake.systems.ur5_kinematics import Q_HOME
+
+DICT = "DICT_4X4_50"
+# Measured in this scene (0.16 m tags, contour refinement, 0.5 px corner offset):
+# position error 8.5 mm at 1.1 m, 31 mm at 2 m, 47 mm at 3.1 m (rotation <= 0.6 deg).  The rendered
+# tolerance is 1.5 % of the distance plus 2 cm.
+POS_TOL = lambda d: 0.02 + 0.015 * d
+# A fronto-parallel tag is where IPPE's two solutions are closest: allow 30 deg.
+ROT_TOL = math.radians(30.0)
+
+
+def facing(x: float, y: float, z: float) -> RigidTransform:
+    """A tag at (x, y, z) in the camera frame, facing the camera, upright in the image."""
+    return RigidTransform(RotationMatrix(np.diag([1.0, -1.0, -1.0])), [x, y, z])
+
+
+# id, full side, pose in camera_left's frame.  Far apart enough that none hides another.
+TAGS = ((3, 0.16, facing(-0.4, 0.0, 1.0)),    # 1 m
+        (7, 0.16, facing(0.0, 0.0, 2.0)),     # 2 m
+        (11, 0.16, facing(0.6, 0.1, 3.0)),    # 3 m
+        (13, 0.16, facing(2.5, 0.0, 1.0)),    # outside the field of view (68 deg off axis)
+        (14, 0.16, facing(0.3, -0.3, 1.5)),   # behind the box below
+        (15, 0.16, RigidTransform(RotationMatrix(np.diag([1.0, 1.0, 1.0])), [-0.3, 0.3, 1.5])))  # back to the camera
+BOX = (RigidTransform([0.3, -0.3, 0.9]), (0.3, 0.3, 0.05))   # a plate between the camera and tag 14
+SIZES = {tid: side for tid, side, _ in TAGS}
+
+
+def build(mode: str, faults=(), seed: int = 0, cache_dir=None):
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.01), builder)
+    handles = add_robot(plant, "bot", (0.0, 0.0, 0.0))
+    X_BC = plant.GetFrameByName("camera_left", handles.base).GetFixedPoseInBodyFrame()
+    for tag_id, side, X_CT in TAGS:
+        instance = GeometryInstance(X_BC @ X_CT, Mesh(tags.tag_mesh(tag_id, DICT, side, cache_dir)),
+                                    tags.tag_geometry_name("test", tag_id))
+        instance.set_illustration_properties(IllustrationProperties())
+        instance.set_perception_properties(PerceptionProperties())
+        plant.RegisterVisualGeometry(plant.world_body(), instance)
+    X_CB, size = BOX
+    plant.RegisterVisualGeometry(plant.world_body(), X_BC @ X_CB, Box(*size), "plate", np.array([0.5, 0.5, 0.5, 1]))
+    plant.RegisterCollisionGeometry(plant.world_body(), X_BC @ X_CB, Box(*size), "plate", CoulombFriction(0.5, 0.5))
+    plant.Finalize()
+    set_arm_default(plant, handles, Q_HOME)
+    nb, na = plant.num_actuated_dofs(handles.base), plant.num_actuated_dofs(handles.arm)
+    builder.Connect(builder.AddSystem(ConstantVectorSource(np.zeros(2 * nb))).get_output_port(),
+                    plant.get_desired_state_input_port(handles.base))
+    builder.Connect(builder.AddSystem(ConstantVectorSource(np.concatenate([Q_HOME, np.zeros(na)]))).get_output_port(),
+                    plant.get_desired_state_input_port(handles.arm))
+    scenario = Scenario(seed=seed, robots=[Robot(name="bot", tag=40, pose=[0.0, 0.0, 0.0])],
+                        sensing=Sensing(camera=mode, faults=[Fault("bot", *f) for f in faults]))
+    ports = camera.add_cameras(builder, plant, scene_graph, {"bot": types.SimpleNamespace(handles=handles)},
+                               scenario, DICT, sizes=SIZES)
+    return builder.Build(), ports["bot"]
+
+
+def run(mode: str, t: float, **kw):
+    """Simulate to t; returns a function reading an output port, and the simulator."""
+    diagram, ports = build(mode, **kw)
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(t)
+    ctx = simulator.get_context()
+    read = lambda name: ports[name].Eval(ports[name].get_system().GetMyContextFromRoot(ctx))
+    return read, simulator
+
+
+@pytest.fixture(scope="module")
+def tag_cache(tmp_path_factory):
+    return str(tmp_path_factory.mktemp("tags"))
+
+
+@pytest.fixture(scope="module")
+def rendered(tag_cache):
+    read, _ = run("rendered", 0.25, cache_dir=tag_cache)
+    return read
+
+
+@pytest.fixture(scope="module")
+def geometric(tag_cache):
+    read, _ = run("geometric", 0.25, cache_dir=tag_cache)
+    return read
+
+
+def _truth(tag_id):
+    X = next(X for tid, _, X in TAGS if tid == tag_id)
+    return X.translation(), camera.quaternion_from_rotation(X.rotation().matrix())
+
+
+@pytest.mark.parametrize("tag_id,distance", [(3, 1.0), (7, 2.0), (11, 3.0)])
+def test_rendered_tag_decoded_at_distance(rendered, tag_id, distance):
+    dets = rendered("tag_detections")
+    by_id = {d.id: d for d in dets.left}
+    assert tag_id in by_id, f"tag {tag_id} at {distance} m not decoded; saw {sorted(by_id)}"
+    p, q = _truth(tag_id)
+    pose = by_id[tag_id].pose
+    assert np.linalg.norm(np.array(pose[:3]) - p) < POS_TOL(distance)
+    assert camera.rotation_angle_between(q, pose[3:]) < ROT_TOL
+
+
+@pytest.mark.parametrize("reader", ["rendered", "geometric"])
+def test_occluded_out_of_view_and_turned_away_not_detected(request, reader):
+    dets = request.getfixturevalue(reader)("tag_detections")
+    ids = {d.id for d in dets.left}
+    assert {3, 7, 11} <= ids
+    assert 14 not in ids, "tag behind the plate"
+    assert 13 not in ids, "tag outside the field of view"
+    assert 15 not in ids, "tag with its back to the camera"
+    assert dets.right == ()   # the right camera looks the other way
+
+
+def test_geometric_pose_close_to_truth(geometric):
+    for d in geometric("tag_detections").left:
+        p, q = _truth(d.id)
+        dist = float(np.linalg.norm(p))
+        assert np.linalg.norm(np.array(d.pose[:3]) - p) < POS_TOL(dist)
+        assert camera.rotation_angle_between(q, d.pose[3:]) < ROT_TOL
+
+
+@pytest.mark.parametrize("reader", ["rendered", "geometric"])
+def test_json_is_the_papers_format(request, reader):
+    read = request.getfixturevalue(reader)
+    text = read("aruco_json")
+    data = json.loads(text)
+    assert isinstance(data, list) and len(data) == 2
+    for side in data:
+        for entry in side:
+            assert set(entry) == {"id", "pose"} and isinstance(entry["id"], int) and len(entry["pose"]) == 7
+    parsed = TagDetections.from_json(text)
+    typed = read("tag_detections")
+    assert [d.id for d in parsed.left] == [d.id for d in typed.left]
+    for a, b in zip(parsed.left, typed.left):
+        assert np.allclose(a.pose, b.pose, atol=1e-6)
+    q = np.array(parsed.left[0].pose[3:])
+    assert abs(np.linalg.norm(q) - 1.0) < 1e-5
+
+
+@pytest.mark.parametrize("mode", ["rendered", "geometric"])
+def test_fault_window_gives_no_detections(mode, tag_cache):
+    diagram, ports = build(mode, faults=[("camera_left", 0.3, 0.7)], cache_dir=tag_cache)
+    simulator = Simulator(diagram)
+    port = ports["tag_detections"]
+    seen = {}
+    for t in (0.25, 0.45, 0.65, 0.85):
+        simulator.AdvanceTo(t)
+        seen[t] = port.Eval(port.get_system().GetMyContextFromRoot(simulator.get_context()))
+    assert seen[0.25].left and seen[0.85].left          # before and after the window
+    assert seen[0.45].left == () and seen[0.65].left == ()
+    assert seen[0.45].stamp == pytest.approx(0.4)
+
+
+def test_cameras_fault_covers_both(tag_cache):
+    windows = camera.fault_windows(Scenario(sensing=Sensing(faults=[Fault("bot", "cameras", 1.0, 2.0),
+                                                                   Fault("other", "camera_left", 0.0, 9.0)])),
+                                   "bot")
+    assert windows == {"camera_left": ((1.0, 2.0),), "camera_right": ((1.0, 2.0),)}
+    assert camera.in_fault(windows["camera_left"], 1.0) and not camera.in_fault(windows["camera_left"], 2.0)
+
+
+def test_geometric_deterministic_and_seeded(tag_cache):
+    a, _ = run("geometric", 0.85, cache_dir=tag_cache)
+    b, _ = run("geometric", 0.85, cache_dir=tag_cache)
+    c, _ = run("geometric", 0.85, seed=5, cache_dir=tag_cache)
+    assert a("aruco_json") == b("aruco_json")
+    assert a("aruco_json") != c("aruco_json")
+    assert [d.id for d in a("tag_detections").left] == [d.id for d in c("tag_detections").left]
+
+
+# ---- pure functions ----------------------------------------------------------
+
+
+def test_quaternion_round_trip():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        R = RotationMatrix(camera.small_rotation(rng.normal(size=3) * 2.0)).matrix()
+        q = camera.quaternion_from_rotation(R)
+        assert q[3] >= 0
+        assert np.allclose(camera.rotation_from_quaternion(q), R, atol=1e-9)
+
+
+def test_segments_blocked_by_box():
+    n, b = camera.transform_halfspaces(np.eye(3), np.array([1.0, 0.0, 0.0]), *camera._halfspaces_box((0.2, 0.2, 0.2)))
+    N, B = camera.pad_polytopes([(n, b)])
+    p0 = np.zeros((3, 3))
+    p1 = np.array([[2.0, 0.0, 0.0], [2.0, 1.0, 0.0], [0.85, 0.0, 0.0]])
+    assert camera.segments_blocked(p0, p1, N, B).tolist() == [True, False, False]
+
+
+def test_tag_sizes_from_scenario(one_cell):
+    sizes = camera.tag_sizes(one_cell)
+    assert sizes[1] == 0.10 and sizes[10] == 0.10 and sizes[30] == 0.16
+    assert sizes[200] == pytest.approx(0.12) and sizes[40] == pytest.approx(0.22)
+
+
+def test_expand_corners_grows_a_square():
+    square = np.array([[0, 0], [10, 0], [10, 10], [0, 10]], dtype=float)
+    grown = camera.expand_corners(square, 0.5)
+    assert np.allclose(grown, [[-0.5, -0.5], [10.5, -0.5], [10.5, 10.5], [-0.5, 10.5]])

@@ -1,0 +1,416 @@
+"""The General Manager: messages, registry rules (pure gm_step), the LeafSystem, SQLite and fuzzing."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from troca_drake import messages as M
+from troca_drake.messages import SCHEMAS, Message, validate
+from troca_drake.systems import general_manager as gmm
+from troca_drake.systems.general_manager import (CANCELLED, CLAIMED, DELIVERED, OPEN, PICKED, GMConfig, check_invariants,
+                                                 gm_metrics, gm_step, initial_state, operator_password)
+
+OPERATORS = """
+operators:
+  - {user: alice, role: operator, contact: "+55 19 1111", cell: cell_a}
+  - {user: bob, role: supervisor, contact: bob@factory.example, cell: ""}
+"""
+ROBOTS = ("troca_1", "troca_2")
+
+
+@pytest.fixture(scope="module")
+def scenario(one_cell_text):
+    from troca_drake.scenario import load_scenario
+    text = one_cell_text + OPERATORS
+    s = load_scenario(data=text)
+    # A second robot for claim conflicts (registry only; never simulated here).
+    second = replace(s.robots[0], name="troca_2", tag=41, pose=[6.0, 7.0, 0.0])
+    s.robots.append(second)
+    return s
+
+
+@pytest.fixture(scope="module")
+def config():
+    return GMConfig(robots=ROBOTS, peers=ROBOTS + ("phone.alice", "phone.bob"))
+
+
+@pytest.fixture(scope="module")
+def s0(scenario, config):
+    return initial_state(scenario, config)
+
+
+class Driver:
+    """Feeds gm_step one message list per step, numbering delivery seqs and msg ids."""
+
+    def __init__(self, config, state, t=0.0):
+        self.config, self.state, self.t = config, state, t
+        self.seq = 0
+        self.ids: dict[str, int] = {}
+        self.out: list[Message] = []
+
+    def msg(self, ctor, sender, *args, sent_at=None, **kw):
+        self.ids[sender] = self.ids.get(sender, 0) + 1
+        return ctor(sender, "gm", self.ids[sender], self.t if sent_at is None else sent_at, *args, **kw)
+
+    def step(self, *messages, dt=1.0):
+        self.t += dt
+        entries = []
+        for m in messages:
+            self.seq += 1
+            entries.append((self.seq, m))
+        self.state, sent = gm_step(self.config, self.state, tuple(entries), self.t)
+        self.out = list(sent)
+        assert check_invariants(self.state) == []
+        return self.out
+
+    def to(self, recipient, kind=None):
+        return [m for m in self.out if m.recipient == recipient and (kind is None or m.kind == kind)]
+
+    def login(self, user, password=None):
+        pw = password if password is not None else operator_password(self.seed, user)
+        return self.step(self.msg(M.login, f"phone.{user}", user, pw))
+
+
+@pytest.fixture
+def d(config, s0, scenario):
+    driver = Driver(config, s0)
+    driver.seed = scenario.seed
+    return driver
+
+
+# ---- messages ------------------------------------------------------------------------------
+
+def _example(field_type):
+    examples = {"int": 3, "int >= 0": 3, "float": 1.5, "float in [0, 1]": 0.5, "str": "text", "name": "a_in",
+                "name or ''": "a_out", "bool": True, "tuple[name]": ("a_in",), "tuple[str]": ("x",),
+                "tuple[(location, tag)]": (("a_in", 200),)}
+    if field_type.name.startswith("tuple[(request_id"):
+        return ((1, 200, "a_in", "a_out", 0.0),)
+    return examples[field_type.name]
+
+
+def _wrong(field_type):
+    return {"str": 5, "tuple[str]": "x", "tuple[name]": ("",), "bool": 1, "name": "", "name or ''": 7,
+            "float in [0, 1]": 1.5, "float": math.nan, "int": 1.0, "int >= 0": -1}.get(field_type.name, ("bad",))
+
+
+@pytest.mark.parametrize("kind", sorted(SCHEMAS))
+def test_every_kind_valid_and_invalid(kind):
+    spec = SCHEMAS[kind]
+    fields = {f.name: _example(f.type) for f in spec.fields}
+    good = M.make(kind, "troca_1", "gm", 1, 0.5, **fields)
+    assert validate(good) is None
+    assert good.get(spec.fields[0].name) == fields[spec.fields[0].name] if spec.fields else good.body == ()
+    # The kind's constructor builds the same message.
+    ctor = M.CONSTRUCTORS[kind]
+    args = [fields[f.name] for f in spec.fields]
+    if kind == "requests":
+        args = [fields["requests"]]
+    assert validate(ctor("troca_1", "gm", 1, 0.5, *args)) is None
+    # An extra key, a missing key and a wrong type are each named.
+    extra = replace(good, body=good.body + (("surprise", 1),))
+    assert "unexpected key 'surprise'" in validate(extra)
+    for f in spec.fields:
+        if f.required:
+            missing = replace(good, body=tuple(p for p in good.body if p[0] != f.name))
+            assert f"missing key '{f.name}'" in validate(missing)
+        wrong = replace(good, body=tuple((k, _wrong(f.type) if k == f.name else v) for k, v in good.body))
+        assert validate(wrong) is not None and f.name in validate(wrong)
+
+
+@pytest.mark.parametrize("bad, words", [
+    ("not a message", "not a Message"),
+    (Message(-1, "a", "gm", "ping"), "msg_id"),
+    (Message(True, "a", "gm", "ping"), "msg_id"),
+    (Message(1, "", "gm", "ping"), "sender"),
+    (Message(1, "a", "x" * 65, "ping"), "recipient"),
+    (Message(1, "a", "gm", "ping", (), math.nan), "sent_at"),
+    (Message(1, "a", "gm", "teleport"), "unknown kind"),
+    (Message(1, "a", "gm", "ping", [("k", 1)]), "body must be a tuple"),
+    (Message(1, "a", "gm", "claim", (("request_id", 1), ("request_id", 2))), "duplicate key"),
+    (Message(1, "a", "gm", "claim", ((1, 1),)), "string key"),
+    (Message(1, "a", "gm", "login", (("user", "u"), ("password", "p" * 5000))), "too long"),
+    (Message(1, "a", "gm", "status", (("x", 1.0), ("y", math.inf), ("theta", 0.0), ("battery", 0.5),
+                                       ("task", 0))), "y must be finite"),
+])
+def test_malformed_messages_are_named(bad, words):
+    assert words in validate(bad)
+
+
+def test_schema_table_is_open():
+    spec = M.KindSpec("yield_way", ("robot",), ("robot",), (M.Field("until", M.FLOAT),), "robot <-> robot")
+    try:
+        M.register_kind(spec)
+        assert validate(M.make("yield_way", "troca_1", "troca_2", 1, 0.0, until=3.0)) is None
+        with pytest.raises(ValueError):
+            M.register_kind(replace(spec, fields=()))
+    finally:
+        SCHEMAS.pop("yield_way", None)
+
+
+# ---- authentication, roles and presence --------------------------------------------------------
+
+def test_passwords_are_derived_and_only_hashed(scenario, s0):
+    pw = operator_password(scenario.seed, "alice")
+    assert pw == operator_password(scenario.seed, "alice") != operator_password(scenario.seed + 1, "alice")
+    alice = s0.persons["alice"]
+    assert pw not in repr(s0) and len(alice.password_hash) == 64 and alice.salt
+
+
+def test_login_wrong_password_and_lockout(d):
+    d.login("alice", "guess")
+    assert d.to("phone.alice", "login_failed")[0].get("reason") == "invalid user or password"
+    assert d.state.counter("failed_logins") == 1 and d.state.persons["alice"].presence == "offline"
+    d.step(d.msg(M.login, "phone.alice", "mallory", "x"))
+    assert d.state.counter("failed_logins") == 2
+    for _ in range(4):
+        d.login("alice", "guess")
+    assert d.state.persons["alice"].locked_until > d.t
+    d.login("alice")  # the right password, but locked
+    assert "too many failed logins" in d.to("phone.alice", "login_failed")[0].get("reason")
+    d.t += 61
+    d.login("alice")
+    assert d.to("phone.alice", "login_ok") and d.state.persons["alice"].presence == "available"
+    assert gm_metrics(d.state)["gm.logins"] == 1 and gm_metrics(d.state)["gm.failed_logins"] == 7
+    assert not any("guess" in e.detail for e in d.state.journal)
+
+
+def test_only_logged_in_operators_register_and_acknowledge(d):
+    d.step(d.msg(M.register_package, "phone.alice", 300, "bolts", "a_out", "shelf_1.L2S2"))
+    assert "not logged in" in d.to("phone.alice", "rejected")[0].get("reason")
+    assert 300 not in d.state.packages
+    d.login("alice")
+    d.step(d.msg(M.register_package, "phone.alice", 300, "bolts", "a_out", "shelf_1.L2S2"))
+    info = d.to("phone.alice", "package_info")[0]
+    assert info.get("known") and info.get("status") == OPEN and d.state.counter("created") == 3
+    # A tag that marks a spot, an unknown location and an occupied location are refused.
+    for args, words in (((1, "x", "a_out", ""), "marks spot a_in"), ((301, "x", "nowhere", ""), "unknown location"),
+                        ((301, "x", "a_in", ""), "already holds package 200")):
+        d.step(d.msg(M.register_package, "phone.alice", *args))
+        assert words in d.to("phone.alice", "rejected")[0].get("reason")
+    # Acknowledge only what was delivered.
+    d.step(d.msg(M.acknowledge, "phone.alice", 300))
+    assert "not delivered" in d.to("phone.alice", "rejected")[0].get("reason")
+
+
+def test_roles_decide_what_a_listing_shows(d):
+    d.login("alice")
+    d.login("bob")
+    d.step(d.msg(M.list_query, "phone.alice", "persons"), d.msg(M.list_query, "phone.bob", "persons"),
+           d.msg(M.list_query, "phone.bob", "secrets"))
+    alice_rows = d.to("phone.alice", "listing")[0].get("items")
+    bob_rows = d.to("phone.bob", "listing")[0].get("items")
+    assert not any("bob@factory" in r for r in alice_rows) and any("bob@factory" in r for r in bob_rows)
+    assert "unknown list 'secrets'" in d.to("phone.bob", "rejected")[0].get("reason")
+
+
+def test_presence_times_out_and_returns_on_ping(d):
+    d.login("alice")
+    for _ in range(30):
+        d.step()
+    assert d.state.persons["alice"].presence == "available"      # 30 s without a ping is still in time
+    d.step()
+    assert d.state.persons["alice"].presence == "unavailable"
+    d.step(d.msg(M.ping, "phone.alice"))
+    assert d.state.persons["alice"].presence == "available"
+    d.step(d.msg(M.logout, "phone.alice"))
+    assert d.state.persons["alice"].presence == "offline"
+    d.step(d.msg(M.ping, "phone.alice"))
+    assert "not logged in" in d.to("phone.alice", "rejected")[0].get("reason")
+
+
+# ---- requests -----------------------------------------------------------------------------------
+
+def test_claim_conflict_grants_exactly_one(d):
+    # Both robots claim request 1 in the same period; troca_2's claim was sent earlier.
+    a = d.msg(M.claim, "troca_1", 1, sent_at=0.40)
+    b = d.msg(M.claim, "troca_2", 1, sent_at=0.30)
+    d.step(a, b)
+    assert [m.recipient for m in d.out if m.kind == "claim_granted"] == ["troca_2"]
+    assert d.to("troca_1", "claim_rejected")[0].get("reason") == "request 1 is claimed by troca_2"
+    assert d.state.requests[1].status == CLAIMED and d.state.requests[1].robot == "troca_2"
+    # Same send time: the robot name decides.  A repeat claim by the holder is granted again.
+    c = d.msg(M.claim, "troca_2", 2, sent_at=5.0)
+    e = d.msg(M.claim, "troca_1", 2, sent_at=5.0)
+    d.step(c, e, d.msg(M.claim, "troca_2", 1))
+    granted = [(m.recipient, m.get("request_id")) for m in d.out if m.kind == "claim_granted"]
+    assert sorted(granted) == [("troca_1", 2), ("troca_2", 1)]
+    assert d.state.counter("claims_granted") == 2
+
+
+def test_lifecycle_notifies_the_destination_cell(d):
+    d.login("alice")
+    d.step(d.msg(M.claim, "troca_1", 2))
+    d.step(d.msg(M.picked, "troca_1", 2, tag=201))
+    assert "on its way to a_out" in d.to("phone.alice", "notification")[0].get("text")
+    assert d.state.packages[201].location == "troca_1"
+    d.step(d.msg(M.delivered, "troca_1", 2))
+    assert "arrived at a_out" in d.to("phone.alice", "notification")[0].get("text")
+    d.step(d.msg(M.acknowledge, "phone.alice", 201))
+    r = d.state.requests[2]
+    assert (r.status, r.acknowledged_by, r.picked_at - r.created_at, r.delivered_at - r.created_at) == \
+        (DELIVERED, "alice", 3.0, 4.0)
+    m = gm_metrics(d.state)
+    assert m["requests.delivered"] == 1 and m["requests.attend_time_s.max"] == 3.0
+    # Robots may not report for requests that are not theirs.
+    d.step(d.msg(M.picked, "troca_2", 1))
+    assert "is open, not claimed by troca_2" in d.to("troca_2", "rejected")[0].get("reason")
+
+
+def test_silent_robot_reopens_its_request(d):
+    d.step(d.msg(M.status, "troca_1", 1.0, 2.0, 0.0, 0.9, 0), d.msg(M.claim, "troca_1", 1))
+    for _ in range(10):
+        d.step()
+    assert d.state.requests[1].status == CLAIMED
+    d.step()
+    r = d.state.requests[1]
+    assert (r.status, r.robot, r.last_robot, r.failures) == (OPEN, "", "troca_1", 1) and "silent" in r.reason
+    assert d.state.robots["troca_1"].silent
+    assert any(rec[0] == 1 for rec in gmm.open_requests(d.state))
+    # Another robot can take it now.
+    d.step(d.msg(M.claim, "troca_2", 1))
+    assert d.state.requests[1].robot == "troca_2"
+
+
+def test_failures_reopen_then_ask_a_supervisor(d):
+    d.login("bob")
+    for k in range(3):
+        d.step(d.msg(M.claim, "troca_1", 1))
+        d.step(d.msg(M.failed, "troca_1", 1, f"grasp slipped {k}"))
+        assert d.state.requests[1].status == OPEN
+    assert d.state.requests[1].on_hold and gm_metrics(d.state)["requests.failed"] == 3
+    ask = d.to("phone.bob", "advice_request")[0]
+    assert ask.get("options") == ("retry", "cancel")
+    d.step(d.msg(M.claim, "troca_2", 1))
+    assert "on hold" in d.to("troca_2", "claim_rejected")[0].get("reason")
+    d.step(d.msg(M.advice, "phone.bob", ask.get("advice_id"), "cancel"))
+    assert d.state.requests[1].status == CANCELLED
+    assert gm_metrics(d.state)["requests.cancelled"] == 1
+
+
+def test_inventory_report_finds_three_kinds_of_discrepancy(d):
+    # 201 is expected at shelf_1.L0S0: it is seen at L2S0 instead; 200 is missing from a_in; tag 999 is unknown.
+    d.step(d.msg(M.inventory_report, "troca_1", ("shelf_1.L0S0", "a_in"), (("shelf_1.L2S0", 201),
+                                                                        ("shelf_1.L0S1", 999))))
+    kinds = sorted(x.kind for x in d.state.discrepancies)
+    assert kinds == ["misplaced", "missing", "unknown_tag"]
+    assert d.state.packages[201].location == "shelf_1.L2S0" and d.state.requests[2].pickup == "shelf_1.L2S0"
+    assert d.state.packages[200].location == ""
+    assert [r[0] for r in gmm.open_requests(d.state)] == [2]       # request 1 waits for its package
+    # The same report again adds nothing; an unknown location rejects the whole report.
+    d.step(d.msg(M.inventory_report, "troca_1", ("shelf_1.L2S0",), (("shelf_1.L2S0", 201), ("shelf_1.L0S1", 999))))
+    assert len(d.state.discrepancies) == 3
+    d.step(d.msg(M.inventory_report, "troca_1", ("attic",), ()))
+    assert "unknown location 'attic'" in d.to("troca_1", "rejected")[0].get("reason")
+    # The AR-tag relation answers robots and (logged-in) phones.
+    d.step(d.msg(M.tag_query, "troca_1", 999), d.msg(M.tag_query, "troca_1", 10),
+           d.msg(M.package_query, "troca_1", 201))
+    infos = d.to("troca_1")
+    assert (infos[0].get("known"), infos[0].get("location")) == (False, "shelf_1.L0S1")
+    assert (infos[1].get("object_kind"), infos[1].get("name")) == ("shelf_slot", "shelf_1.L0S0")
+    assert (infos[2].get("location"), infos[2].get("request_id")) == ("shelf_1.L2S0", 2)
+
+
+def test_wrong_direction_and_address_are_rejected(d):
+    d.step(Message(1, "troca_1", "gm", "claim_granted", (("request_id", 1), ("tag", 1), ("pickup", "a"),
+                                                         ("destination", "b"))),
+           Message(2, "troca_1", "troca_2", "claim", (("request_id", 1),)),
+           Message(3, "stranger", "gm", "status", (("x", 0.0), ("y", 0.0), ("theta", 0.0), ("battery", 1.0),
+                                                   ("task", 0))))
+    reasons = dict(d.state.rejected_by_reason.items())
+    assert reasons == {"wrong direction": 1, "not for gm": 1, "unknown robot": 1}
+    assert not d.to("stranger")        # no answers to agents the GM does not know
+
+
+def test_initial_packages_are_registered_at_t0(s0):
+    assert sorted(s0.packages) == [200, 201]
+    assert [(r.request_id, r.tag, r.status, r.created_at) for r in s0.requests.values()] == \
+        [(1, 200, OPEN, 0.0), (2, 201, OPEN, 0.0)]
+    assert s0.static_tags[30] == ("charger", "charger_1") and s0.static_tags[40] == ("robot", "troca_1")
+
+
+def test_invariants_catch_a_lost_request(s0):
+    lost = replace(s0, requests=gmm.FrozenMap({2: s0.requests[2]}))
+    assert any("request ids" in p for p in check_invariants(lost))
+    assert check_invariants(s0) == []
+
+
+# ---- fuzzing ----------------------------------------------------------------------------------
+
+NAMES = st.sampled_from(["gm", "troca_1", "troca_2", "phone.alice", "phone.bob", "stranger", "", "*", "x" * 100])
+KEYS = st.sampled_from(["request_id", "tag", "x", "y", "theta", "battery", "task", "user", "password", "location",
+                        "destination", "contents", "checked", "seen", "what", "advice_id", "choice", "reason",
+                        "bogus"])
+VALUES = st.one_of(st.integers(-5, 400), st.floats(allow_nan=True, allow_infinity=True), st.booleans(),
+                   st.sampled_from(["", "a_in", "a_out", "shelf_1.L0S0", "alice", "bob", "packages", "cancel",
+                                    "x" * 5000]),
+                   st.text(max_size=30), st.none(), st.lists(st.integers(), max_size=3),
+                   st.tuples(st.sampled_from(["a_in", "shelf_1.L0S0", "nowhere"]), st.integers(0, 1000)).map(
+                       lambda p: (p,)))
+
+
+@st.composite
+def fuzz_message(draw):
+    choice = draw(st.integers(0, 9))
+    if choice == 0:
+        return draw(st.one_of(st.none(), st.integers(), st.text(max_size=10), st.just(("seq", "msg"))))
+    kind = draw(st.one_of(st.sampled_from(sorted(SCHEMAS)), st.text(max_size=8)))
+    if choice <= 4 and kind in SCHEMAS:
+        # A well-formed message of the kind, with plausible values: exercises the handlers.
+        body = tuple((f.name, draw(st.sampled_from([_example(f.type), _wrong(f.type)]) if choice == 4
+                                   else st.just(_example(f.type))))
+                     for f in SCHEMAS[kind].fields)
+        if kind == "login" and draw(st.booleans()):
+            body = (("user", "alice"), ("password", operator_password(1, "alice")))
+    else:
+        body = tuple(draw(st.lists(st.tuples(KEYS, VALUES), max_size=5)))
+        if draw(st.integers(0, 20)) == 0:
+            body = draw(st.one_of(st.none(), st.text(max_size=5)))
+    return Message(draw(st.one_of(st.integers(0, 10 ** 6), st.integers(), st.floats(), st.text(max_size=3))),
+                   draw(NAMES), draw(st.sampled_from(["gm", "gm", "troca_1", "", 5])), kind, body,
+                   draw(st.one_of(st.floats(0, 100), st.floats())))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(st.lists(st.lists(fuzz_message(), min_size=1, max_size=12), min_size=2, max_size=4))
+def test_fuzz_gm_counts_every_message(config, s0, batches):
+    state, t, seq, fed = s0, 0.0, 0, 0
+    for batch in batches:
+        t += 1.0
+        entries = []
+        for m in batch:
+            seq += 1
+            entries.append((seq, m))
+        fed += len(entries)
+        state, sent = gm_step(config, state, tuple(entries), t)
+        assert all(validate(m) is None for m in sent)
+        state, _ = gm_step(config, state, tuple(entries), t + 0.5)   # a repeat of the same inbox changes nothing
+    assert state.counter("accepted") + state.counter("rejected") == state.counter("handled") == fed
+    assert check_invariants(state) == []
+
+
+def test_fuzz_thousand_messages_in_one_run(config, s0):
+    """Over 1000 random and malformed messages through one registry: every one counted, nothing raised."""
+    strategy = fuzz_message()
+    samples = []
+
+    @settings(max_examples=1100, deadline=None, database=None,
+              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much])
+    @given(strategy)
+    def collect(m):
+        samples.append(m)
+    collect()
+    assert len(samples) >= 1000
+    state, seq = s0, 0
+    for start in range(0, len(samples), 25):
+        batch = samples[start:start + 25]
+        entries = tuple((seq + k + 1, m) for k, m in enumerate(batch))
+        seq += len(batch)
+        state, _ = gm_step(config, state, entries, 1.0 + start / 25)
+    assert state.counter("accepted") + state.counter("rejected") == state.counter("handled") == len(samples)
+    assert check_invariants(state) == []
