@@ -342,8 +342,8 @@ def report(step: float, frames, rows, t_render, t_geo, scene_tags) -> str:
     lines.append(f"- date: {dt.datetime.now(dt.timezone.utc).isoformat(timespec='seconds')}")
     lines.append(f"- machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}, "
                  f"{platform.platform()}")
-    import pydrake
-    lines.append(f"- python {platform.python_version()}, drake {getattr(pydrake, '__version__', '?')}")
+    from importlib.metadata import version
+    lines.append(f"- python {platform.python_version()}, drake {version('drake')}, opencv {version('opencv-python-headless')}")
     lines.append(f"- command: `python benchmarks/camera_calibration.py --step {step}`")
     lines.append(f"- scene: scenarios/one_cell.yaml, robot troca_1 placed at {len(frames)} frames: a tour past "
                  "the spots, the shelf and the charger, then passes that put each location and charger tag "

@@ -37,7 +37,7 @@ def measure(laps: int, map_every_keyframe: bool) -> dict:
                              S.scan_rays(s.scan_back, geo.LASER_BACK)) if r is not None]
         meas = S.tag_measurements(s.detections, (geo.CAMERA_LEFT, geo.CAMERA_RIGHT), tags)
         before = graph.keyframes
-        state, pose, _ = S.slam_step(graph, state, s.t, s.odometry, scans, meas)
+        state, pose, _ = S.slam_step(graph, state, s.t, s.odometry, scans, meas, s.detections.stamp)
         dt = (time.perf_counter() - t0) * 1000
         (keyframe_ms if graph.keyframes > before else period_ms).append(dt)
         if map_every_keyframe and graph.keyframes > before:

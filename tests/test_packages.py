@@ -31,7 +31,7 @@ def layout(one_cell):
 
 def initial(one_cell):
     return pk.CustodyState(tuple(pk.Custody("location", p.location) for p in one_cell.packages),
-                           (GripperStatus(),))
+                           (GripperStatus(),), destinations=tuple(p.destination for p in one_cell.packages))
 
 
 def at_approach(locs, name, dx=0.0, dy=0.0):

@@ -231,7 +231,7 @@ def run_pure(samples):
         scans = [r for r in (S.scan_rays(s.scan_front, geo.LASER_FRONT),
                              S.scan_rays(s.scan_back, geo.LASER_BACK)) if r is not None]
         meas = S.tag_measurements(s.detections, (geo.CAMERA_LEFT, geo.CAMERA_RIGHT), tags)
-        state, pose, degraded = S.slam_step(graph, state, s.t, s.odometry, scans, meas)
+        state, pose, degraded = S.slam_step(graph, state, s.t, s.odometry, scans, meas, s.detections.stamp)
         poses.append((*pose, s.t))
         flags.append(degraded)
     return graph, state, np.array(poses), np.array(flags)
@@ -503,3 +503,17 @@ def test_static_landmark_tags_leave_out_packages_and_robots(one_cell):
     assert tags and tags <= set(owners)
     assert all(not owners[t].startswith(("package", "robot")) for t in tags)
     assert any(owners[t].startswith("package") for t in owners)
+
+
+def test_odometry_is_interpolated_to_the_scan_stamp():
+    history = ((1.0, 0.0, 0.0, 0.0), (1.2, 0.2, 0.0, 0.1))
+    assert S.odometry_at(history, 1.1) == pytest.approx((0.1, 0.0, 0.05))
+    assert S.odometry_at(history, 1.3) == pytest.approx((0.3, 0.0, 0.15))      # extrapolated
+    assert S.odometry_at(history, 5.0) == pytest.approx(S.odometry_at(history, 1.2 + S.ODOMETRY_MAX_EXTRAPOLATION))
+    # A stale scan counts as missing.
+    graph = S.SlamGraph(START, 0.05, MAP_EXTENT)
+    state = S.SlamState(keyframe_odometry=START, keyframe_pose=START)
+    s0 = synthetic_run(1)[0]
+    stale = S.scan_rays(s0.scan_front, geo.LASER_FRONT)
+    state, _, _ = S.slam_step(graph, state, 2.0, START, [stale])
+    assert not state.keyframe_scanned and graph.keyframes == 1

@@ -96,8 +96,9 @@ def test_world_info(one_cell, one_cell_world, tmp_path):
     _, _, info = one_cell_world
     assert info.locations == tuple(locations(one_cell))
     assert info.tag_dictionary.startswith("DICT_4X4")
-    assert max(w.all_tag_ids(one_cell)) == 201
-    assert sorted(w.all_tag_ids(one_cell)) == sorted(
+    from troca_drake.scenario import all_tags
+    assert max(all_tags(one_cell)) == 201
+    assert sorted(all_tags(one_cell)) == sorted(
         [1, 2, 30, 40, 200, 201] + list(range(10, 19)))
 
 
@@ -141,7 +142,7 @@ def _read_obj(path):
         if parts and parts[0] == "v":
             verts.append([float(v) for v in parts[1:4]])
         elif parts and parts[0] == "f":
-            faces.append([int(i) - 1 for i in parts[1:]])
+            faces.append([int(i.split("/")[0]) - 1 for i in parts[1:]])
     return np.array(verts), faces
 
 
@@ -205,3 +206,17 @@ def test_static_obstacles(one_cell):
     assert matches[0][:, 0].min() > cx
     for _, poly in obstacles:
         assert poly.shape[1] == 2 and len(poly) >= 3
+
+
+def test_prism_normals_point_out(tmp_path):
+    """VTK needs normals; each side face's normal points away from the prism."""
+    square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]])
+    path = w.prism_obj(square, 1.5, str(tmp_path))
+    lines = open(path).read().split("\n")
+    normals = [list(map(float, l.split()[1:])) for l in lines if l.startswith("vn ")]
+    verts, faces = _read_obj(path)
+    face_normals = [int(l.split()[1].split("//")[1]) - 1 for l in lines if l.startswith("f ")]
+    centre = verts.mean(axis=0)
+    for f, k in zip(faces, face_normals):
+        outward = verts[f].mean(axis=0) - centre
+        assert np.dot(outward, normals[k]) > 0

@@ -30,6 +30,7 @@ from troca_drake.systems.display import RobotDisplay
 from troca_drake.systems.metrics import FleetMetrics
 from troca_drake.systems.packages import PackageCustody
 from troca_drake.systems.humans import HUMAN_RADIUS, HumanOperators
+from troca_drake.systems.camera import add_cameras
 from troca_drake.systems.laser import add_lasers
 from troca_drake.systems.safety import ProtectiveFields
 from troca_drake.systems.robot import (RobotHandles, add_robot, add_robot_footprint, add_robot_tags,
@@ -329,6 +330,8 @@ def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat
     humans = add_humans(builder, plant, scene_graph, scenario, world, robots, custody)
     add_protective_fields(builder, plant, robots, humans)
     for name, ports in add_lasers(builder, plant, scene_graph, robots, scenario).items():
+        robots[name].outputs.update(ports)
+    for name, ports in add_cameras(builder, plant, scene_graph, robots, scenario, world.tag_dictionary).items():
         robots[name].outputs.update(ports)
     grid = known_map(scenario)
     controllers = add_controllers(builder, scenario, robots, grid, controller)

@@ -41,7 +41,7 @@ Pose7 = tuple[float, float, float, float, float, float, float]
 # Names of the per-robot interface ports, in the order above.
 COMMAND_PORTS = ("move_to_position", "arm_command", "display_text")
 SENSOR_PORTS = ("move_feedback", "arm_feedback", "slot_occupancy", "battery", "odometry",
-                "protective_stop", "scan_front", "scan_back")
+                "protective_stop", "scan_front", "scan_back", "tag_detections", "aruco_json")
 
 
 def value_type(cls):

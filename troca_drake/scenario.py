@@ -128,6 +128,26 @@ class Operator:
 
 
 @dc.dataclass
+class ScriptedRequest:
+    time: float = 0.0             # s, when the package appears
+    spot: str = ""                # the cell spot it appears at
+    destination: str = ""         # a location name; "" = a free shelf slot chosen then
+    contents: str = ""
+
+
+@dc.dataclass
+class Demand:
+    pattern: str = "none"         # "none", "scripted", "poisson" or "bursts"
+    rate_per_hour: float = 0.0    # new packages per hour (poisson, bursts: the mean over a period)
+    requests: list[ScriptedRequest] = dc.field(default_factory=list)  # for "scripted"
+    burst_period_s: float = 1800.0  # bursts: the shift period, s
+    burst_fraction: float = 0.25  # bursts: the part of each period in which all its demand falls
+    to_shelf_fraction: float = 0.5  # share of new packages bound for the warehouse rather than a cell
+    pool: int = 30                # packages waiting off the floor to be brought in
+    first_tag: int = 300          # AR tags of the pool packages: first_tag .. first_tag + pool - 1
+
+
+@dc.dataclass
 class Humans:
     count: int = 0                # people walking the open space
     speed: float = 1.2            # walking speed, m/s
@@ -178,6 +198,7 @@ class Scenario:
     chargers: list[Charger] = dc.field(default_factory=list)
     packages: list[Package] = dc.field(default_factory=list)
     robots: list[Robot] = dc.field(default_factory=list)
+    demand: Demand = dc.field(default_factory=Demand)
     operators: list[Operator] = dc.field(default_factory=list)
     humans: Humans = dc.field(default_factory=Humans)
     network: Network = dc.field(default_factory=Network)
@@ -190,6 +211,7 @@ class Scenario:
 CONTROLLERS = ("scripted", "baseline", "troca")
 CAMERA_MODES = ("rendered", "geometric")
 OPERATOR_ROLES = ("operator", "supervisor")
+DEMAND_PATTERNS = ("none", "scripted", "poisson", "bursts")
 SENSORS = ("laser_front", "laser_back", "camera_left", "camera_right", "lasers", "cameras")
 SPOT_ROLES = ("pickup", "delivery", "both")
 # A spot's table: [along the spot's yaw, across] in m.  Its half-depth must stay
@@ -745,6 +767,9 @@ def _tag_owners(scenario: Scenario) -> Dict[int, Tuple[str, str]]:
         claim(package.tag, f"packages[{i}].tag", f"package {package.tag}")
     for i, robot in enumerate(scenario.robots):
         claim(robot.tag, f"robots[{i}].tag", f"robot {robot.name}")
+    if scenario.demand.pattern != "none":
+        for k in range(scenario.demand.pool):
+            claim(scenario.demand.first_tag + k, "demand.first_tag", f"pool package {k}")
     return owners
 
 
@@ -786,6 +811,37 @@ def _check_sensing(s: Scenario) -> None:
             _fail(f"{path}.sensor", f"unknown sensor '{fault.sensor}'; use one of {', '.join(SENSORS)}")
         if not (_number(fault.start) and _number(fault.end) and 0 <= fault.start < fault.end):
             _fail(f"{path}.end", f"a fault needs 0 <= start < end, got start {fault.start}, end {fault.end}")
+
+
+def _check_demand(s: Scenario) -> None:
+    d = s.demand
+    if d.pattern not in DEMAND_PATTERNS:
+        _fail("demand.pattern", f"unknown pattern '{d.pattern}'; use one of {', '.join(DEMAND_PATTERNS)}")
+    if not (_number(d.rate_per_hour) and d.rate_per_hour >= 0):
+        _fail("demand.rate_per_hour", f"must be >= 0, got {d.rate_per_hour}")
+    if d.pattern in ("poisson", "bursts") and d.rate_per_hour <= 0:
+        _fail("demand.rate_per_hour", f"pattern '{d.pattern}' needs a positive rate, got {d.rate_per_hour}")
+    _check_positive(d.burst_period_s, "demand.burst_period_s", " (s)")
+    if not (_number(d.burst_fraction) and 0 < d.burst_fraction <= 1):
+        _fail("demand.burst_fraction", f"must be in (0, 1], got {d.burst_fraction}")
+    if not (_number(d.to_shelf_fraction) and 0 <= d.to_shelf_fraction <= 1):
+        _fail("demand.to_shelf_fraction", f"must be in [0, 1], got {d.to_shelf_fraction}")
+    if not (isinstance(d.pool, int) and 0 <= d.pool <= 500):
+        _fail("demand.pool", f"must be a whole number from 0 to 500, got {d.pool}")
+    if d.pattern != "none" and d.pool == 0:
+        _fail("demand.pool", "demand needs packages in the pool (pool > 0)")
+    spots = {sp.name for c in s.cells for sp in c.spots}
+    names = spots | {loc.name for loc in locations(s)}
+    for i, r in enumerate(d.requests):
+        path = f"demand.requests[{i}]"
+        if not (_number(r.time) and 0 <= r.time):
+            _fail(f"{path}.time", f"must be >= 0 s, got {r.time}")
+        if r.spot not in spots:
+            _fail(f"{path}.spot", f"unknown cell spot '{r.spot}'; spots are {', '.join(sorted(spots))}")
+        if r.destination and r.destination not in names:
+            _fail(f"{path}.destination", f"unknown location '{r.destination}'")
+        if r.destination == r.spot:
+            _fail(f"{path}.destination", f"is the spot '{r.spot}' the package appears at")
 
 
 def _check_people_and_network(s: Scenario) -> None:
@@ -1018,3 +1074,4 @@ def validate(scenario: Scenario) -> None:
     _tag_owners(scenario)
     _check_layout(scenario)
     _check_packages(scenario)
+    _check_demand(scenario)

@@ -32,6 +32,7 @@ from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import value_type, abstract_value
 from troca_drake.scenario import Location
 from troca_drake.systems import tags
+from troca_drake.systems.world import facing_tag_pose
 from troca_drake.systems.arm_driver import GripperEvent, GripperStatus
 from troca_drake.systems.humans import HumanEvent, HumanStatus, person_name
 from troca_drake.systems.robot import RobotHandles
@@ -39,13 +40,16 @@ from troca_drake.systems.robot import RobotHandles
 PACKAGE_COLOR = [0.72, 0.55, 0.35, 1.0]
 PACKAGE_TAG_SIDE = 0.12
 CARRY_HEIGHT = 1.1  # m, top of a package a person carries
+# Packages off the floor (waiting to be brought in, or gone) are kept out of sight.
+OFFSTAGE_POSE = RigidTransform([0.0, 0.0, -50.0])
 # Custody kinds whose package moves with its holder.
 MOVING = ("slot", "gripper", "carrier")
 
 
 @value_type
 class Custody:
-    """Where one package is.  kind: "location", "slot", "gripper", "carrier" or "loose"."""
+    """Where one package is.  kind: "location", "slot", "gripper", "carrier", "loose", or
+    "offstage" (off the factory floor: not yet brought in, or taken away at its destination)."""
 
     kind: str
     holder: str                 # location name, robot name, or person name (carrier)
@@ -64,6 +68,21 @@ class CustodyState:
     places: int = 0
     deliveries: int = 0                       # places at a location other than the origin
     delivered_to_destination: int = 0
+    destinations: tuple[str, ...] = ()        # per package, where it is bound ("" = nowhere)
+    demand_status: HumanStatus = HumanStatus()  # the last demand event's outcome
+    arrivals: int = 0                         # packages brought onto the floor
+    departures: int = 0                       # packages taken off the floor at their destination
+
+
+@value_type
+class DemandEvent:
+    """The simulation manager bringing a package in from off the floor, or a cell taking one away."""
+
+    seq: int
+    kind: str          # "appear" or "depart"
+    tag: int
+    location: str
+    destination: str = ""
 
 
 @value_type
@@ -84,6 +103,9 @@ def package_world_poses(state: CustodyState, locations: dict[str, Location],
     index = {r.name: r for r in robots}
     poses = []
     for c in state.packages:
+        if c.kind == "offstage":
+            poses.append(OFFSTAGE_POSE)
+            continue
         if c.kind == "carrier":
             k = int(c.holder.rsplit("_", 1)[1])
             # Held in front of the person's chest.
@@ -186,7 +208,7 @@ def apply_event(state: CustodyState, robot_index: int, robot: str, event: Grippe
             else:
                 if target.name != packages[i].origin:
                     counters["deliveries"] += 1
-                if target.name == package_info[i].destination:
+                if target.name == state.destinations[i]:
                     counters["delivered_to_destination"] += 1
                 packages[i] = Custody("location", target.name)
             counters["places"] += 1
@@ -194,7 +216,41 @@ def apply_event(state: CustodyState, robot_index: int, robot: str, event: Grippe
         ok, reason = False, f"unknown gripper event kind {event.kind!r}"
     statuses = list(state.statuses)
     statuses[robot_index] = GripperStatus(event.seq, ok, reason)
-    return CustodyState(tuple(packages), tuple(statuses), **counters)
+    return replace(state, packages=tuple(packages), statuses=tuple(statuses), **counters)
+
+
+def apply_demand_event(state: CustodyState, event: DemandEvent, locations: dict[str, Location],
+                       package_info: tuple[PackageInfo, ...]) -> CustodyState:
+    """A package appears at a free location from off the floor, or departs from where it stands."""
+    packages, destinations = list(state.packages), list(state.destinations)
+    index = {info.tag: i for i, info in enumerate(package_info)}
+    i = index.get(event.tag)
+    ok, reason = True, ""
+    arrivals, departures = state.arrivals, state.departures
+    if i is None:
+        ok, reason = False, f"unknown package {event.tag}"
+    elif event.location not in locations:
+        ok, reason = False, f"unknown location {event.location!r}"
+    elif event.kind == "appear":
+        if packages[i].kind != "offstage":
+            ok, reason = False, f"package {event.tag} is already on the floor"
+        elif any(c.kind == "location" and c.holder == event.location for c in packages):
+            ok, reason = False, f"{event.location} is occupied"
+        else:
+            packages[i] = Custody("location", event.location)
+            destinations[i] = event.destination
+            arrivals += 1
+    elif event.kind == "depart":
+        if packages[i] != Custody("location", event.location):
+            ok, reason = False, f"package {event.tag} is not at {event.location}"
+        else:
+            packages[i] = Custody("offstage", "")
+            destinations[i] = ""
+            departures += 1
+    else:
+        ok, reason = False, f"unknown demand event kind {event.kind!r}"
+    return replace(state, packages=tuple(packages), destinations=tuple(destinations), arrivals=arrivals,
+                   departures=departures, demand_status=HumanStatus(event.seq, ok, reason))
 
 
 def apply_human_event(state: CustodyState, event: HumanEvent, locations: dict[str, Location],
@@ -233,7 +289,7 @@ def unaccounted(state: CustodyState, locations: dict[str, Location], robots: lis
     """Packages whose custody is not one valid, exclusive place (0 in a sound run)."""
     seen: set = set()
     bad = 0
-    for c in state.packages:
+    for i, c in enumerate(state.packages):
         if c.kind == "location":
             key, valid = ("location", c.holder), c.holder in locations
         elif c.kind == "slot":
@@ -242,6 +298,8 @@ def unaccounted(state: CustodyState, locations: dict[str, Location], robots: lis
             key, valid = ("gripper", c.holder), c.holder in robots
         elif c.kind == "loose":
             key, valid = ("loose", c.pose), len(c.pose) == 4
+        elif c.kind == "offstage":
+            key, valid = ("offstage", i), True
         elif c.kind == "carrier":
             key = ("carrier", c.holder)
             valid = c.holder in {person_name(k) for k in range(people)}
@@ -258,7 +316,7 @@ class PackageCustody(LeafSystem):
 
     def __init__(self, scene_graph: SceneGraph, packages, locations: tuple[Location, ...],
                  robots: list[RobotHandles], n_slots: dict[str, int], tag_dictionary: str,
-                 cache_dir: str, people: int = 0, period: float = 0.05):
+                 cache_dir: str, people: int = 0, period: float = 0.05, has_demand: bool = False):
         super().__init__()
         self.set_name("package_custody")
         self._locations = {loc.name: loc for loc in locations}
@@ -266,6 +324,7 @@ class PackageCustody(LeafSystem):
         self._n_slots = dict(n_slots)
         self._people = people
         self._info = tuple(PackageInfo(p.tag, p.destination) for p in packages)
+        self._demand = has_demand
         self._source_id = scene_graph.RegisterSource("packages")
         self._frames = []
         w, d, h = geo.PACKAGE_SIZE
@@ -280,25 +339,27 @@ class PackageCustody(LeafSystem):
             box.set_perception_properties(perception)
             scene_graph.RegisterGeometry(self._source_id, frame, box)
             mesh = Mesh(tags.tag_mesh(p.tag, tag_dictionary, PACKAGE_TAG_SIDE, cache_dir))
-            # Tags on the top face and on the face toward the robot (-x).
+            # Tags on the top face and on the face toward the robot: a package's +x
+            # is its location's yaw, which points at the robot serving it.
             for side, X in (("top", RigidTransform([0, 0, 0.001])),
-                            ("front", RigidTransform(RotationMatrix.MakeYRotation(-math.pi / 2)
-                                                     @ RotationMatrix.MakeZRotation(-math.pi / 2),
-                                                     [-w / 2 - 0.001, 0, -h / 2]))):
+                            ("front", facing_tag_pose(w / 2 + 0.001, 0.0, -h / 2, 0.0))):
                 tag = GeometryInstance(X, mesh, tags.tag_geometry_name(f"package_{p.tag}", p.tag, side))
                 tag.set_illustration_properties(IllustrationProperties())
                 tag.set_perception_properties(PerceptionProperties())
                 scene_graph.RegisterGeometry(self._source_id, frame, tag)
 
         initial = CustodyState(
-            packages=tuple(Custody("location", p.location) for p in packages),
-            statuses=tuple(GripperStatus(0, True, "") for _ in robots))
+            packages=tuple(Custody("location", p.location) if p.location else Custody("offstage", "")
+                           for p in packages),
+            statuses=tuple(GripperStatus(0, True, "") for _ in robots),
+            destinations=tuple(p.destination for p in packages))
         self._state = self.DeclareAbstractState(abstract_value(initial))
         self._body_poses = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()]))
         self._events = [self.DeclareAbstractInputPort(f"{r.name}.gripper_event", abstract_value(None))
                         for r in robots]
         self._human_event = self.DeclareAbstractInputPort("human_event", abstract_value(None))
+        self._demand_event = self.DeclareAbstractInputPort("demand_event", abstract_value(None))
         self._human_poses = self.DeclareVectorInputPort("human_poses", 2 * people)
         # Package poses are state, refreshed by the periodic update: SceneGraph
         # pulls them at every plant step, and a state output costs no Python there.
@@ -308,6 +369,10 @@ class PackageCustody(LeafSystem):
         self.DeclareAbstractOutputPort(
             "human_status", lambda: abstract_value(HumanStatus()),
             lambda ctx, out: out.set_value(self._custody(ctx).human_status),
+            prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+        self.DeclareAbstractOutputPort(
+            "demand_status", lambda: abstract_value(HumanStatus()),
+            lambda ctx, out: out.set_value(self._custody(ctx).demand_status),
             prerequisites_of_calc={self.abstract_state_ticket(self._state)})
         for k, r in enumerate(robots):
             self.DeclareAbstractOutputPort(
@@ -372,6 +437,10 @@ class PackageCustody(LeafSystem):
             event = self._human_event.Eval(context)
             if event is not None and event.seq > new.human_status.seq:
                 new = apply_human_event(new, event, self._locations, self._info)
+        if self._demand:
+            event = self._demand_event.Eval(context)
+            if event is not None and event.seq > new.demand_status.seq:
+                new = apply_demand_event(new, event, self._locations, self._info)
         if new is not custody:
             state.get_mutable_abstract_state(int(self._state)).set_value(new)
         # Only packages riding on robots or people move between custody changes.

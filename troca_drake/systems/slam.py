@@ -26,6 +26,12 @@ Ports:
            than SCAN_TIMEOUT), landmarks (abstract tuple of ``Landmark``),
            occupancy_map (abstract ``OccupancyMap``, computed on demand, memoised)
 
+Time alignment: a keyframe sits at its newest scan's stamp; the odometry is
+interpolated there from the last two readings (a reading at t is the pose at
+t - `odometry_delay`; pass the base driver's period when its updates coincide
+with SLAM's), and an older scan or the tags are moved in by the odometry
+between stamps.  `slam_pose` is the estimate at the update time.
+
 State contract (Drake idioms: heavy objects out of abstract state).  The
 context holds only a small ``SlamState`` (keyframe count, the latest keyframe
 estimate, the odometry at that keyframe, and a digest chaining every keyframe's
@@ -68,6 +74,8 @@ KEYFRAME_CREEP = 0.02                   # m ... once it has moved at least this 
 KEYFRAME_CREEP_ROTATION = math.radians(1.0)  # rad ... or turned this much
 TAG_KEYFRAME_INTERVAL = 1.0             # s; a newly seen tag makes a keyframe at most this often
 SCAN_TIMEOUT = 1.0                      # s without a scan before SLAM reports `degraded`
+SCAN_MAX_AGE = 0.5                      # s; an older scan (by its stamp) counts as missing
+ODOMETRY_MAX_EXTRAPOLATION = 0.25       # s past the latest odometry reading
 
 # ---- noise models (sigmas in m, m, rad) ---------------------------------------------
 
@@ -232,6 +240,12 @@ class ScanRays:
     origin: np.ndarray   # (2,) m
     ends: np.ndarray     # (N, 2) m: the return, or MAP_FREE_RANGE along a no-return beam
     hit: np.ndarray      # (N,) bool: the beam returned
+    stamp: float = 0.0   # s, when the scan was taken
+
+    def moved(self, delta) -> "ScanRays":
+        """The same scan with its base frame at pose `delta` of another (keyframe) frame."""
+        return ScanRays(transform_points(delta, self.origin.reshape(1, 2))[0],
+                        transform_points(delta, self.ends), self.hit, self.stamp)
 
 
 @dataclass(frozen=True)
@@ -244,6 +258,10 @@ class TagMeasurement:
     z: float
     theta: float
 
+    def moved(self, delta) -> "TagMeasurement":
+        x, y, theta = compose(delta, (self.x, self.y, self.theta))
+        return TagMeasurement(self.tag_id, x, y, self.z, theta)
+
 
 def scan_rays(scan: Optional[LaserScan], mount) -> Optional[ScanRays]:
     """The scan's beams in the base frame, or None for a missing or faulted scan."""
@@ -254,7 +272,7 @@ def scan_rays(scan: Optional[LaserScan], mount) -> Optional[ScanRays]:
     hit = np.isfinite(ranges) & (ranges >= SCAN_MIN_RANGE) & (ranges < scan.range_max)
     length = np.where(hit, ranges, MAP_FREE_RANGE)
     ends = np.column_stack([mount[0] + length * np.cos(angles), mount[1] + length * np.sin(angles)])
-    return ScanRays(np.array(mount[:2], dtype=float), ends, hit)
+    return ScanRays(np.array(mount[:2], dtype=float), ends, hit, float(scan.stamp))
 
 
 def _on_robot(points: np.ndarray) -> np.ndarray:
@@ -506,8 +524,8 @@ class KeyframeInput:
     def to_bytes(self) -> bytes:
         parts = [struct.pack("<4d", self.time, *self.odometry), struct.pack("<2q", len(self.scans), len(self.tags))]
         for s in self.scans:
-            parts += [s.origin.astype("<f8").tobytes(), s.ends.astype("<f8").tobytes(),
-                      s.hit.astype(np.uint8).tobytes()]
+            parts += [struct.pack("<d", s.stamp), s.origin.astype("<f8").tobytes(),
+                      s.ends.astype("<f8").tobytes(), s.hit.astype(np.uint8).tobytes()]
         for t in self.tags:
             parts.append(struct.pack("<q4d", t.tag_id, t.x, t.y, t.z, t.theta))
         return b"".join(parts)
@@ -748,6 +766,17 @@ class SlamState:
     keyframe_scanned: bool = False
     last_scan_time: float = 0.0
     digest: str = INITIAL_DIGEST
+    # The last two odometry readings, (time of the pose they give, x, y, theta).
+    odometry_history: tuple[tuple[float, float, float, float], ...] = ()
+
+
+def odometry_at(history, t: float) -> tuple[float, float, float]:
+    """Odometry at time t, linear between the readings (extrapolated a little past the last)."""
+    if len(history) == 1 or history[-1][0] <= history[-2][0]:
+        return tuple(history[-1][1:])
+    (t0, *a), (t1, *b) = history[-2], history[-1]
+    f = (min(max(t, t0), t1 + ODOMETRY_MAX_EXTRAPOLATION) - t0) / (t1 - t0)
+    return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), wrap(a[2] + f * wrap(b[2] - a[2])))
 
 
 def needs_keyframe(state: SlamState, t: float, odometry, scanned: bool,
@@ -769,19 +798,35 @@ def needs_keyframe(state: SlamState, t: float, odometry, scanned: bool,
 
 
 def slam_step(graph: SlamGraph, state: SlamState, t: float, odometry,
-              scans: Sequence[ScanRays], tags: Sequence[TagMeasurement]
+              scans: Sequence[ScanRays], tags: Sequence[TagMeasurement] = (),
+              tags_stamp: Optional[float] = None, odometry_delay: float = 0.0
               ) -> tuple[SlamState, tuple[float, float, float], bool]:
-    """One SLAM period: maybe a keyframe; returns (state, pose in the map, degraded)."""
-    odometry = tuple(float(v) for v in odometry)
+    """One SLAM period: maybe a keyframe; returns (state, pose in the map at t, degraded).
+
+    Sensors and odometry are time-aligned as ROS does with TF: the odometry read
+    at t is the pose at t - `odometry_delay`; a keyframe sits at its newest scan's
+    stamp, and each scan and the tags are moved into it by the odometry between
+    their stamps.  Scans older than SCAN_MAX_AGE are ignored.
+    """
+    t = float(t)
+    reading = (t - odometry_delay, *(float(v) for v in odometry))
+    history = tuple(h for h in state.odometry_history[-1:] if h[0] < reading[0]) + (reading,)
+    scans = [r for r in scans if t - SCAN_MAX_AGE <= r.stamp <= t]
     scanned = len(scans) > 0
     last_scan_time = t if scanned else state.last_scan_time
-    if needs_keyframe(state, t, odometry, scanned, tags):
-        pose = graph.add_keyframe(KeyframeInput(float(t), odometry, tuple(scans), tuple(tags)))
-        state = SlamState(graph.keyframes, float(t), odometry, pose,
-                          tuple(m.tag_id for m in tags), scanned, last_scan_time, graph.digest)
-    elif last_scan_time != state.last_scan_time:
-        state = replace(state, last_scan_time=last_scan_time)
-    pose = compose(state.keyframe_pose, between(state.keyframe_odometry, odometry))
+    t_kf = max(r.stamp for r in scans) if scanned else reading[0]
+    odo_kf = odometry_at(history, t_kf)
+    if needs_keyframe(state, t_kf, odo_kf, scanned, tags):
+        at = lambda stamp: between(odo_kf, odometry_at(history, stamp))
+        scans = tuple(r if r.stamp == t_kf else r.moved(at(r.stamp)) for r in scans)
+        if tags and tags_stamp is not None and tags_stamp != t_kf:
+            tags = tuple(m.moved(at(tags_stamp)) for m in tags)
+        pose = graph.add_keyframe(KeyframeInput(t_kf, odo_kf, scans, tuple(tags)))
+        state = SlamState(graph.keyframes, t_kf, odo_kf, pose, tuple(m.tag_id for m in tags),
+                          scanned, last_scan_time, graph.digest, history)
+    else:
+        state = replace(state, last_scan_time=last_scan_time, odometry_history=history)
+    pose = compose(state.keyframe_pose, between(state.keyframe_odometry, odometry_at(history, t)))
     return state, pose, t - last_scan_time > SCAN_TIMEOUT
 
 
@@ -809,9 +854,12 @@ class Slam(LeafSystem):
     def __init__(self, name: str, initial_pose, laser_mounts=(geo.LASER_FRONT, geo.LASER_BACK),
                  camera_mounts=(geo.CAMERA_LEFT, geo.CAMERA_RIGHT), period: float = 0.2,
                  map_resolution: float = 0.05, map_extent=None,
-                 landmark_tags: Optional[Collection[int]] = None):
+                 landmark_tags: Optional[Collection[int]] = None, odometry_delay: float = 0.0):
         """`landmark_tags`: the ids of static tags (spots, shelf slots, chargers) to map;
-        None maps every tag seen.  Package and robot tags move and should be left out."""
+        None maps every tag seen.  Package and robot tags move and should be left out.
+        `odometry_delay`: how old the odometry input is when read (s).  The odometry is
+        the base driver's state, so when both update at the same instant SLAM reads
+        the driver's previous update: pass the driver's period if it divides SLAM's."""
         super().__init__()
         self.set_name(f"{name}.slam")
         self._initial_pose = tuple(float(v) for v in initial_pose)
@@ -825,6 +873,7 @@ class Slam(LeafSystem):
         self._laser_mounts = tuple(tuple(m) for m in laser_mounts)
         self._camera_mounts = tuple(tuple(m) for m in camera_mounts)
         self._landmark_tags = None if landmark_tags is None else frozenset(landmark_tags)
+        self._odometry_delay = float(odometry_delay)
 
         self._odometry = self.DeclareVectorInputPort("odometry", 3)
         self._scan_front = self.DeclareAbstractInputPort("scan_front", abstract_value(LaserScan()))
@@ -882,7 +931,9 @@ class Slam(LeafSystem):
                              zip((self._scan_front, self._scan_back), self._laser_mounts)) if r is not None]
         detections = self._tags.Eval(context) if self._tags.HasValue(context) else None
         tags = tag_measurements(detections, self._camera_mounts, self._landmark_tags)
-        new_state, pose, degraded = slam_step(graph, slam_state, context.get_time(), odometry, scans, tags)
+        new_state, pose, degraded = slam_step(
+            graph, slam_state, context.get_time(), odometry, scans, tags,
+            None if detections is None else float(detections.stamp), self._odometry_delay)
         state.get_mutable_abstract_state(int(self._state)).set_value(new_state)
         state.get_mutable_discrete_state(self._pose).set_value(np.array(pose))
         state.get_mutable_discrete_state(self._degraded).set_value(np.array([1.0 if degraded else 0.0]))

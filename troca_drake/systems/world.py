@@ -21,7 +21,7 @@ from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
 
 from troca_drake import robot_geometry as geo
 from troca_drake.scenario import (CHARGER_GAP, CHARGER_SIZE, SPOT_TABLE_SIZE, Location, Scenario,
-                                  _triangles, charger_rectangle, locations, no_go_regions,
+                                  _triangles, all_tags, charger_rectangle, locations, no_go_regions,
                                   spot_table_rectangle)
 from troca_drake.systems import tags
 
@@ -54,17 +54,24 @@ def _X(x: float, y: float, z: float, yaw: float = 0.0) -> RigidTransform:
 
 
 def prism_obj(polygon: np.ndarray, height: float, cache_dir: str) -> str:
-    """Write a closed prism OBJ of a convex 2D polygon extruded from 0 to height."""
+    """Write a closed prism OBJ (with face normals, which VTK needs) of a convex
+    CCW 2D polygon extruded from 0 to height."""
     pts = np.asarray(polygon, dtype=float)
     n = len(pts)
     lines = ["# troca-drake prism"]
     lines += [f"v {x:.6f} {y:.6f} 0" for x, y in pts]
     lines += [f"v {x:.6f} {y:.6f} {height:.6f}" for x, y in pts]
-    lines.append("f " + " ".join(str(i + 1) for i in reversed(range(n))))
-    lines.append("f " + " ".join(str(n + i + 1) for i in range(n)))
+    lines += ["vn 0 0 -1", "vn 0 0 1"]
+    for i in range(n):
+        (x1, y1), (x2, y2) = pts[i], pts[(i + 1) % n]
+        length = math.hypot(x2 - x1, y2 - y1) or 1.0
+        lines.append(f"vn {(y2 - y1) / length:.6f} {-(x2 - x1) / length:.6f} 0")
+    lines.append("f " + " ".join(f"{i + 1}//1" for i in reversed(range(n))))
+    lines.append("f " + " ".join(f"{n + i + 1}//2" for i in range(n)))
     for i in range(n):
         j = (i + 1) % n
-        lines.append(f"f {i + 1} {j + 1} {n + j + 1} {n + i + 1}")
+        k = 3 + i
+        lines.append(f"f {i + 1}//{k} {j + 1}//{k} {n + j + 1}//{k} {n + i + 1}//{k}")
     text = "\n".join(lines) + "\n"
     digest = hashlib.sha1(text.encode()).hexdigest()[:16]
     path = Path(cache_dir) / "meshes" / f"prism_{digest}.obj"
@@ -125,19 +132,11 @@ def facing_tag_pose(x: float, y: float, z: float, yaw: float) -> RigidTransform:
     return RigidTransform(R, [x, y, z])
 
 
-def all_tag_ids(scenario: Scenario) -> list[int]:
-    ids = [s.tag for c in scenario.cells for s in c.spots]
-    ids += [loc.tag for loc in locations(scenario) if loc.kind == "shelf_slot"]
-    ids += [c.tag for c in scenario.chargers] + [p.tag for p in scenario.packages]
-    ids += [r.tag for r in scenario.robots]
-    return ids
-
-
 def add_world(plant: MultibodyPlant, scenario: Scenario, cache_dir: str | None = None, *,
               scene_graph: SceneGraph | None = None) -> WorldInfo:
     """Register the whole static factory on the plant's world body."""
     cache_dir = cache_dir or tags.default_cache_dir()
-    _, dictionary = tags.dictionary_for(max(all_tag_ids(scenario), default=0))
+    _, dictionary = tags.dictionary_for(max(all_tags(scenario), default=0))
     reg = _Registrar(plant, scene_graph, dictionary, cache_dir)
     sx, sy = scenario.floor.size
     t, h = scenario.floor.wall_thickness, scenario.floor.wall_height
@@ -161,8 +160,8 @@ def add_world(plant: MultibodyPlant, scenario: Scenario, cache_dir: str | None =
     locs = locations(scenario)
     for loc in locs:
         gx, gy, gz, gyaw = loc.grasp
-        # The package faces the robot (gyaw), so the robot side of a location is -gyaw.
-        out = gyaw + math.pi
+        # A location's yaw points from it to the robot that serves it: its tag faces that way.
+        out = gyaw
         ox, oy = math.cos(out), math.sin(out)
         top = gz - geo.PACKAGE_SIZE[2]
         if loc.kind == "spot":
