@@ -414,3 +414,107 @@ def test_fuzz_thousand_messages_in_one_run(config, s0):
         state, _ = gm_step(config, state, entries, 1.0 + start / 25)
     assert state.counter("accepted") + state.counter("rejected") == state.counter("handled") == len(samples)
     assert check_invariants(state) == []
+
+
+# ---- the LeafSystem with the network, and its SQLite mirror ---------------------------------------
+
+def _robot_script(name, until, claims):
+    script = [(float(t), M.status(name, "gm", 0, 0.0, 6.0, 5.0 + t / 100, 0.0, 0.8, 0)) for t in range(0, until)]
+    return script + [(t, ctor(name, "gm", 0, 0.0, *args)) for t, ctor, args in claims]
+
+
+@pytest.fixture(scope="module")
+def gm_run(scenario, tmp_path_factory):
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from troca_drake.systems.network import Network, ScriptedAgent, network_agents
+    out = tmp_path_factory.mktemp("gm_run")
+    builder = DiagramBuilder()
+    agents = network_agents(scenario)
+    net = builder.AddSystem(Network(agents, 0.05, 0.0, scenario.seed, broadcast=list(ROBOTS)))
+    gm = gmm.add_general_manager(builder, scenario, net, db_path=str(out / "gm.sqlite"))
+    pw = operator_password(scenario.seed, "alice")
+    scripts = {
+        # Both robots claim request 1 at the same moment; troca_1 (earlier name) wins and delivers it.
+        "troca_1": _robot_script("troca_1", 45, [(1.2, M.claim, (1,)), (3.2, M.picked, (1,)),
+                                                 (6.2, M.delivered, (1,)), (8.2, M.inventory_report,
+                                                  (("shelf_1.L0S0",), (("shelf_1.L0S0", 999),)))]),
+        # troca_2 loses request 1, takes request 2 and falls silent at 4 s: request 2 is reopened.
+        "troca_2": _robot_script("troca_2", 4, [(1.2, M.claim, (1,)), (2.2, M.claim, (2,))]),
+        "phone.alice": [(0.5, M.login("phone.alice", "gm", 0, 0.0, "alice", pw))]
+                       + [(float(t), M.ping("phone.alice", "gm", 0, 0.0)) for t in range(5, 11, 5)]
+                       + [(7.5, M.acknowledge("phone.alice", "gm", 0, 0.0, 200))],
+        "phone.bob": [(0.5, M.login("phone.bob", "gm", 0, 0.0, "bob", "not-his-password")),
+                      (1.5, "a stray value on the port")],
+    }
+    agents_sys = {}
+    for name, script in scripts.items():
+        agent = builder.AddSystem(ScriptedAgent(name, script))
+        builder.Connect(agent.GetOutputPort("outbox"), net.GetInputPort(f"{name}.outbox"))
+        builder.Connect(net.GetOutputPort(f"{name}.inbox"), agent.GetInputPort("inbox"))
+        agents_sys[name] = agent
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    sim.AdvanceTo(45.0)
+    ctx = sim.get_context()
+    state = gm.registry(gm.GetMyContextFromRoot(ctx))
+    gm.close(gm.GetMyContextFromRoot(ctx))
+    received = {n: a.received(a.GetMyContextFromRoot(ctx)) for n, a in agents_sys.items()}
+    return out, state, received, net.metrics(net.GetMyContextFromRoot(ctx))
+
+
+def test_gm_in_a_diagram(gm_run):
+    out, state, received, net_metrics = gm_run
+    r1, r2 = state.requests[1], state.requests[2]
+    assert (r1.status, r1.last_robot, r1.acknowledged_by) == (DELIVERED, "troca_1", "")   # alice works at cell_a
+    assert r2.status == OPEN and r2.failures == 1 and "silent" in r2.reason
+    assert [m.kind for m in received["troca_2"] if m.kind.startswith("claim")][:1] == ["claim_rejected"]
+    assert state.persons["alice"].presence == "unavailable" and state.persons["bob"].failed_logins == 1
+    assert any(m.kind == "login_failed" for m in received["phone.bob"])
+    assert state.robots["troca_2"].silent and not state.robots["troca_1"].silent
+    assert [d.kind for d in state.discrepancies] == ["unknown_tag", "missing"] or \
+        sorted(d.kind for d in state.discrepancies) == ["missing", "unknown_tag"]
+    assert check_invariants(state) == []
+    assert net_metrics["messages.malformed"] == 1 and net_metrics["messages.dropped"] == 0
+    m = gm_metrics(state)
+    assert m["requests.delivered"] == 1 and m["gm.logins"] == 1 and m["gm.failed_logins"] == 1
+
+
+def test_gm_sqlite_matches_the_final_registry(gm_run):
+    from troca_drake.gm_store import read_table, tag_relation
+    out, state, _, _ = gm_run
+    journal = read_table(out, "journal")
+    assert [e["seq"] for e in journal] == list(range(1, state.next_event))       # no event missing
+    assert journal[-1]["detail"] == state.journal[-1].detail
+    requests = read_table(out, "requests")
+    assert [(r["request_id"], r["status"], r["robot"], r["picked_at"], r["delivered_at"], r["failures"])
+            for r in requests] == [(r.request_id, r.status, r.robot, r.picked_at, r.delivered_at, r.failures)
+                                   for r in state.requests.values()]
+    packages = read_table(out, "packages")
+    assert [(p["tag"], p["location"], p["destination"]) for p in packages] == \
+        [(p.tag, p.location, p.destination) for p in state.packages.values()]
+    persons = read_table(out, "persons")
+    assert [(p["user"], p["presence"], p["logins"], p["failed_logins"]) for p in persons] == \
+        [(p.user, p.presence, p.logins, p.failed_logins) for p in state.persons.values()]
+    assert all(len(p["password_hash"]) == 64 for p in persons)
+    robots = read_table(out, "robots")
+    assert [(r["name"], r["last_heard"], bool(r["silent"])) for r in robots] == \
+        [(r.name, r.last_heard, r.silent) for r in state.robots.values()]
+    tags = {t["tag"]: (t["object_kind"], t["name"], t["location"]) for t in read_table(out, "tags")}
+    assert tags == tag_relation(state)
+    assert len(read_table(out, "discrepancies")) == len(state.discrepancies)
+    counters = {c["name"]: c["value"] for c in read_table(out, "counters")}
+    assert counters == dict(state.counters.items())
+    pw = operator_password(1, "alice")
+    raw = (out / "gm.sqlite").read_bytes()
+    assert pw.encode() not in raw and b"not-his-password" not in raw
+
+
+def test_gm_system_ports(scenario):
+    gm = gmm.GeneralManager(scenario)
+    assert [gm.get_input_port(i).get_name() for i in range(gm.num_input_ports())] == ["inbox"]
+    assert [gm.get_output_port(i).get_name() for i in range(gm.num_output_ports())] == ["outbox", "registry"]
+    ctx = gm.CreateDefaultContext()
+    gm.get_input_port(0).FixValue(ctx, gmm.Window())
+    assert gm.GetOutputPort("outbox").Eval(ctx) == ()
+    assert gm.metrics(ctx)["requests.created"] == 2

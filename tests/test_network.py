@@ -6,7 +6,7 @@ import math
 from dataclasses import replace
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
@@ -185,19 +185,37 @@ def outbox_item(draw, i):
     return Message(i, sender, recipient, kind, body, draw(st.floats()))
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+def _expected_count(items) -> int:
+    """Items the network must count: every identifiable one, and junk unless identical junk just left the port."""
+    count, previous = 0, None
+    for item in items:
+        junk = not (isinstance(item, Message) and type(item.msg_id) is int and item.msg_id >= 0)
+        fp = M.fingerprint(item) if junk else None
+        if not junk or fp != previous:
+            count += 1
+        previous = fp
+    return count
+
+
+FAST = dict(deadline=None, phases=[Phase.explicit, Phase.reuse, Phase.generate],
+            suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+
+
+@settings(max_examples=25, **FAST)
 @given(st.data())
 def test_fuzz_network_counts_every_item(data):
     """Random and malformed outbox items, one new per tick: each is sent or counted malformed, nothing raises."""
     bus = Bus(config(latency=0.05, loss=0.2))
     n = data.draw(st.integers(40, 60))
+    items = []
     for i in range(1, n + 1):
         item = data.draw(outbox_item(i))
+        items.append(item)
         bus.put("troca_1", (item,))
         bus.tick()
     bus.tick(3)
     s = bus.state
-    assert s.sent + s.malformed == n
+    assert s.sent + s.malformed == _expected_count(items)
     assert s.delivered + s.dropped >= s.sent - 1 - sum(1 for f in s.in_flight)   # broadcast copies add more
     assert all(M.validate(m) is None for box in bus.inboxes for _, m in box)
 
@@ -205,20 +223,22 @@ def test_fuzz_network_counts_every_item(data):
 def test_fuzz_thousand_items():
     items = []
 
-    @settings(max_examples=1100, deadline=None, database=None,
-              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    @settings(max_examples=1100, database=None, **FAST)
     @given(st.integers(1, 10 ** 6).flatmap(lambda i: outbox_item(i)))
     def collect(item):
         items.append(item)
     collect()
     assert len(items) >= 1000
     bus = Bus(config(latency=0.0, loss=0.1))
+    fed = []
     for i, item in enumerate(items, start=1):
-        if isinstance(item, Message) and isinstance(item.msg_id, int):
+        if isinstance(item, Message) and type(item.msg_id) is int:
             item = replace(item, msg_id=i)
+        fed.append(item)
         bus.put("troca_1", (item, "tail junk"))       # a junk item that stays on the port is counted once
         bus.tick()
-    assert bus.state.sent + bus.state.malformed == len(items) + 1
+    assert bus.state.sent + bus.state.malformed == _expected_count(fed) + 1
+    assert sum(1 for item in fed if isinstance(item, Message)) > 800
 
 
 # ---- the LeafSystem in a diagram ------------------------------------------------------------

@@ -27,11 +27,12 @@ from troca_drake.systems.arm_driver import ArmDriver
 from troca_drake.systems.base_driver import BaseDriver
 from troca_drake.systems.battery import Battery, BatteryParams
 from troca_drake.systems.display import RobotDisplay
-from troca_drake.systems.metrics import FleetMetrics
+from troca_drake.systems.metrics import FleetMetrics, TagMetrics
 from troca_drake.systems.packages import PackageCustody
 from troca_drake.systems.humans import HUMAN_RADIUS, HumanOperators
 from troca_drake.systems.camera import add_cameras
 from troca_drake.systems.laser import add_lasers
+from troca_drake.systems.slam import Slam, static_landmark_tags
 from troca_drake.systems.safety import ProtectiveFields
 from troca_drake.systems.robot import (RobotHandles, add_robot, add_robot_footprint, add_robot_tags,
                                       set_arm_default)
@@ -77,6 +78,8 @@ class Factory:
     robots: dict[str, RobotHardware]
     custody: PackageCustody
     metrics: FleetMetrics
+    tag_metrics: TagMetrics
+    slams: dict[str, Slam]
     controllers: dict[str, LeafSystem]
     traces: dict[str, VectorLogSink]
     humans: HumanOperators | None
@@ -166,6 +169,25 @@ def add_humans(builder, plant, scene_graph, scenario: Scenario, world: WorldInfo
     return humans
 
 
+def add_slam(builder, scenario: Scenario, robots: dict[str, RobotHardware]) -> dict[str, Slam]:
+    """Each robot's SLAM node (GTSAM iSAM2) on its odometry, scans and tag detections."""
+    landmarks = static_landmark_tags(scenario)
+    slams = {}
+    for cfg in scenario.robots:
+        hw = robots[cfg.name]
+        slam = builder.AddSystem(Slam(cfg.name, (cfg.pose[0], cfg.pose[1], math.radians(cfg.pose[2])),
+                                      map_extent=(0.0, 0.0, *scenario.floor.size), landmark_tags=landmarks,
+                                      # SLAM reads the driver's odometry one driver period late;
+                                      # at the driver's rate its pose is always for t - DRIVER_PERIOD.
+                                      odometry_delay=DRIVER_PERIOD, period=DRIVER_PERIOD))
+        for port in ("odometry", "scan_front", "scan_back", "tag_detections"):
+            builder.Connect(hw.outputs[port], slam.GetInputPort(port))
+        hw.outputs["slam_pose"] = slam.GetOutputPort("slam_pose")
+        hw.outputs["slam_degraded"] = slam.GetOutputPort("degraded")
+        slams[cfg.name] = slam
+    return slams
+
+
 def add_protective_fields(builder, plant, robots: dict[str, RobotHardware],
                           humans: HumanOperators | None) -> ProtectiveFields:
     fields = builder.AddSystem(ProtectiveFields(list(robots), people=humans.count if humans else 0,
@@ -248,6 +270,7 @@ def add_traces(builder, plant, robots: dict[str, RobotHardware]) -> dict[str, Ve
         traces[f"{name}.base_state"] = LogVectorOutput(plant.get_state_output_port(hw.handles.base), builder, TRACE_PERIOD)
         traces[f"{name}.battery"] = LogVectorOutput(hw.outputs["battery"], builder, TRACE_PERIOD)
         traces[f"{name}.odometry"] = LogVectorOutput(hw.outputs["odometry"], builder, TRACE_PERIOD)
+        traces[f"{name}.slam_pose"] = LogVectorOutput(hw.outputs["slam_pose"], builder, TRACE_PERIOD)
     return traces
 
 
@@ -333,11 +356,15 @@ def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat
         robots[name].outputs.update(ports)
     for name, ports in add_cameras(builder, plant, scene_graph, robots, scenario, world.tag_dictionary).items():
         robots[name].outputs.update(ports)
+    slams = add_slam(builder, scenario, robots)
     grid = known_map(scenario)
     controllers = add_controllers(builder, scenario, robots, grid, controller)
     export_interface(builder, robots, controllers)
     builder.ExportOutput(custody.GetOutputPort("custody"), "package_custody")
     metrics = add_metrics(builder, plant, scenario, robots, humans)
+    tag_metrics = builder.AddSystem(TagMetrics(list(robots)))
+    for name, hw in robots.items():
+        builder.Connect(hw.outputs["tag_detections"], tag_metrics.GetInputPort(f"{name}.tag_detections"))
     traces = add_traces(builder, plant, robots)
     logger = add_mcap_log(builder, plant, scenario, robots, custody, log_path) if log_path else None
     visualizer = None
@@ -347,5 +374,5 @@ def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat
             MeshcatVisualizerParams(publish_period=1.0 / scenario.output.replay_fps, role=Role.kIllustration))
     diagram = builder.Build()
     diagram.set_name(scenario.name)
-    return Factory(scenario, diagram, plant, scene_graph, world, robots, custody, metrics, controllers,
-                   traces, humans, visualizer, grid, logger)
+    return Factory(scenario, diagram, plant, scene_graph, world, robots, custody, metrics, tag_metrics, slams,
+                   controllers, traces, humans, visualizer, grid, logger)

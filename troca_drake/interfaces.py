@@ -20,11 +20,12 @@ slot_occupancy      output       vector, 1.0 where a deck slot holds a package
 battery             output       vector [state of charge in 0..1]
 odometry            output       vector [x, y, theta] wheel odometry, drifting
 protective_stop     output       vector [1.0 while the S300 protective field holds the base]
-scan_front          output       ``LaserScan`` of the front-left S300      (issue 3)
-scan_back           output       ``LaserScan`` of the rear-right S300      (issue 3)
-tag_detections      output       ``TagDetections`` of both cameras         (issue 3)
-aruco_json          output       the same, as the paper's ARUCO JSON string (issue 3)
-slam_pose           output       vector [x, y, theta] in the map frame     (issue 3)
+scan_front          output       ``LaserScan`` of the front-left S300      
+scan_back           output       ``LaserScan`` of the rear-right S300      
+tag_detections      output       ``TagDetections`` of both cameras         
+aruco_json          output       the same, as the paper's ARUCO JSON string 
+slam_pose           output       vector [x, y, theta] in the map frame
+slam_degraded       output       vector [1.0 while SLAM runs on odometry alone]
 ==================  ===========  =====================================================
 """
 
@@ -41,7 +42,8 @@ Pose7 = tuple[float, float, float, float, float, float, float]
 # Names of the per-robot interface ports, in the order above.
 COMMAND_PORTS = ("move_to_position", "arm_command", "display_text")
 SENSOR_PORTS = ("move_feedback", "arm_feedback", "slot_occupancy", "battery", "odometry",
-                "protective_stop", "scan_front", "scan_back", "tag_detections", "aruco_json")
+                "protective_stop", "scan_front", "scan_back", "tag_detections", "aruco_json",
+                "slam_pose", "slam_degraded")
 
 
 def value_type(cls):

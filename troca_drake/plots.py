@@ -236,3 +236,41 @@ def plot_step_series(path: str | os.PathLike, t, series: Mapping[str, object],
     """Like ``plot_time_series`` but as steps held until the next sample: counts
     such as requests open or delivered.  Returns the PNG's path."""
     return _series_plot(path, t, series, ylabel, title, ylim, xlabel, "steps-post")
+
+
+@_default_style
+def plot_occupancy(path: str | os.PathLike, floor_size: Sequence[float], probability: np.ndarray,
+                   origin_xy: Sequence[float], resolution: float,
+                   trajectory: np.ndarray | None = None,
+                   landmarks: Mapping[str, Sequence[float]] | None = None, title: str = "") -> str:
+    """A SLAM occupancy map (probability per cell, rows = y) with the path and landmarks."""
+    fig, ax = _map_figure(floor_size)
+    rows, cols = probability.shape
+    x0, y0 = float(origin_xy[0]), float(origin_xy[1])
+    extent = (x0, x0 + cols * resolution, y0, y0 + rows * resolution)
+    # Unknown cells (p = 0.5) show mid grey, free white, occupied black.
+    ax.imshow(1.0 - probability, origin="lower", extent=extent, cmap="gray", vmin=0.0, vmax=1.0,
+              interpolation="nearest", zorder=1)
+    handles, labels = [], []
+    if trajectory is not None and len(trajectory):
+        line, = ax.plot(trajectory[:, 0], trajectory[:, 1], color="#1f77b4", linewidth=1.0, zorder=3)
+        handles.append(line)
+        labels.append("SLAM path")
+    if landmarks:
+        xs = [p[0] for p in landmarks.values()]
+        ys = [p[1] for p in landmarks.values()]
+        dots = ax.scatter(xs, ys, marker="s", s=14, color="#d62728", zorder=4)
+        handles.append(dots)
+        labels.append("AR-tag landmarks")
+        for name, (x, y) in landmarks.items():
+            ax.annotate(name, (x, y), xytext=(3, 3), textcoords="offset points", fontsize=6,
+                        color="#d62728", zorder=5)
+    sx, sy = float(floor_size[0]), float(floor_size[1])
+    ax.set_xlim(-0.5, sx + 0.5)
+    ax.set_ylim(-0.5, sy + 0.5)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title)
+    _legend(ax, handles, labels)
+    return _save(fig, path)

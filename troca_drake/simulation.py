@@ -23,8 +23,9 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from troca_drake import plots
-from troca_drake.factory import Factory, build
+from troca_drake.factory import DRIVER_PERIOD, Factory, build
 from troca_drake.scenario import Scenario, load_scenario
+from troca_drake.systems.slam import ate_rmse
 from troca_drake.systems.world import static_obstacles
 
 
@@ -87,6 +88,8 @@ def collect_metrics(factory: Factory, context) -> dict:
         "packages.places": custody.places,
     }
     flat.update(factory.metrics.summary(factory.metrics.GetMyContextFromRoot(context)))
+    flat.update(factory.tag_metrics.summary(factory.tag_metrics.GetMyContextFromRoot(context)))
+    flat.update(slam_metrics(factory, context))
     for name, hw in factory.robots.items():
         battery_ctx = hw.battery.GetMyContextFromRoot(context)
         final = float(hw.battery.GetOutputPort("battery").Eval(battery_ctx)[0])
@@ -102,6 +105,37 @@ def collect_metrics(factory: Factory, context) -> dict:
     for key in sorted(flat):
         _set(tree, key, flat[key])
     return _clean(tree)
+
+
+def _trace(factory: Factory, context, key: str) -> np.ndarray:
+    """A logged vector trace as rows (x, y, t)."""
+    log = factory.traces[key].FindLog(context)
+    return np.c_[log.data()[0], log.data()[1], log.sample_times()]
+
+
+def slam_metrics(factory: Factory, context) -> dict:
+    """ATE of SLAM and of raw odometry against ground truth, per robot and fleet-wide."""
+    out, slam_err, odo_err, n = {}, 0.0, 0.0, 0
+    for name in factory.robots:
+        truth = _trace(factory, context, f"{name}.base_state")
+        if len(truth) < 2:
+            continue
+        # slam_pose at t estimates the pose at t - DRIVER_PERIOD (it reads the driver's
+        # odometry one driver period late): compare it with the truth at that time.
+        estimate = _trace(factory, context, f"{name}.slam_pose")
+        estimate[:, 2] -= DRIVER_PERIOD
+        slam = ate_rmse(truth, estimate)
+        odometry = ate_rmse(truth, _trace(factory, context, f"{name}.odometry"))
+        out[f"robots.{name}.slam.ate_rmse_m"] = slam
+        out[f"robots.{name}.slam.odometry_ate_rmse_m"] = odometry
+        slam_err, odo_err, n = slam_err + slam ** 2 * len(truth), odo_err + odometry ** 2 * len(truth), n + len(truth)
+        degraded = factory.robots[name].outputs["slam_degraded"]
+        out[f"robots.{name}.slam.degraded_at_end"] = bool(
+            degraded.Eval(degraded.get_system().GetMyContextFromRoot(context))[0] > 0.5)
+    if n:
+        out["slam.ate_rmse_m"] = math.sqrt(slam_err / n)
+        out["slam.odometry_ate_rmse_m"] = math.sqrt(odo_err / n)
+    return out
 
 
 def _progress_bar(duration: float, enabled: bool):
@@ -121,11 +155,20 @@ def _write_plots(factory: Factory, context, out: Path) -> list[str]:
         truth = factory.traces[f"{name}.base_state"].FindLog(context)
         odometry = factory.traces[f"{name}.odometry"].FindLog(context)
         battery = factory.traces[f"{name}.battery"].FindLog(context)
-        trajectories[name] = {"truth": truth.data()[:2].T, "odometry": odometry.data()[:2].T}
+        slam = factory.traces[f"{name}.slam_pose"].FindLog(context)
+        trajectories[name] = {"truth": truth.data()[:2].T, "odometry": odometry.data()[:2].T,
+                              "slam": slam.data()[:2].T}
         batteries[name] = (battery.sample_times(), 100.0 * battery.data()[0])
         t_battery = battery.sample_times()
     files = [plots.plot_trajectory_comparison(out / "trajectories.png", scenario.floor.size, no_go, trajectories,
-                                              title=f"{scenario.name}: ground truth vs wheel odometry")]
+                                              title=f"{scenario.name}: ground truth, wheel odometry and SLAM")]
+    for name, slam in factory.slams.items():
+        slam_ctx = slam.GetMyContextFromRoot(context)
+        grid = slam.GetOutputPort("occupancy_map").Eval(slam_ctx)
+        landmarks = {str(l.tag_id): (l.x, l.y) for l in slam.GetOutputPort("landmarks").Eval(slam_ctx)}
+        files.append(plots.plot_occupancy(out / f"map_{name}.png", scenario.floor.size, grid.probability(),
+                                          grid.origin_xy, grid.resolution, trajectories[name]["slam"], landmarks,
+                                          title=f"{scenario.name}: {name}'s SLAM map"))
     if t_battery is not None:
         files.append(plots.plot_time_series(out / "battery.png", t_battery, batteries, "battery (%)",
                                             title=f"{scenario.name}: battery", ylim=(0, 100)))
@@ -230,6 +273,10 @@ def summary_table(result: RunResult) -> str:
             ("packages (total / unaccounted)", f"{m['packages']['total']} / {m['packages']['unaccounted']}"),
             ("picks (ok / failed)", f"{m['packages']['picks']} / {m['packages']['failed_picks']}"),
             ("collisions", m["safety"]["collisions"])]
+    if "slam" in m:
+        rows.append(("SLAM ATE / odometry ATE", f"{m['slam']['ate_rmse_m']:.3f} m / {m['slam']['odometry_ate_rmse_m']:.3f} m"))
+    if "tags" in m:
+        rows.append(("AR-tag detections", m["tags"]["detections"]))
     rtf = result.timing.get("real_time_factor")
     rows.append(("real-time factor", f"{rtf:.1f}x" if rtf else "-"))
     for name, r in m["robots"].items():

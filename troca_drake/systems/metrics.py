@@ -183,3 +183,58 @@ class FleetMetrics(LeafSystem):
 def _abstract(value):
     from troca_drake.interfaces import abstract_value
     return abstract_value(value)
+
+
+class TagMetrics(LeafSystem):
+    """The paper's AR-tag benchmark: detections, and the distance at which each
+    tag was first identified by each robot (3, "Self-Monitoring and Benchmarking").
+
+    Ports: inputs <robot>.tag_detections (abstract TagDetections) per robot.
+    """
+
+    def __init__(self, robot_names: list[str], period: float = 0.2):
+        super().__init__()
+        self.set_name("tag_metrics")
+        self._names = list(robot_names)
+        self._inputs = [self.DeclareAbstractInputPort(f"{r}.tag_detections", _abstract(None))
+                        for r in robot_names]
+        # (detections, last stamp per robot) and the first identifications ((robot, tag) -> distance).
+        self._count = self.DeclareDiscreteState(np.zeros(1 + len(robot_names)))
+        self._first = self.DeclareAbstractState(_abstract(()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+
+    def _update(self, context, state):
+        counts = context.get_discrete_state(self._count).get_value().copy()
+        first = context.get_abstract_state(int(self._first)).get_value()
+        known = {(r, tag) for r, tag, _ in first}
+        added = []
+        for i, port in enumerate(self._inputs):
+            detections = port.Eval(context) if port.HasValue(context) else None
+            if detections is None or detections.stamp <= counts[1 + i]:
+                continue  # no new frame since the last count
+            counts[1 + i] = detections.stamp
+            for d in detections.left + detections.right:
+                counts[0] += 1
+                key = (self._names[i], d.id)
+                if key not in known:
+                    known.add(key)
+                    added.append((self._names[i], d.id, round(math.hypot(*d.pose[:3]), 4)))
+        state.get_mutable_discrete_state(self._count).set_value(counts)
+        if added:
+            state.get_mutable_abstract_state(int(self._first)).set_value(first + tuple(sorted(added)))
+
+    def summary(self, context) -> dict:
+        count = int(context.get_discrete_state(self._count).get_value()[0])
+        first = context.get_abstract_state(int(self._first)).get_value()
+        out = {"tags.detections": count, "tags.identified": len({tag for _, tag, _ in first})}
+        distances = [d for _, _, d in first]
+        if distances:
+            out.update({"tags.distance_to_identification_m.min": min(distances),
+                        "tags.distance_to_identification_m.mean": sum(distances) / len(distances),
+                        "tags.distance_to_identification_m.max": max(distances)})
+        for name in self._names:
+            mine = [d for r, _, d in first if r == name]
+            if mine:
+                out[f"robots.{name}.tags_identified"] = len(mine)
+                out[f"robots.{name}.distance_to_identification_m.mean"] = sum(mine) / len(mine)
+        return out
