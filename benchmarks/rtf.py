@@ -172,10 +172,11 @@ class Shuttle:
                 self._send(context, i)
 
 
-def measure_drivers(scenario: Scenario, duration: float) -> Measurement:
-    m = Measurement("(b) drivers", len(scenario.robots), duration)
+def measure_drivers(scenario: Scenario, duration: float, senses: bool = False) -> Measurement:
+    """(b) physics plus drivers; with senses, (d) plus the S300s, geometric cameras and SLAM."""
+    m = Measurement("(d) drivers + senses" if senses else "(b) drivers", len(scenario.robots), duration)
     t0 = time.perf_counter()
-    fac = factory_mod.build(scenario, controller="none")
+    fac = factory_mod.build(scenario, controller="none", senses=senses)
     simulator = Simulator(fac.diagram)
     shuttle = Shuttle(fac)
     shuttle.fix_all(simulator.get_mutable_context())
@@ -283,7 +284,8 @@ def main(argv: list[str] | None = None) -> int:
     for n in args.robots:
         duration = args.duration if n <= LONG_FLEET else min(args.duration, args.long_fleet_duration)
         scenario = fleet_scenario(n, duration=duration)
-        for measure in (measure_plant, measure_drivers):
+        for measure in (measure_plant, measure_drivers,
+                        lambda sc, d: measure_drivers(sc, d, senses=True)):
             m = measure(scenario, duration)
             print(f"{m.case:<28} n={n:<3} {m.sim_reached:6.1f} s sim in {m.wall_s:7.2f} s wall: "
                   f"RTF {m.rtf:6.1f}{'  FAILED: ' + m.failure if m.failure else ''}", flush=True)

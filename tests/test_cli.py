@@ -68,8 +68,8 @@ def test_missing_scenario_file_is_exit_code_2(tmp_path, capsys):
 
 def test_unbuilt_controller_is_exit_code_2(one_cell_path, tmp_path, capsys):
     code = cli.main(["run", str(one_cell_path), "--duration", "1", "--quiet", "--no-replay",
-                     "--out", str(tmp_path / "b"), "--controller", "baseline"])
-    assert code == 2 and "baseline" in capsys.readouterr().err
+                     "--out", str(tmp_path / "b"), "--controller", "troca"])
+    assert code == 2 and "troca" in capsys.readouterr().err
 
 
 def test_usage_errors_exit_through_argparse(capsys):

@@ -38,8 +38,8 @@ def _expected_outputs(names):
 def test_exports_exactly_the_interface(one_cell_factory):
     inputs, outputs = _ports(one_cell_factory.diagram)
     assert outputs == _expected_outputs(["troca_1"])
-    # The scripted controller drives the commands; only the display is left open.
-    assert inputs == {"troca_1.display_text"}
+    # The scripted controller drives the motion commands; the display and socket are left open.
+    assert inputs == {"troca_1.display_text", "troca_1.outbox"}
     assert set(one_cell_factory.controllers) == {"troca_1"}
 
 
@@ -57,7 +57,7 @@ def test_two_robots(one_cell_text):
     factory = build(scenario)
     inputs, outputs = _ports(factory.diagram)
     assert outputs == _expected_outputs(["troca_1", "troca_2"])
-    assert inputs == {"troca_1.display_text", "troca_2.display_text"}
+    assert inputs == {f"{r}.{p}" for r in ("troca_1", "troca_2") for p in ("display_text", "outbox")}
     assert set(factory.controllers) == {"troca_1", "troca_2"}
     names = {s.get_name() for s in factory.diagram.GetSystems()}
     for r in ("troca_1", "troca_2"):
@@ -72,7 +72,7 @@ def test_unknown_or_unbuilt_controllers_are_refused(one_cell):
     with pytest.raises(ValueError, match="unknown controller"):
         build(one_cell, controller="magic")
     with pytest.raises(NotImplementedError):
-        build(one_cell, controller="baseline")
+        build(one_cell, controller="troca")
 
 
 def test_no_controller_input_is_connected_to_ground_truth(one_cell_text):

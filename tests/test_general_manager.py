@@ -354,23 +354,44 @@ VALUES = st.one_of(st.integers(-5, 400), st.floats(allow_nan=True, allow_infinit
                        lambda p: (p,)))
 
 
+PLAUSIBLE = {
+    "int": st.integers(0, 4), "int >= 0": st.sampled_from([0, 1, 2, 3, 200, 201, 300, 999, 10]),
+    "float": st.floats(-10, 10), "float in [0, 1]": st.floats(0, 1), "bool": st.booleans(),
+    "str": st.sampled_from(["", "gearbox", "blocked", "x" * 1024]),
+    "name": st.sampled_from(["a_in", "a_out", "shelf_1.L0S0", "shelf_1.L2S2", "alice", "bob", "packages",
+                             "requests", "cancel", "retry", "wait", "nowhere"]),
+    "name or ''": st.sampled_from(["", "a_out", "shelf_1.L1S1", "nowhere"]),
+    "tuple[name]": st.lists(st.sampled_from(["a_in", "shelf_1.L0S0", "shelf_1.L1S1"]), max_size=3).map(tuple),
+    "tuple[str]": st.just(("x",)),
+    "tuple[(location, tag)]": st.lists(st.tuples(st.sampled_from(["a_in", "shelf_1.L0S0", "shelf_1.L2S0"]),
+                                                 st.sampled_from([200, 201, 999, 10])), max_size=3).map(tuple),
+}
+
+
+def _plausible(field_type):
+    return PLAUSIBLE.get(field_type.name, st.just(((1, 200, "a_in", "a_out", 0.0),)))
+
+
 @st.composite
 def fuzz_message(draw):
+    """Half well-addressed messages with plausible fields (they reach the handlers), half anything."""
     choice = draw(st.integers(0, 9))
     if choice == 0:
         return draw(st.one_of(st.none(), st.integers(), st.text(max_size=10), st.just(("seq", "msg"))))
-    kind = draw(st.one_of(st.sampled_from(sorted(SCHEMAS)), st.text(max_size=8)))
-    if choice <= 4 and kind in SCHEMAS:
-        # A well-formed message of the kind, with plausible values: exercises the handlers.
-        body = tuple((f.name, draw(st.sampled_from([_example(f.type), _wrong(f.type)]) if choice == 4
-                                   else st.just(_example(f.type))))
-                     for f in SCHEMAS[kind].fields)
+    if choice <= 5:
+        kind = draw(st.sampled_from(sorted(SCHEMAS)))
+        fields = SCHEMAS[kind].fields
+        body = tuple((f.name, draw(_plausible(f.type) if choice < 5 else st.just(_wrong(f.type))))
+                     for f in fields if f.required or draw(st.booleans()))
         if kind == "login" and draw(st.booleans()):
-            body = (("user", "alice"), ("password", operator_password(1, "alice")))
-    else:
-        body = tuple(draw(st.lists(st.tuples(KEYS, VALUES), max_size=5)))
-        if draw(st.integers(0, 20)) == 0:
-            body = draw(st.one_of(st.none(), st.text(max_size=5)))
+            body = (("user", draw(st.sampled_from(["alice", "bob"]))),
+                    ("password", operator_password(1, draw(st.sampled_from(["alice", "bob"])))))
+        sender = draw(st.sampled_from(["troca_1", "troca_2", "phone.alice", "phone.bob", "stranger"]))
+        return Message(draw(st.integers(0, 10 ** 6)), sender, "gm", kind, body, draw(st.floats(0, 100)))
+    kind = draw(st.one_of(st.sampled_from(sorted(SCHEMAS)), st.text(max_size=8)))
+    body = tuple(draw(st.lists(st.tuples(KEYS, VALUES), max_size=5)))
+    if draw(st.integers(0, 20)) == 0:
+        body = draw(st.one_of(st.none(), st.text(max_size=5)))
     return Message(draw(st.one_of(st.integers(0, 10 ** 6), st.integers(), st.floats(), st.text(max_size=3))),
                    draw(NAMES), draw(st.sampled_from(["gm", "gm", "troca_1", "", 5])), kind, body,
                    draw(st.one_of(st.floats(0, 100), st.floats())))
@@ -399,7 +420,7 @@ def test_fuzz_thousand_messages_in_one_run(config, s0):
     strategy = fuzz_message()
     samples = []
 
-    @settings(max_examples=1100, deadline=None, database=None,
+    @settings(max_examples=1100, deadline=None, database=None, derandomize=True,
               suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much])
     @given(strategy)
     def collect(m):
@@ -414,6 +435,8 @@ def test_fuzz_thousand_messages_in_one_run(config, s0):
         state, _ = gm_step(config, state, entries, 1.0 + start / 25)
     assert state.counter("accepted") + state.counter("rejected") == state.counter("handled") == len(samples)
     assert check_invariants(state) == []
+    # The fuzz reaches the handlers, not only validate().
+    assert state.counter("accepted") > 30 and len(state.rejected_by_reason) >= 5
 
 
 # ---- the LeafSystem with the network, and its SQLite mirror ---------------------------------------
@@ -472,8 +495,7 @@ def test_gm_in_a_diagram(gm_run):
     assert state.persons["alice"].presence == "unavailable" and state.persons["bob"].failed_logins == 1
     assert any(m.kind == "login_failed" for m in received["phone.bob"])
     assert state.robots["troca_2"].silent and not state.robots["troca_1"].silent
-    assert [d.kind for d in state.discrepancies] == ["unknown_tag", "missing"] or \
-        sorted(d.kind for d in state.discrepancies) == ["missing", "unknown_tag"]
+    assert sorted(d.kind for d in state.discrepancies) == ["missing", "unknown_tag"]
     assert check_invariants(state) == []
     assert net_metrics["messages.malformed"] == 1 and net_metrics["messages.dropped"] == 0
     m = gm_metrics(state)

@@ -223,7 +223,7 @@ def test_fuzz_network_counts_every_item(data):
 def test_fuzz_thousand_items():
     items = []
 
-    @settings(max_examples=1100, database=None, **FAST)
+    @settings(max_examples=1100, database=None, derandomize=True, **FAST)
     @given(st.integers(1, 10 ** 6).flatmap(lambda i: outbox_item(i)))
     def collect(item):
         items.append(item)

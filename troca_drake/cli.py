@@ -3,6 +3,7 @@
     troca run SCENARIO [--duration S] [--seed N] [--out DIR] [--controller C]
                        [--set key=value ...] [--meshcat] [--no-replay] [--quiet]
     troca diagram SCENARIO [--depth N] [--out DIR]
+    troca report DIR
 """
 
 from __future__ import annotations
@@ -46,6 +47,12 @@ def _cmd_diagram(args) -> int:
     return 0
 
 
+def _cmd_report(args) -> int:
+    from troca_drake.report import report
+    print(report(args.dir))
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="troca", description="TROCA fleet simulation on Drake")
     sub = p.add_subparsers(dest="command", required=True)
@@ -69,6 +76,9 @@ def parser() -> argparse.ArgumentParser:
     diagram.add_argument("--controller", choices=["scripted", "baseline", "troca"])
     diagram.add_argument("--set", action="append", metavar="KEY=VALUE")
     diagram.set_defaults(func=_cmd_diagram)
+    rep = sub.add_parser("report", help="print the statistics of a run from its gm.sqlite alone")
+    rep.add_argument("dir", help="a run's output directory (or a gm.sqlite file)")
+    rep.set_defaults(func=_cmd_report)
     return p
 
 

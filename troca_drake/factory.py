@@ -20,7 +20,7 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from troca_drake import robot_geometry as geo
 from troca_drake.navigation import OccupancyGrid, grid_from_polygons, inflate
-from troca_drake.scenario import Scenario
+from troca_drake.scenario import Package, Scenario
 from troca_drake.interfaces import SCAN_ANGLE_MIN, SCAN_FOV, ActionFeedback, pose7_from_xyz_yaw
 from troca_drake.systems import logging as mcap_log
 from troca_drake.systems.arm_driver import ArmDriver
@@ -31,7 +31,11 @@ from troca_drake.systems.metrics import FleetMetrics, TagMetrics
 from troca_drake.systems.packages import PackageCustody
 from troca_drake.systems.humans import HUMAN_RADIUS, HumanOperators
 from troca_drake.systems.camera import add_cameras
+from troca_drake.systems.demand import TransportDemand
+from troca_drake.systems.general_manager import GeneralManager, add_general_manager
 from troca_drake.systems.laser import add_lasers
+from troca_drake.systems.network import Network, add_network, network_agents
+from troca_drake.systems.phones import OperatorPhones
 from troca_drake.systems.slam import Slam, static_landmark_tags
 from troca_drake.systems.safety import ProtectiveFields
 from troca_drake.systems.robot import (RobotHandles, add_robot, add_robot_footprint, add_robot_tags,
@@ -77,8 +81,9 @@ class Factory:
     world: WorldInfo
     robots: dict[str, RobotHardware]
     custody: PackageCustody
+    operations: Operations
     metrics: FleetMetrics
-    tag_metrics: TagMetrics
+    tag_metrics: TagMetrics | None
     slams: dict[str, Slam]
     controllers: dict[str, LeafSystem]
     traces: dict[str, VectorLogSink]
@@ -142,11 +147,20 @@ def add_robot_hardware(builder: DiagramBuilder, plant: MultibodyPlant, handles: 
                 "display_text": display.GetInputPort("display_text")})
 
 
+def pool_packages(scenario: Scenario) -> list[Package]:
+    """The packages waiting off the floor for the transport demand to bring them in."""
+    d = scenario.demand
+    if d.pattern == "none":
+        return []
+    return [Package(tag=d.first_tag + k, contents="", location="", destination="") for k in range(d.pool)]
+
+
 def add_packages(builder, scene_graph, plant, scenario, world, robots: list[RobotHandles]) -> PackageCustody:
     custody = builder.AddSystem(PackageCustody(
-        scene_graph, scenario.packages, world.locations, robots,
+        scene_graph, list(scenario.packages) + pool_packages(scenario), world.locations, robots,
         {r.name: cfg.slots for r, cfg in zip(robots, scenario.robots)},
-        world.tag_dictionary, world.cache_dir, people=scenario.humans.count, period=DRIVER_PERIOD))
+        world.tag_dictionary, world.cache_dir, people=scenario.humans.count, period=DRIVER_PERIOD,
+        has_demand=scenario.demand.pattern != "none"))
     builder.Connect(custody.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(custody.source_id))
     builder.Connect(plant.get_body_poses_output_port(), custody.GetInputPort("body_poses"))
     return custody
@@ -167,6 +181,43 @@ def add_humans(builder, plant, scene_graph, scenario: Scenario, world: WorldInfo
     builder.Connect(humans.GetOutputPort("human_event"), custody.GetInputPort("human_event"))
     builder.Connect(humans.GetOutputPort("human_poses"), custody.GetInputPort("human_poses"))
     return humans
+
+
+@dataclass
+class Operations:
+    """The factory's software side: the network, the GM, the phones and the demand."""
+
+    network: Network
+    gm: GeneralManager
+    phones: OperatorPhones | None
+    demand: TransportDemand | None
+
+
+def add_operations(builder, scenario: Scenario, world: WorldInfo, custody: PackageCustody,
+                   robots: dict[str, RobotHardware], db_path: str | None) -> Operations:
+    """Network, General Manager (with its SQLite mirror), operators' phones and transport demand."""
+    network = add_network(builder, network_agents(scenario), scenario)
+    gm = add_general_manager(builder, scenario, network, db_path=db_path)
+    demand = None
+    if scenario.demand.pattern != "none":
+        pool = pool_packages(scenario)
+        demand = builder.AddSystem(TransportDemand(scenario, world.locations, tuple(p.tag for p in pool)))
+        demand.set_package_tags(tuple(p.tag for p in list(scenario.packages) + pool))
+        builder.Connect(custody.GetOutputPort("custody"), demand.GetInputPort("custody"))
+        builder.Connect(custody.GetOutputPort("demand_status"), demand.GetInputPort("demand_status"))
+        builder.Connect(demand.GetOutputPort("demand_event"), custody.GetInputPort("demand_event"))
+    phones = None
+    if scenario.operators:
+        phones = builder.AddSystem(OperatorPhones(scenario))
+        for agent in phones.agents:
+            builder.Connect(phones.GetOutputPort(f"{agent}.outbox"), network.GetInputPort(f"{agent}.outbox"))
+            builder.Connect(network.GetOutputPort(f"{agent}.inbox"), phones.GetInputPort(f"{agent}.inbox"))
+        if demand is not None:
+            builder.Connect(demand.GetOutputPort("arrivals"), phones.GetInputPort("arrivals"))
+    for name, hw in robots.items():
+        hw.outputs["inbox"] = network.GetOutputPort(f"{name}.inbox")
+        hw.inputs["outbox"] = network.GetInputPort(f"{name}.outbox")
+    return Operations(network, gm, phones, demand)
 
 
 def add_slam(builder, scenario: Scenario, robots: dict[str, RobotHardware]) -> dict[str, Slam]:
@@ -213,8 +264,22 @@ def connect_custody(builder, custody: PackageCustody, hardware: RobotHardware) -
     hardware.outputs["slot_occupancy"] = occupancy
 
 
+def make_controller(kind: str, scenario: Scenario, index: int, grid: OccupancyGrid) -> LeafSystem:
+    """The controller of robot `index`; it talks to the robot only through interface port names."""
+    name = scenario.robots[index].name
+    if kind == "scripted":
+        return ScriptedController(name, tour_script(scenario, index, grid))
+    if kind == "baseline":
+        from troca_drake.systems.baseline import BaselineController
+        return BaselineController(name, scenario, index, grid)
+    raise NotImplementedError(f"controller {kind!r} is not built yet; use 'scripted' or 'baseline'")
+
+
 def add_controllers(builder, scenario: Scenario, robots: dict[str, RobotHardware],
                     grid: OccupancyGrid, default: str | None) -> dict[str, LeafSystem]:
+    """Each robot's controller, wired to its interface by port name: a controller input
+    named like a robot output (feedback, battery, inbox...) reads it, and a controller
+    output named like a robot input (move_to_position, arm_command, outbox...) drives it."""
     controllers = {}
     for i, cfg in enumerate(scenario.robots):
         kind = default or cfg.controller or scenario.controller
@@ -222,17 +287,26 @@ def add_controllers(builder, scenario: Scenario, robots: dict[str, RobotHardware
             raise ValueError(f"robots[{i}].controller: unknown controller {kind!r}; choose one of {CONTROLLERS}")
         if kind == "none":
             continue
-        if kind != "scripted":
-            raise NotImplementedError(f"controller {kind!r} is not built yet; use 'scripted'")
         hw = robots[cfg.name]
-        controller = builder.AddSystem(ScriptedController(cfg.name, tour_script(scenario, i, grid)))
-        builder.Connect(hw.outputs["move_feedback"], controller.GetInputPort("move_feedback"))
-        builder.Connect(hw.outputs["arm_feedback"], controller.GetInputPort("arm_feedback"))
-        for port in ("move_to_position", "arm_command"):
-            builder.Connect(controller.GetOutputPort(port), hw.inputs[port])
-            hw.command_sources[port] = controller.GetOutputPort(port)
+        controller = builder.AddSystem(make_controller(kind, scenario, i, grid))
+        for k in range(controller.num_input_ports()):
+            port = controller.get_input_port(k)
+            if port.get_name() not in hw.outputs:
+                raise ValueError(f"controller {kind!r} reads {port.get_name()!r}, which is not a robot output")
+            builder.Connect(hw.outputs[port.get_name()], port)
+        for k in range(controller.num_output_ports()):
+            port = controller.get_output_port(k)
+            if port.get_name() not in hw.inputs:
+                raise ValueError(f"controller {kind!r} writes {port.get_name()!r}, which is not a robot input")
+            builder.Connect(port, hw.inputs[port.get_name()])
+            hw.command_sources[port.get_name()] = port
         controllers[cfg.name] = controller
     return controllers
+
+
+def controllers_drive(controller: LeafSystem) -> tuple[str, ...]:
+    """The robot command inputs a controller drives: the ones it has an output port for."""
+    return tuple(controller.get_output_port(i).get_name() for i in range(controller.num_output_ports()))
 
 
 def export_interface(builder, robots: dict[str, RobotHardware], controllers) -> None:
@@ -240,7 +314,7 @@ def export_interface(builder, robots: dict[str, RobotHardware], controllers) -> 
         for port, out in hw.outputs.items():
             builder.ExportOutput(out, f"{name}.{port}")
         for port, inp in hw.inputs.items():
-            if name in controllers and port in ("move_to_position", "arm_command"):
+            if name in controllers and port in controllers_drive(controllers[name]):
                 continue
             builder.ExportInput(inp, f"{name}.{port}")
 
@@ -270,7 +344,8 @@ def add_traces(builder, plant, robots: dict[str, RobotHardware]) -> dict[str, Ve
         traces[f"{name}.base_state"] = LogVectorOutput(plant.get_state_output_port(hw.handles.base), builder, TRACE_PERIOD)
         traces[f"{name}.battery"] = LogVectorOutput(hw.outputs["battery"], builder, TRACE_PERIOD)
         traces[f"{name}.odometry"] = LogVectorOutput(hw.outputs["odometry"], builder, TRACE_PERIOD)
-        traces[f"{name}.slam_pose"] = LogVectorOutput(hw.outputs["slam_pose"], builder, TRACE_PERIOD)
+        if "slam_pose" in hw.outputs:
+            traces[f"{name}.slam_pose"] = LogVectorOutput(hw.outputs["slam_pose"], builder, TRACE_PERIOD)
     return traces
 
 
@@ -314,7 +389,9 @@ def add_mcap_log(builder, plant, scenario: Scenario, robots: dict[str, RobotHard
             if port in hw.command_sources:
                 spec = mcap_log.json_topic(topic, schema, {"type": "None"})
                 builder.Connect(hw.command_sources[port], logger.add_abstract_topic(spec, None, only_on_change=True))
-        for scanner, mount in (("scan_front", geo.LASER_FRONT), ("scan_back", geo.LASER_BACK)):
+        for scanner in ("scan_front", "scan_back"):
+            if scanner not in hw.outputs:
+                continue
             spec = mcap_log.laser_scan_topic(f"/{name}/{scanner}", f"{name}/laser_{scanner[5:]}",
                                              SCAN_ANGLE_MIN, SCAN_ANGLE_MIN + SCAN_FOV)
             scan_spec = mcap_log.TopicSpec(spec.topic, spec.schema_name, spec.schema,
@@ -335,8 +412,13 @@ def add_mcap_log(builder, plant, scenario: Scenario, robots: dict[str, RobotHard
 
 
 def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat | None = None,
-          cache_dir: str | None = None, log_path: str | None = None) -> Factory:
-    """The whole factory of `scenario` as one Diagram."""
+          cache_dir: str | None = None, log_path: str | None = None, db_path: str | None = None,
+          senses: bool = True) -> Factory:
+    """The whole factory of `scenario` as one Diagram.
+
+    `senses=False` leaves out the lasers, cameras and SLAM (physics, drivers and
+    the rest only): for benchmarks, and for controllers that need no perception.
+    """
     builder = DiagramBuilder()
     plant, scene_graph = add_plant(builder, scenario)
     world = add_world(plant, scenario, cache_dir, scene_graph=scene_graph)
@@ -352,19 +434,24 @@ def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat
         connect_custody(builder, custody, hw)
     humans = add_humans(builder, plant, scene_graph, scenario, world, robots, custody)
     add_protective_fields(builder, plant, robots, humans)
-    for name, ports in add_lasers(builder, plant, scene_graph, robots, scenario).items():
-        robots[name].outputs.update(ports)
-    for name, ports in add_cameras(builder, plant, scene_graph, robots, scenario, world.tag_dictionary).items():
-        robots[name].outputs.update(ports)
-    slams = add_slam(builder, scenario, robots)
+    slams: dict[str, Slam] = {}
+    if senses:
+        for name, ports in add_lasers(builder, plant, scene_graph, robots, scenario).items():
+            robots[name].outputs.update(ports)
+        for name, ports in add_cameras(builder, plant, scene_graph, robots, scenario, world.tag_dictionary).items():
+            robots[name].outputs.update(ports)
+        slams = add_slam(builder, scenario, robots)
+    operations = add_operations(builder, scenario, world, custody, robots, db_path)
     grid = known_map(scenario)
     controllers = add_controllers(builder, scenario, robots, grid, controller)
     export_interface(builder, robots, controllers)
     builder.ExportOutput(custody.GetOutputPort("custody"), "package_custody")
     metrics = add_metrics(builder, plant, scenario, robots, humans)
-    tag_metrics = builder.AddSystem(TagMetrics(list(robots)))
-    for name, hw in robots.items():
-        builder.Connect(hw.outputs["tag_detections"], tag_metrics.GetInputPort(f"{name}.tag_detections"))
+    tag_metrics = None
+    if senses:
+        tag_metrics = builder.AddSystem(TagMetrics(list(robots)))
+        for name, hw in robots.items():
+            builder.Connect(hw.outputs["tag_detections"], tag_metrics.GetInputPort(f"{name}.tag_detections"))
     traces = add_traces(builder, plant, robots)
     logger = add_mcap_log(builder, plant, scenario, robots, custody, log_path) if log_path else None
     visualizer = None
@@ -374,5 +461,6 @@ def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat
             MeshcatVisualizerParams(publish_period=1.0 / scenario.output.replay_fps, role=Role.kIllustration))
     diagram = builder.Build()
     diagram.set_name(scenario.name)
-    return Factory(scenario, diagram, plant, scene_graph, world, robots, custody, metrics, tag_metrics, slams,
+    return Factory(scenario, diagram, plant, scene_graph, world, robots, custody, operations, metrics, tag_metrics,
+                   slams,
                    controllers, traces, humans, visualizer, grid, logger)

@@ -26,6 +26,8 @@ tag_detections      output       ``TagDetections`` of both cameras
 aruco_json          output       the same, as the paper's ARUCO JSON string 
 slam_pose           output       vector [x, y, theta] in the map frame
 slam_degraded       output       vector [1.0 while SLAM runs on odometry alone]
+outbox              input        messages.Window of Message, the robot's socket (network)
+inbox               output       tuple of (delivery_seq, Message) delivered to the robot
 ==================  ===========  =====================================================
 """
 
@@ -40,10 +42,10 @@ from pydrake.common.value import AbstractValue, Value
 Pose7 = tuple[float, float, float, float, float, float, float]
 
 # Names of the per-robot interface ports, in the order above.
-COMMAND_PORTS = ("move_to_position", "arm_command", "display_text")
+COMMAND_PORTS = ("move_to_position", "arm_command", "display_text", "outbox")
 SENSOR_PORTS = ("move_feedback", "arm_feedback", "slot_occupancy", "battery", "odometry",
                 "protective_stop", "scan_front", "scan_back", "tag_detections", "aruco_json",
-                "slam_pose", "slam_degraded")
+                "slam_pose", "slam_degraded", "inbox")
 
 
 def value_type(cls):

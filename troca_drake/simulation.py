@@ -88,7 +88,24 @@ def collect_metrics(factory: Factory, context) -> dict:
         "packages.places": custody.places,
     }
     flat.update(factory.metrics.summary(factory.metrics.GetMyContextFromRoot(context)))
-    flat.update(factory.tag_metrics.summary(factory.tag_metrics.GetMyContextFromRoot(context)))
+    ops = factory.operations
+    flat.update(ops.gm.metrics(ops.gm.GetMyContextFromRoot(context)))
+    flat.update(ops.network.metrics(ops.network.GetMyContextFromRoot(context)))
+    hours = context.get_time() / 3600.0
+    if hours > 0 and factory.robots:
+        flat["deliveries_per_robot_hour"] = flat["requests.delivered"] / (hours * len(factory.robots))
+    if ops.demand is not None:
+        demand = ops.demand.GetOutputPort("demand").Eval(ops.demand.GetMyContextFromRoot(context))
+        flat["demand.planned"] = ops.demand.planned
+        flat["demand.arrived"] = len(demand.arrivals)
+        flat["demand.deferred"] = demand.deferred
+        flat["packages.arrivals"] = custody.arrivals
+        flat["packages.departures"] = custody.departures
+    if factory.humans is not None:
+        truth = factory.humans.GetOutputPort("humans").Eval(factory.humans.GetMyContextFromRoot(context))
+        flat["inventory.perturbations"] = len(truth.perturbations)
+    if factory.tag_metrics is not None:
+        flat.update(factory.tag_metrics.summary(factory.tag_metrics.GetMyContextFromRoot(context)))
     flat.update(slam_metrics(factory, context))
     for name, hw in factory.robots.items():
         battery_ctx = hw.battery.GetMyContextFromRoot(context)
@@ -116,7 +133,7 @@ def _trace(factory: Factory, context, key: str) -> np.ndarray:
 def slam_metrics(factory: Factory, context) -> dict:
     """ATE of SLAM and of raw odometry against ground truth, per robot and fleet-wide."""
     out, slam_err, odo_err, n = {}, 0.0, 0.0, 0
-    for name in factory.robots:
+    for name in factory.slams:
         truth = _trace(factory, context, f"{name}.base_state")
         if len(truth) < 2:
             continue
@@ -155,9 +172,9 @@ def _write_plots(factory: Factory, context, out: Path) -> list[str]:
         truth = factory.traces[f"{name}.base_state"].FindLog(context)
         odometry = factory.traces[f"{name}.odometry"].FindLog(context)
         battery = factory.traces[f"{name}.battery"].FindLog(context)
-        slam = factory.traces[f"{name}.slam_pose"].FindLog(context)
-        trajectories[name] = {"truth": truth.data()[:2].T, "odometry": odometry.data()[:2].T,
-                              "slam": slam.data()[:2].T}
+        trajectories[name] = {"truth": truth.data()[:2].T, "odometry": odometry.data()[:2].T}
+        if f"{name}.slam_pose" in factory.traces:
+            trajectories[name]["slam"] = factory.traces[f"{name}.slam_pose"].FindLog(context).data()[:2].T
         batteries[name] = (battery.sample_times(), 100.0 * battery.data()[0])
         t_battery = battery.sample_times()
     files = [plots.plot_trajectory_comparison(out / "trajectories.png", scenario.floor.size, no_go, trajectories,
@@ -203,7 +220,8 @@ def run(scenario: Scenario, *, out_dir: str | os.PathLike | None = None, control
             print(f"Meshcat live view: {meshcat.web_url()}", flush=True)
     wall0 = time.perf_counter()
     factory = build(scenario, controller=controller, meshcat=meshcat,
-                    log_path=str(out / "log.mcap") if out is not None else None)
+                    log_path=str(out / "log.mcap") if out is not None else None,
+                    db_path=str(out / "gm.sqlite") if out is not None else None)
     build_s = time.perf_counter() - wall0
     if meshcat is not None:
         _stage(meshcat, scenario)
@@ -233,6 +251,7 @@ def run(scenario: Scenario, *, out_dir: str | os.PathLike | None = None, control
     result = RunResult(scenario, metrics, timing, out)
     if factory.logger is not None:
         factory.logger.close()
+    factory.operations.gm.close(factory.operations.gm.GetMyContextFromRoot(context))
     if out is not None:
         result.files += write_outputs(factory, context, out, metrics, timing, meshcat if replay else None)
     return result
@@ -242,7 +261,7 @@ def write_outputs(factory: Factory, context, out: Path, metrics: dict, timing: d
     files = []
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     (out / "timing.json").write_text(json.dumps(_clean(timing), indent=2, sort_keys=True) + "\n")
-    files += [str(out / "metrics.json"), str(out / "timing.json"), str(out / "log.mcap")]
+    files += [str(out / "metrics.json"), str(out / "timing.json"), str(out / "log.mcap"), str(out / "gm.sqlite")]
     files += write_diagram(factory, out / "diagram.dot", max_depth=1)
     files += _write_plots(factory, context, out)
     if meshcat is not None and factory.visualizer is not None:
@@ -273,6 +292,9 @@ def summary_table(result: RunResult) -> str:
             ("packages (total / unaccounted)", f"{m['packages']['total']} / {m['packages']['unaccounted']}"),
             ("picks (ok / failed)", f"{m['packages']['picks']} / {m['packages']['failed_picks']}"),
             ("collisions", m["safety"]["collisions"])]
+    if "requests" in m and m["requests"]["created"]:
+        r = m["requests"]
+        rows.append(("requests (created / delivered / open)", f"{r['created']} / {r['delivered']} / {r['open']}"))
     if "slam" in m:
         rows.append(("SLAM ATE / odometry ATE", f"{m['slam']['ate_rmse_m']:.3f} m / {m['slam']['odometry_ate_rmse_m']:.3f} m"))
     if "tags" in m:
