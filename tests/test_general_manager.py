@@ -397,7 +397,7 @@ def fuzz_message(draw):
                    draw(st.one_of(st.floats(0, 100), st.floats())))
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(max_examples=200, deadline=None, derandomize=True, database=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(st.lists(st.lists(fuzz_message(), min_size=1, max_size=12), min_size=2, max_size=4))
 def test_fuzz_gm_counts_every_message(config, s0, batches):
     state, t, seq, fed = s0, 0.0, 0, 0
@@ -409,7 +409,8 @@ def test_fuzz_gm_counts_every_message(config, s0, batches):
             entries.append((seq, m))
         fed += len(entries)
         state, sent = gm_step(config, state, tuple(entries), t)
-        assert all(validate(m) is None for m in sent)
+        bad = [(m, validate(m)) for m in sent if validate(m) is not None]
+        assert not bad, bad[:2]
         state, _ = gm_step(config, state, tuple(entries), t + 0.5)   # a repeat of the same inbox changes nothing
     assert state.counter("accepted") + state.counter("rejected") == state.counter("handled") == fed
     assert check_invariants(state) == []

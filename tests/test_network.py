@@ -201,7 +201,7 @@ FAST = dict(deadline=None, phases=[Phase.explicit, Phase.reuse, Phase.generate],
             suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
-@settings(max_examples=25, **FAST)
+@settings(max_examples=25, derandomize=True, database=None, **FAST)
 @given(st.data())
 def test_fuzz_network_counts_every_item(data):
     """Random and malformed outbox items, one new per tick: each is sent or counted malformed, nothing raises."""

@@ -944,6 +944,8 @@ def _reject(w: _Work, m: Any, rejection: _Reject, reply: bool = True) -> None:
     w.reasons[rejection.category] = w.reasons.get(rejection.category, 0) + 1
     sender = m.sender if isinstance(m, Message) and isinstance(m.sender, str) else "?"
     msg_id = m.msg_id if isinstance(m, Message) and isinstance(m.msg_id, int) else -1
+    if not 0 <= msg_id <= msgs.MAX_ID:
+        msg_id = -1   # not an id a reply could carry
     sender = sender[:MAX_NAME]
     w.rejections.append((w.t, sender, msg_id, rejection.reason[:300]))
     w.event("rejected", sender, str(getattr(m, "kind", type(m).__name__))[:MAX_NAME], rejection.reason[:300])
