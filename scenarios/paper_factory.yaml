@@ -109,6 +109,35 @@ robots:
     pose: [28.0, 11.0, 180.0]
     battery: {initial: 0.35}
 
+# The people on the floor: one operator per cell and a supervisor, each with a
+# phone that logs in to the General Manager (passwords are derived from the seed;
+# none are stored here).  Three of them walk the open space and now and then
+# take a package off a shelf or move it to another slot.
+operators:
+  - {user: ana, role: operator, contact: "ext. 101", cell: cell_a}
+  - {user: ben, role: operator, contact: "ext. 102", cell: cell_b}
+  - {user: cat, role: operator, contact: "ext. 103", cell: cell_c}
+  - {user: dan, role: operator, contact: "ext. 104", cell: cell_d}
+  - {user: sue, role: supervisor, contact: "ext. 100"}
+
+humans:
+  count: 3
+  speed: 1.2
+  perturbations_per_hour: 6.0
+
+# New packages come in at the cells' pickup spots, a Poisson stream of 30 an
+# hour, half of them bound for the warehouse.
+demand:
+  pattern: poisson
+  rate_per_hour: 30.0
+  to_shelf_fraction: 0.5
+  pool: 40
+  first_tag: 300
+
+network:
+  latency_s: 0.05
+  loss: 0.0
+
 output:
   replay_fps: 4.0
   log_rate_hz: 5.0
