@@ -131,8 +131,8 @@ demand:
   pattern: poisson
   rate_per_hour: 30.0
   to_shelf_fraction: 0.5
-  pool: 40
-  first_tag: 300
+  pool: 30
+  first_tag: 214
 
 network:
   latency_s: 0.05
