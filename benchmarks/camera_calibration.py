@@ -75,32 +75,6 @@ def tour_frames(step: float, turn_deg: float = 15.0) -> list[tuple[float, float,
     return frames
 
 
-def _prism_obj_with_normals(polygon, height, cache_dir):
-    """world.prism_obj's prism, with the per-face normals RenderEngineVtk insists on."""
-    pts = np.asarray(polygon, dtype=float)
-    n = len(pts)
-    lines = ["# troca-drake prism (camera benchmark, with normals)"]
-    lines += [f"v {x:.6f} {y:.6f} 0" for x, y in pts]
-    lines += [f"v {x:.6f} {y:.6f} {height:.6f}" for x, y in pts]
-    lines += ["vn 0 0 -1", "vn 0 0 1"]
-    for i in range(n):
-        j = (i + 1) % n
-        dx, dy = pts[j] - pts[i]
-        norm = math.hypot(dx, dy)
-        lines.append(f"vn {dy / norm:.6f} {-dx / norm:.6f} 0")
-    lines.append("f " + " ".join(f"{i + 1}//1" for i in reversed(range(n))))
-    lines.append("f " + " ".join(f"{n + i + 1}//2" for i in range(n)))
-    for i in range(n):
-        j = (i + 1) % n
-        lines.append(f"f {i + 1}//{i + 3} {j + 1}//{i + 3} {n + j + 1}//{i + 3} {n + i + 1}//{i + 3}")
-    text = "\n".join(lines) + "\n"
-    path = Path(cache_dir) / "meshes" / f"prism_camera_{abs(hash(text)) % (1 << 48):012x}.obj"
-    if not path.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text)
-    return str(path)
-
-
 def _inside(poly, x, y) -> bool:
     """Point-in-polygon (even-odd rule)."""
     inside = False
@@ -194,12 +168,6 @@ def add_boards(plant, dictionary: str, cache_dir: str) -> dict[int, float]:
 
 def build(scenario):
     """one_cell's plant, world, robot and packages with both camera modes on the robot."""
-    from troca_drake.systems import world as world_module
-    probe = Path(world_module.prism_obj(np.array([[0, 0], [1, 0], [0, 1]]), 1.0, "/tmp/troca_camera_probe"))
-    if "vn " not in probe.read_text():
-        # world.prism_obj writes no normals, which RenderEngineVtk rejects ("OBJ has no
-        # normals"): render the cells from prisms with normals (same shape) instead.
-        world_module.prism_obj = _prism_obj_with_normals
     builder = DiagramBuilder()
     plant, scene_graph = factory.add_plant(builder, scenario)
     world = add_world(plant, scenario)

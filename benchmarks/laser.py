@@ -1,5 +1,5 @@
 """Cost of the S300 scanners on paper_factory (3 robots, then 10)."""
-import copy, math, sys, time
+import copy, math, time
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.analysis import Simulator

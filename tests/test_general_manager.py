@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from troca_drake import messages as M
 from troca_drake.messages import SCHEMAS, Message, validate
 from troca_drake.systems import general_manager as gmm
-from troca_drake.systems.general_manager import (CANCELLED, CLAIMED, DELIVERED, OPEN, PICKED, GMConfig, check_invariants,
+from troca_drake.systems.general_manager import (CANCELLED, CLAIMED, DELIVERED, OPEN, GMConfig, check_invariants,
                                                  gm_metrics, gm_step, initial_state, operator_password)
 
 OPERATORS = """

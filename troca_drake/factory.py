@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import numpy as np
 from pydrake.geometry import (Meshcat, MeshcatVisualizer,
                               MeshcatVisualizerParams, Role, SceneGraph)
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig

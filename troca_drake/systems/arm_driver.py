@@ -39,7 +39,7 @@ is the LeafSystem shell.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 import toppra

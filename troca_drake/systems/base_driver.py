@@ -22,7 +22,7 @@ Ports:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem

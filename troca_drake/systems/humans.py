@@ -20,20 +20,19 @@ Ports:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import (Cylinder, FramePoseVector, GeometryFrame, GeometryInstance,
-                              MakePhongIllustrationProperties, PerceptionProperties, ProximityProperties,
-                              Rgba, SceneGraph, Sphere)
+from pydrake.geometry import (Cylinder, FramePoseVector, GeometryFrame, SceneGraph, Sphere)
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
 from troca_drake.interfaces import value_type, abstract_value
-from troca_drake.navigation import OccupancyGrid, grid_from_polygons, inflate, plan_route
+from troca_drake.navigation import grid_from_polygons, inflate, plan_route
 from troca_drake.noise import rng_for
 from troca_drake.scenario import Location, Scenario
+from troca_drake.systems.world import solid_instance
 
 HUMAN_RADIUS = 0.25        # m, body cylinder
 HUMAN_HEIGHT = 1.70        # m
@@ -166,13 +165,8 @@ class HumanOperators(LeafSystem):
             for name, shape, X in (("body", Cylinder(HUMAN_RADIUS, HUMAN_HEIGHT - 0.25),
                                     RigidTransform([0, 0, (HUMAN_HEIGHT - 0.25) / 2])),
                                    ("head", Sphere(0.12), RigidTransform([0, 0, HUMAN_HEIGHT - 0.12]))):
-                geometry = GeometryInstance(X, shape, f"{person_name(k)}/{name}")
-                geometry.set_illustration_properties(MakePhongIllustrationProperties(HUMAN_COLOR))
-                geometry.set_proximity_properties(ProximityProperties())
-                perception = PerceptionProperties()
-                perception.AddProperty("phong", "diffuse", Rgba(*HUMAN_COLOR))
-                geometry.set_perception_properties(perception)
-                scene_graph.RegisterGeometry(self._source_id, frame, geometry)
+                scene_graph.RegisterGeometry(self._source_id, frame,
+                                             solid_instance(X, shape, f"{person_name(k)}/{name}", HUMAN_COLOR))
 
         people = []
         for k in range(self._n):

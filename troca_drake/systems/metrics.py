@@ -14,7 +14,6 @@ Ports:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem

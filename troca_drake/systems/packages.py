@@ -18,12 +18,12 @@ Ports:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 from pydrake.geometry import (Box, FramePoseVector, GeometryFrame, GeometryInstance,
-                              IllustrationProperties, MakePhongIllustrationProperties, Mesh, PerceptionProperties,
-                              ProximityProperties, Rgba, SceneGraph)
+                              IllustrationProperties, Mesh, PerceptionProperties,
+                              SceneGraph)
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
@@ -32,7 +32,7 @@ from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import value_type, abstract_value
 from troca_drake.scenario import Location
 from troca_drake.systems import tags
-from troca_drake.systems.world import facing_tag_pose
+from troca_drake.systems.world import facing_tag_pose, solid_instance
 from troca_drake.systems.arm_driver import GripperEvent, GripperStatus
 from troca_drake.systems.humans import HumanEvent, HumanStatus, person_name
 from troca_drake.systems.robot import RobotHandles
@@ -331,13 +331,8 @@ class PackageCustody(LeafSystem):
         for p in packages:
             frame = scene_graph.RegisterFrame(self._source_id, GeometryFrame(f"package_{p.tag}"))
             self._frames.append(frame)
-            box = GeometryInstance(RigidTransform([0, 0, -h / 2]), Box(w, d, h), f"package_{p.tag}")
-            box.set_illustration_properties(MakePhongIllustrationProperties(PACKAGE_COLOR))
-            box.set_proximity_properties(ProximityProperties())
-            perception = PerceptionProperties()
-            perception.AddProperty("phong", "diffuse", Rgba(*PACKAGE_COLOR))
-            box.set_perception_properties(perception)
-            scene_graph.RegisterGeometry(self._source_id, frame, box)
+            scene_graph.RegisterGeometry(self._source_id, frame, solid_instance(
+                RigidTransform([0, 0, -h / 2]), Box(w, d, h), f"package_{p.tag}", PACKAGE_COLOR))
             mesh = Mesh(tags.tag_mesh(p.tag, tag_dictionary, PACKAGE_TAG_SIDE, cache_dir))
             # Tags on the top face and on the face toward the robot: a package's +x
             # is its location's yaw, which points at the robot serving it.

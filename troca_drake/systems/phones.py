@@ -17,7 +17,6 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from troca_drake import messages as msg

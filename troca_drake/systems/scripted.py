@@ -14,12 +14,10 @@ Ports:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
-import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import (value_type, SUCCEEDED, ActionFeedback, MoveToPosition, PickCommand,
                                     PlaceCommand, abstract_value, pose7_from_xyz_yaw)
 from troca_drake.navigation import OccupancyGrid, plan_route

@@ -14,8 +14,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pydrake.geometry import (Box, Convex, GeometryInstance, IllustrationProperties, Mesh,
-                              PerceptionProperties, ProximityProperties, SceneGraph)
+from pydrake.geometry import (Box, Convex, GeometryInstance, IllustrationProperties,
+                              MakePhongIllustrationProperties, Mesh, PerceptionProperties,
+                              ProximityProperties, Rgba, SceneGraph)
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
 
@@ -122,6 +123,17 @@ class _Registrar:
         instance.set_illustration_properties(IllustrationProperties())
         instance.set_perception_properties(PerceptionProperties())
         self.plant.RegisterVisualGeometry(self.body, instance)
+
+
+def solid_instance(X: RigidTransform, shape, name: str, color) -> GeometryInstance:
+    """A geometry every sensor sees: illustration, perception (coloured) and proximity roles."""
+    instance = GeometryInstance(X, shape, name)
+    instance.set_illustration_properties(MakePhongIllustrationProperties(color))
+    instance.set_proximity_properties(ProximityProperties())
+    perception = PerceptionProperties()
+    perception.AddProperty("phong", "diffuse", Rgba(*color))
+    instance.set_perception_properties(perception)
+    return instance
 
 
 def facing_tag_pose(x: float, y: float, z: float, yaw: float) -> RigidTransform:
