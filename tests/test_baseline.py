@@ -210,3 +210,14 @@ def test_one_cell_run_delivers(one_cell_path):
     assert m["requests"]["delivered"] >= 1
     assert m["packages"]["unaccounted"] == 0
     assert m["safety"]["collisions"] == 0
+
+
+def test_unreachable_locations_are_never_claimed(cfg):
+    assert "a_in" in cfg.reachable and "shelf_1.L0S0" in cfg.reachable
+    c, saved = cfg, cfg.reachable
+    try:
+        c.reachable = saved - {"a_out"}
+        assert math.isinf(bl.request_cost(c, (4.8, 1.5), _record(1, "a_out", "a_in")))
+        assert bl.assign(c, NAME, (4.8, 1.5), (), (_record(1, "a_out", "a_in"),), 100.0) is None
+    finally:
+        c.reachable = saved

@@ -39,6 +39,11 @@ Charging
   the nearest charger no peer stands at or heads for, and stays until
   FULL_BATTERY.  An idle robot parks at a free charger after PARK_AFTER s
   (opportunistic charging) and leaves as soon as work comes.
+Reach
+  Requests whose pickup or destination the arm cannot reach from the approach
+  pose (checked once with the arm's kinematics, `arm_driver.plan_pick`) are
+  never claimed: in paper_factory the top shelf level (grasp 0.87 m) is out of
+  the descent's reach.
 Display
   name, destination, packages on board, task (paper 4.1.3).
 
@@ -186,6 +191,9 @@ class Config:
         self.slots = scenario.robots[[r.name for r in scenario.robots].index(name)].slots \
             if name in [r.name for r in scenario.robots] else 4
         self._lengths: dict = {}
+        # The arm's own reach model (pure kinematics, as an integrator would configure it): a location
+        # whose grasp cannot be reached from its approach pose is never claimed.
+        self.reachable = frozenset(n for n, loc in self.locations.items() if arm_reaches(loc))
 
     def route_length(self, a: str, b: str) -> float:
         """A* route length between two locations' approach poses (cached; a pure function of the map)."""
@@ -197,10 +205,20 @@ class Config:
         return self._lengths[key]
 
 
+def arm_reaches(location) -> bool:
+    """Whether the UR5 can pick at (and so place at) `location` from its approach pose."""
+    from troca_drake.systems.arm_driver import plan_pick
+    from troca_drake.systems.ur5_kinematics import Q_HOME
+    cmd = PickCommand(1, pose_in_robot(location.approach, location.grasp), 0)
+    return not plan_pick(cmd, Q_HOME, (0.0,), Q_HOME)[1]
+
+
 def request_cost(cfg: Config, xy, record) -> float:
-    """Seconds to serve a request from `xy`: to the pickup (straight line), pickup -> destination (A*)."""
+    """Seconds to serve a request from `xy`: to the pickup (straight line), pickup -> destination (A*).
+
+    Infinite when either end is unknown or out of the arm's reach."""
     _, _, pickup, destination, _ = record
-    if pickup not in cfg.locations or destination not in cfg.locations:
+    if pickup not in cfg.reachable or destination not in cfg.reachable:
         return math.inf
     p = cfg.locations[pickup].approach
     return (math.hypot(p[0] - xy[0], p[1] - xy[1]) + cfg.route_length(pickup, destination)) / SPEED + HANDLING_S

@@ -263,6 +263,25 @@ class TagMeasurement:
         return TagMeasurement(self.tag_id, x, y, self.z, theta)
 
 
+class PendingScan:
+    """A fresh scan not yet turned into rays: its stamp, and the rays on demand."""
+
+    __slots__ = ("scan", "mount", "stamp")
+
+    def __init__(self, scan: LaserScan, mount):
+        self.scan, self.mount, self.stamp = scan, mount, float(scan.stamp)
+
+    def rays(self) -> "ScanRays":
+        return scan_rays(self.scan, self.mount)
+
+
+def pending_scan(scan: Optional[LaserScan], mount) -> Optional[PendingScan]:
+    """A PendingScan, or None for a missing or faulted scan (as scan_rays would say)."""
+    if scan is None or len(scan.ranges) == 0:
+        return None
+    return PendingScan(scan, mount)
+
+
 def scan_rays(scan: Optional[LaserScan], mount) -> Optional[ScanRays]:
     """The scan's beams in the base frame, or None for a missing or faulted scan."""
     if scan is None or len(scan.ranges) == 0:
@@ -817,6 +836,8 @@ def slam_step(graph: SlamGraph, state: SlamState, t: float, odometry,
     t_kf = max(r.stamp for r in scans) if scanned else reading[0]
     odo_kf = odometry_at(history, t_kf)
     if needs_keyframe(state, t_kf, odo_kf, scanned, tags):
+        # Raw scans are turned into rays only here, when a keyframe needs them.
+        scans = [r.rays() if isinstance(r, PendingScan) else r for r in scans]
         at = lambda stamp: between(odo_kf, odometry_at(history, stamp))
         scans = tuple(r if r.stamp == t_kf else r.moved(at(r.stamp)) for r in scans)
         if tags and tags_stamp is not None and tags_stamp != t_kf:
@@ -927,7 +948,7 @@ class Slam(LeafSystem):
         odometry = self._odometry.Eval(context) if self._odometry.HasValue(context) else None
         if odometry is None:
             odometry = slam_state.keyframe_odometry
-        scans = [r for r in (scan_rays(self._read_scan(p, context), m) for p, m in
+        scans = [r for r in (pending_scan(self._read_scan(p, context), m) for p, m in
                              zip((self._scan_front, self._scan_back), self._laser_mounts)) if r is not None]
         detections = self._tags.Eval(context) if self._tags.HasValue(context) else None
         tags = tag_measurements(detections, self._camera_mounts, self._landmark_tags)
