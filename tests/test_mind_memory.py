@@ -3,12 +3,19 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 
+import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from troca_drake.mind.memory import MemoryContainer, MemoryObject, container_winner, same
+from troca_drake.mind.memory import (
+    MemoryContainer,
+    MemoryObject,
+    container_winner,
+    same,
+)
 
 
 def mo(name, evaluation, value=None):
@@ -18,7 +25,7 @@ def mo(name, evaluation, value=None):
 def test_memory_object_is_a_frozen_value_whose_copy_is_itself():
     m = MemoryObject("plan", ("step", 1), 0.5, 2.0)
     assert copy.deepcopy(m) is m and copy.copy(m) is m
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         m.evaluation = 1.0
     assert m == MemoryObject("plan", ("step", 1), 0.5, 2.0)
 
@@ -52,7 +59,6 @@ def test_nan_evaluation_ranks_below_every_number():
 
 
 def test_same_survives_values_that_cannot_compare():
-    import numpy as np
     assert same((1, "a"), (1, "a"))
     assert not same(np.zeros(2), np.zeros(2))
 

@@ -11,7 +11,6 @@ from pydrake.systems.framework import DiagramBuilder
 from troca_drake.mind import motivation as mv
 from troca_drake.mind.memory import MemoryObject
 
-
 # ---- the formula ----------------------------------------------------------------
 
 def test_worked_example_from_the_meca_test():
@@ -97,7 +96,7 @@ def test_zero_need_reads_zero():
 
 
 def proc_of(cls, value):
-    outputs, memory = cls.proc({cls.input_port: value}, None, cls.params)
+    outputs, _ = cls.proc({cls.input_port: value}, None, cls.params)
     return outputs[cls.output_port].value
 
 

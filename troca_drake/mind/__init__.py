@@ -6,10 +6,22 @@
 """
 
 from troca_drake.mind.codelet import Codelet, always_active, codelet_cycle
-from troca_drake.mind.memory import DEFAULT_PERIOD, MemoryContainer, MemoryObject, container_winner
-from troca_drake.mind.motivation import (DRIVE_SLOTS, MOTIVATIONAL_CODELETS, Drive, DriveParams,
-                                         MotivationalParams, drive_activation, drives_memory,
-                                         motivational_codelets)
+from troca_drake.mind.memory import (
+                                         DEFAULT_PERIOD,
+                                         MemoryContainer,
+                                         MemoryObject,
+                                         container_winner,
+)
+from troca_drake.mind.motivation import (
+                                         DRIVE_SLOTS,
+                                         MOTIVATIONAL_CODELETS,
+                                         Drive,
+                                         DriveParams,
+                                         MotivationalParams,
+                                         drive_activation,
+                                         drives_memory,
+                                         motivational_codelets,
+)
 
 __all__ = ["Codelet", "always_active", "codelet_cycle", "DEFAULT_PERIOD", "MemoryContainer",
            "MemoryObject", "container_winner", "DRIVE_SLOTS", "MOTIVATIONAL_CODELETS", "Drive",

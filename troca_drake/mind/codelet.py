@@ -43,8 +43,10 @@ without Drake.  Values in outputs and memory must be immutable (``value_type``).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable, Mapping
 from dataclasses import replace
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
@@ -66,7 +68,7 @@ def always_active(inputs: dict, memory, params) -> float:
 def clamp_activation(value: float) -> float:
     """CST keeps activations in [0, 1] (it clamps an out-of-range value); NaN is an error."""
     value = float(value)
-    if value != value:
+    if math.isnan(value):
         raise ValueError("codelet activation is NaN")
     return min(1.0, max(0.0, value))
 

@@ -39,7 +39,7 @@ matters).
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 from pydrake.systems.framework import LeafSystem
 

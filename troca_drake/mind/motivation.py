@@ -48,7 +48,7 @@ the Drives memory's slots, so an evaluation tie goes to the higher priority.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
