@@ -1,0 +1,150 @@
+"""People, phones, demand and custody's arrivals and departures, as pure logic and in a run."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from troca_drake import simulation
+from troca_drake.scenario import load_scenario, locations
+from troca_drake.systems import demand as dm
+from troca_drake.systems import humans as hu
+from troca_drake.systems import packages as pk
+from troca_drake.systems.arm_driver import GripperStatus
+from troca_drake.systems.general_manager import operator_password
+
+
+def _custody(one_cell, extra_offstage=()):
+    packages = tuple(pk.Custody("location", p.location) for p in one_cell.packages)
+    packages += tuple(pk.Custody("offstage", "") for _ in extra_offstage)
+    info = tuple(pk.PackageInfo(p.tag, p.destination) for p in one_cell.packages)
+    info += tuple(pk.PackageInfo(tag, "") for tag in extra_offstage)
+    state = pk.CustodyState(packages, (GripperStatus(),),
+                            destinations=tuple(i.destination for i in info))
+    return state, info
+
+
+# ---- custody: people and the demand ---------------------------------------------------
+
+
+def test_a_person_takes_and_puts_a_package(one_cell):
+    locs = {loc.name: loc for loc in locations(one_cell)}
+    state, info = _custody(one_cell)
+    took = pk.apply_human_event(state, hu.HumanEvent(1, 0, "take", "shelf_1.L0S0"), locs, info)
+    assert took.human_status == hu.HumanStatus(1, True, "")
+    assert took.packages[1] == pk.Custody("carrier", "person_0", origin="shelf_1.L0S0")
+    assert pk.unaccounted(took, locs, ["troca_1"], {"troca_1": 4}, people=1) == 0
+    # A second take while carrying is refused, and so is a put at an occupied slot.
+    again = pk.apply_human_event(took, hu.HumanEvent(2, 0, "take", "a_in"), locs, info)
+    assert not again.human_status.success and "already carries" in again.human_status.reason
+    occupied = pk.apply_human_event(took, hu.HumanEvent(3, 0, "put", "a_in"), locs, info)
+    assert not occupied.human_status.success and "occupied" in occupied.human_status.reason
+    put = pk.apply_human_event(took, hu.HumanEvent(4, 0, "put", "shelf_1.L2S2"), locs, info)
+    assert put.packages[1] == pk.Custody("location", "shelf_1.L2S2")
+
+
+def test_a_carrier_that_does_not_exist_is_unaccounted(one_cell):
+    locs = {loc.name: loc for loc in locations(one_cell)}
+    state, info = _custody(one_cell)
+    took = pk.apply_human_event(state, hu.HumanEvent(1, 0, "take", "shelf_1.L0S0"), locs, info)
+    assert pk.unaccounted(took, locs, ["troca_1"], {"troca_1": 4}, people=0) == 1
+
+
+def test_packages_appear_at_free_spots_and_depart_from_where_they_stand(one_cell):
+    locs = {loc.name: loc for loc in locations(one_cell)}
+    state, info = _custody(one_cell, extra_offstage=(300,))
+    busy = pk.apply_demand_event(state, pk.DemandEvent(1, "appear", 300, "a_in", "a_out"), locs, info)
+    assert not busy.demand_status.success and "occupied" in busy.demand_status.reason
+    came = pk.apply_demand_event(state, pk.DemandEvent(2, "appear", 300, "a_out", "shelf_1.L1S1"), locs, info)
+    assert came.demand_status.success and came.packages[2] == pk.Custody("location", "a_out")
+    assert came.destinations[2] == "shelf_1.L1S1" and came.arrivals == 1
+    twice = pk.apply_demand_event(came, pk.DemandEvent(3, "appear", 300, "a_out"), locs, info)
+    assert not twice.demand_status.success
+    wrong = pk.apply_demand_event(came, pk.DemandEvent(4, "depart", 300, "a_in"), locs, info)
+    assert not wrong.demand_status.success
+    gone = pk.apply_demand_event(came, pk.DemandEvent(5, "depart", 300, "a_out"), locs, info)
+    assert gone.packages[2].kind == "offstage" and gone.departures == 1
+    assert pk.unaccounted(gone, locs, ["troca_1"], {"troca_1": 4}) == 0
+    unknown = pk.apply_demand_event(came, pk.DemandEvent(6, "appear", 999, "a_out"), locs, info)
+    assert "unknown package" in unknown.demand_status.reason
+
+
+# ---- people ---------------------------------------------------------------------------
+
+
+def test_perturbation_times_are_seeded_poisson():
+    a = hu.perturbation_times(60.0, 3600.0, seed=3)
+    assert a == hu.perturbation_times(60.0, 3600.0, seed=3)
+    assert a != hu.perturbation_times(60.0, 3600.0, seed=4)
+    assert 35 <= len(a) <= 90 and list(a) == sorted(a)
+    assert hu.perturbation_times(0.0, 3600.0, seed=3) == ()
+
+
+def test_a_person_walks_at_their_speed_and_yields_to_a_robot_ahead():
+    p = hu.Person(0.0, 0.0, 0.0, route=((10.0, 0.0),), mode="walking")
+    moved = hu.walk(p, 1.2, 0.5, np.zeros((0, 2)))
+    assert math.isclose(moved.x, 0.6) and moved.y == 0.0
+    blocked = hu.walk(p, 1.2, 0.5, np.array([[1.0, 0.1]]))
+    assert (blocked.x, blocked.y) == (0.0, 0.0)
+    behind = hu.walk(p, 1.2, 0.5, np.array([[-1.0, 0.0]]))
+    assert math.isclose(behind.x, 0.6)
+    arrived = hu.walk(hu.Person(9.9, 0.0, 0.0, route=((10.0, 0.0),)), 1.2, 0.5, np.zeros((0, 2)))
+    assert (arrived.x, arrived.route) == (10.0, ())
+
+
+# ---- demand ---------------------------------------------------------------------------
+
+
+def test_demand_schedules(one_cell_text):
+    poisson = load_scenario(data=one_cell_text, overrides=[
+        "demand.pattern=poisson", "demand.rate_per_hour=120", "demand.first_tag=300", "duration=1800"])
+    times = [t for t, *_ in dm.schedule(poisson)]
+    assert 35 <= len(times) <= 90 and times == sorted(times) and times[-1] < 1800
+    bursts = load_scenario(data=one_cell_text, overrides=[
+        "demand.pattern=bursts", "demand.rate_per_hour=120", "demand.first_tag=300", "duration=1800",
+        "demand.burst_period_s=600", "demand.burst_fraction=0.25"])
+    for t, *_ in dm.schedule(bursts):
+        assert t % 600 < 150   # every arrival falls inside its period's burst
+    scripted = load_scenario(data=one_cell_text, overrides=[
+        "demand.pattern=scripted", "demand.first_tag=300",
+        "demand.requests=[{time: 9, spot: a_out, destination: shelf_1.L2S0}, {time: 3, spot: a_out}]"])
+    assert [e[:3] for e in dm.schedule(scripted)] == [(3.0, "a_out", ""), (9.0, "a_out", "shelf_1.L2S0")]
+
+
+def test_operator_passwords_are_seeded_and_secret():
+    assert operator_password(1, "ana") == operator_password(1, "ana")
+    assert operator_password(1, "ana") != operator_password(2, "ana") != operator_password(1, "bo")
+
+
+# ---- the whole loop in a run ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def operations_run(one_cell_path, tmp_path_factory):
+    """one_cell with two people, two operators and scripted demand, 90 s."""
+    scenario = load_scenario(str(one_cell_path), overrides=[
+        "duration=90", "humans.count=2", "humans.perturbations_per_hour=200",
+        "operators=[{user: ana, cell: cell_a}, {user: bo, role: supervisor}]",
+        "demand.pattern=scripted", "demand.pool=3", "demand.first_tag=300",
+        "demand.requests=[{time: 8, spot: a_out, destination: shelf_1.L2S2}]"])
+    out = tmp_path_factory.mktemp("operations")
+    return simulation.run(scenario, out_dir=out, replay=False, progress=False)
+
+
+def test_people_phones_and_demand_reach_the_general_manager(operations_run):
+    m = operations_run.metrics
+    assert m["gm"]["logins"] == 2
+    assert m["demand"]["arrived"] == 1 and m["packages"]["arrivals"] == 1
+    # The scenario's two packages (both have destinations), and the one that arrived.
+    assert m["requests"]["created"] == 3
+    assert m["packages"]["unaccounted"] == 0 and m["safety"]["collisions"] == 0
+    assert m["packages"]["total"] == 2 + 3
+    assert m["messages"]["malformed"] == 0 and m["messages"]["delivered"] > 10
+    assert "min_human_distance_m" in m["safety"]
+
+
+def test_perturbations_are_recorded(operations_run):
+    # At 200 an hour over 90 s some person takes or moves a package off the shelf.
+    assert operations_run.metrics["inventory"]["perturbations"] >= 1
