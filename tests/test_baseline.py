@@ -221,3 +221,16 @@ def test_unreachable_locations_are_never_claimed(cfg):
         assert bl.assign(c, NAME, (4.8, 1.5), (), (_record(1, "a_out", "a_in"),), 100.0) is None
     finally:
         c.reachable = saved
+
+
+def test_held_by_the_protective_field_it_detours(cfg):
+    goal = (11.0, 5.0, 0.0)
+    s = replace(bl.BaseState(), mode=bl.DRIVE, purpose="charge", goal=goal, leg_out=True,
+                move=MoveToPosition(2, 6.0, 8.5, 0.0), next_cmd=3)
+    running = ActionFeedback("move", 2, "running")
+    far = replace(s, legs=((6.0, 8.5, 0.0), goal))
+    held = bl.Inputs(running, ActionFeedback("pick"), 0.8, (0.0,) * 4, (2.0, 8.5, 0.0), (), True)
+    s1 = bl.step(cfg, far, held, 10.0)
+    assert s1.stop_since == 10.0 and s1.leg_out
+    s2 = bl.step(cfg, s1, held, 10.0 + bl.STOP_DETOUR_S)
+    assert s2.detours == 1 and s2.note.startswith("detour") and s2.legs[-1] == goal

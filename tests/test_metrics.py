@@ -187,3 +187,27 @@ def test_leaf_counts_protective_stops(fleet):
     assert s["robots.r1.protective_stop_s"] == pytest.approx(0.8)
     assert s["robots.r2.protective_stops"] == 0 and s["robots.r2.protective_stop_s"] == 0.0
     assert s["safety.protective_stops"] == 2
+
+
+def test_tag_metrics_count_detections_and_first_identification_distance():
+    from troca_drake.interfaces import TagDetection, TagDetections
+    from troca_drake.systems.metrics import TagMetrics
+    from pydrake.systems.analysis import Simulator
+    system = TagMetrics(["r1", "r2"], period=0.2)
+    sim = Simulator(system)
+    ctx = sim.get_mutable_context()
+    port = system.GetInputPort("r1.tag_detections")
+    system.GetInputPort("r2.tag_detections").FixValue(ctx, None)
+    seen = TagDetections(0.2, left=(TagDetection(7, (3.0, 0.0, 4.0, 0, 0, 0, 1)),),
+                         right=(TagDetection(8, (0.0, 1.0, 0.0, 0, 0, 0, 1)),))
+    port.FixValue(ctx, seen)
+    # The same frame seen at several updates is counted once; a closer sighting of
+    # tag 7 later does not change the distance at which it was first identified.
+    sim.AdvanceTo(0.5)
+    port.FixValue(ctx, TagDetections(0.6, left=(TagDetection(7, (1.0, 0.0, 0.0, 0, 0, 0, 1)),)))
+    sim.AdvanceTo(0.7)
+    out = system.summary(ctx)
+    assert out["tags.detections"] == 3 and out["tags.identified"] == 2
+    assert out["tags.distance_to_identification_m.min"] == 1.0   # tag 8
+    assert out["tags.distance_to_identification_m.max"] == 5.0   # tag 7, first seen at 5 m
+    assert out["robots.r1.tags_identified"] == 2

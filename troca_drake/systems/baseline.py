@@ -33,7 +33,9 @@ Traffic (reservations)
   name) holds a reservation there or drives a head-on leg against it.  After
   WAIT_REPLAN s of waiting it replans around the peers; after WAIT_GIVE_UP s it
   goes anyway (the S300 fields still stop it, and a move blocked for 30 s fails
-  and is replanned).
+  and is replanned).  Held by its protective field for STOP_DETOUR_S (people
+  give way to robots and so can stand in a field for ever), it marks a disk
+  DETOUR_AHEAD in front of it as an obstacle and replans round it.
 Charging
   Below LOW_BATTERY (and with nothing on board) it declines work and docks at
   the nearest charger no peer stands at or heads for, and stays until
@@ -49,7 +51,7 @@ Display
 
 Ports:
   inputs   move_feedback, arm_feedback (ActionFeedback), battery, slot_occupancy,
-           slam_pose (vectors), inbox (tuple of (seq, Message))
+           slam_pose, protective_stop (vectors), inbox (tuple of (seq, Message))
   outputs  move_to_position, arm_command, outbox (Window), display_text (DisplayText)
 """
 
@@ -94,6 +96,10 @@ WAIT_REPLAN = 15.0        # s waiting before replanning around the peers
 WAIT_GIVE_UP = 40.0       # s waiting before driving anyway
 PEER_OBSTACLE_RADIUS = 1.1  # m disk marked around a peer when planning around it
 MAX_MOVE_RETRIES = 3
+STOP_DETOUR_S = 8.0       # s held by the protective field before detouring round what is ahead
+DETOUR_AHEAD = 1.0        # m ahead of the robot where the unseen obstacle is assumed
+DETOUR_RADIUS = 0.8       # m disk marked there
+MAX_DETOURS = 3           # per drive
 AVOID_AFTER_FAIL = 60.0   # s a request that failed here is not claimed again
 SPEED = 1.0               # m/s nominal, for costs
 HANDLING_S = 40.0         # s for a pick plus a place, for costs
@@ -138,6 +144,8 @@ class BaseState:
     wait_since: float = -1.0
     replanned_wait: bool = False
     move_retries: int = 0
+    stop_since: float = -1.0      # when the protective field began holding the base, -1 when free
+    detours: int = 0
     at: tuple | None = None       # the commanded pose of the last move that succeeded
     next_cmd: int = 1
     move: MoveToPosition | None = None
@@ -171,6 +179,7 @@ class Inputs:
     slots: tuple
     pose: tuple                   # slam_pose (x, y, theta)
     inbox: tuple
+    stopped: bool = False         # protective_stop
 
 
 # ---- pure helpers -----------------------------------------------------------------------
@@ -307,21 +316,25 @@ def leg_blocker(me: str, start, target, peers: tuple, t: float) -> str | None:
     return None
 
 
-def grid_without_peers(grid: OccupancyGrid, peers: tuple, me: str, t: float) -> OccupancyGrid:
+def grid_with_disks(grid: OccupancyGrid, disks) -> OccupancyGrid:
+    """`grid` with the disks (x, y, radius) marked occupied."""
     occ = np.array(grid.occupied, copy=True)
     rows, cols = occ.shape
-    r = int(math.ceil(PEER_OBSTACLE_RADIUS / grid.resolution))
-    for p in peers:
-        if p.name == me or t - p.heard > PEER_STALE:
-            continue
-        ci, cj = grid.cell_of(p.x, p.y)
+    for x, y, radius in disks:
+        r = int(math.ceil(radius / grid.resolution))
+        ci, cj = grid.cell_of(x, y)
         for di in range(-r, r + 1):
             for dj in range(-r, r + 1):
-                if (di * di + dj * dj) * grid.resolution ** 2 <= PEER_OBSTACLE_RADIUS ** 2:
+                if (di * di + dj * dj) * grid.resolution ** 2 <= radius ** 2:
                     i, j = ci + di, cj + dj
                     if 0 <= i < rows and 0 <= j < cols:
                         occ[i, j] = True
     return OccupancyGrid(grid.origin_xy, grid.resolution, occ)
+
+
+def grid_without_peers(grid: OccupancyGrid, peers: tuple, me: str, t: float) -> OccupancyGrid:
+    return grid_with_disks(grid, [(p.x, p.y, PEER_OBSTACLE_RADIUS) for p in peers
+                                  if p.name != me and t - p.heard <= PEER_STALE])
 
 
 def plan_legs(grid: OccupancyGrid, start_xy, goal) -> tuple:
@@ -407,7 +420,7 @@ def _free_slot(inp: Inputs, state: BaseState) -> int:
 
 def _start_drive(state: BaseState, purpose: str, goal, t: float, **kw) -> BaseState:
     return replace(state, mode=DRIVE, purpose=purpose, goal=tuple(goal), legs=(), leg_out=False,
-                   move_retries=0, wait_since=-1.0, replanned_wait=False, **kw)
+                   move_retries=0, detours=0, stop_since=-1.0, wait_since=-1.0, replanned_wait=False, **kw)
 
 
 def step(cfg: Config, state: BaseState, inp: Inputs, t: float) -> BaseState:
@@ -518,7 +531,7 @@ def _drive(cfg: Config, state: BaseState, inp: Inputs, t: float, xy) -> BaseStat
         return broadcast_traffic(cfg, state, inp, t)
     fb = inp.move_fb
     if state.move is None or fb.request_id != state.move.request_id or not fb.concluded:
-        return state
+        return _watch_stop(cfg, state, inp, t)
     if fb.status == SUCCEEDED:
         m = state.move
         state = replace(state, at=(m.x, m.y, m.theta), succeeded=state.succeeded + 1, legs=state.legs[1:], leg_out=False, replanned_wait=False)
@@ -535,6 +548,29 @@ def _drive(cfg: Config, state: BaseState, inp: Inputs, t: float, xy) -> BaseStat
     legs = plan_legs(grid, here, state.goal) or plan_legs(cfg.grid, here, state.goal)
     return replace(state, legs=legs, leg_out=False, move_retries=retries, failures=state.failures + 1,
                    note=f"replanning: {fb.reason}")
+
+
+def _watch_stop(cfg: Config, state: BaseState, inp: Inputs, t: float) -> BaseState:
+    """Held by the protective field for STOP_DETOUR_S: plan round what stands ahead (a person, say)."""
+    if not inp.stopped:
+        return state if state.stop_since < 0 else replace(state, stop_since=-1.0)
+    if state.stop_since < 0:
+        return replace(state, stop_since=t)
+    if t - state.stop_since < STOP_DETOUR_S or state.detours >= MAX_DETOURS or not state.legs:
+        return state
+    x, y = float(inp.pose[0]), float(inp.pose[1])
+    tx, ty = state.legs[0][:2]
+    d = math.hypot(tx - x, ty - y)
+    if d < DETOUR_AHEAD + DETOUR_RADIUS:
+        return state        # the obstacle stands at the leg's end: wait for the driver's verdict
+    heading = math.atan2(ty - y, tx - x)
+    disk = (x + DETOUR_AHEAD * math.cos(heading), y + DETOUR_AHEAD * math.sin(heading), DETOUR_RADIUS)
+    legs = plan_legs(grid_with_disks(grid_without_peers(cfg.grid, state.peers, cfg.name, t), [disk]),
+                     (x, y), state.goal)
+    if not legs:
+        return replace(state, detours=state.detours + 1)
+    return replace(state, legs=legs, leg_out=False, stop_since=-1.0, detours=state.detours + 1, at=None,
+                   note="detour round an obstacle ahead")
 
 
 def _drive_failed(cfg: Config, state: BaseState, t: float, reason: str) -> BaseState:
@@ -620,6 +656,7 @@ class BaselineController(LeafSystem):
         self._battery = self.DeclareVectorInputPort("battery", 1)
         self._slots = self.DeclareVectorInputPort("slot_occupancy", scenario.robots[index].slots)
         self._pose = self.DeclareVectorInputPort("slam_pose", 3)
+        self._stop = self.DeclareVectorInputPort("protective_stop", 1)
         self._inbox = self.DeclareAbstractInputPort("inbox", abstract_value(()))
         self._state = self.DeclareAbstractState(abstract_value(BaseState()))
         ticket = {self.abstract_state_ticket(self._state)}
@@ -638,7 +675,8 @@ class BaselineController(LeafSystem):
         current = self.progress(context)
         inp = Inputs(self._move_fb.Eval(context), self._arm_fb.Eval(context),
                      float(self._battery.Eval(context)[0]), tuple(float(v) for v in self._slots.Eval(context)),
-                     tuple(float(v) for v in self._pose.Eval(context)), self._inbox.Eval(context))
+                     tuple(float(v) for v in self._pose.Eval(context)), self._inbox.Eval(context),
+                     bool(self._stop.Eval(context)[0] > 0.5))
         new = step(self.cfg, current, inp, context.get_time())
         if new is not current:
             state.get_mutable_abstract_state(int(self._state)).set_value(new)
