@@ -42,6 +42,8 @@ def one_run(rate: float, duration: float, seed: int | None) -> dict:
     demand_rows = [r for r in rows if r["created_by"] != "gm" and r["created_at"] > 0.0]
     early = [r for r in demand_rows if r["created_at"] < EARLY_S]
     early_done = [r for r in early if r["status"] == "delivered"]
+    early_all = [r for r in rows if r["created_at"] < EARLY_S]
+    early_all_done = [r for r in early_all if r["status"] == "delivered"]
     req = m["requests"]
     return {
         "rate": rate, "duration": duration, "robots": robots, "wall_s": wall,
@@ -50,6 +52,7 @@ def one_run(rate: float, duration: float, seed: int | None) -> dict:
         "per_robot_hour": req["delivered"] / (robots * duration / 3600.0),
         "attend": req["attend_time_s"], "delivery": req["delivery_time_s"],
         "demand_created": len(demand_rows), "early": len(early), "early_delivered": len(early_done),
+        "early_all": len(early_all), "early_all_delivered": len(early_all_done),
         "unaccounted": m["packages"]["unaccounted"], "collisions": m["safety"]["collisions"],
         "protective_stops": m["safety"].get("protective_stops"),
     }
@@ -96,13 +99,13 @@ def main(argv=None) -> int:
         "Deliveries per robot-hour = delivered requests (the initial registry requests included) / "
         "(robots x simulated hours).  Attend = creation -> pickup, delivery = creation -> delivered "
         "(GM metrics, s).  Early = demand requests created in the first 600 s, and how many of them "
-        "were delivered by the end.", "",
+        "were delivered by the end (in brackets: all requests, the 14 initial registry ones included).", "",
         "| rate /h | created | delivered | open | failures | per robot-hour | attend min / mean / max s "
         "| delivery mean / max s | early delivered | unaccounted | collisions | wall s |",
         "| ---: | ---: | ---: | ---: | ---: | ---: | --- | --- | ---: | ---: | ---: | ---: |",
     ]
     for r in results:
-        early = f"{r['early_delivered']}/{r['early']}"
+        early = f"{r['early_delivered']}/{r['early']} ({r['early_all_delivered']}/{r['early_all']} all)"
         lines.append(
             f"| {r['rate']:g} | {r['created']} | {r['delivered']} | {r['open']} | {r['failed']} "
             f"| {r['per_robot_hour']:.2f} | {_t(r['attend'], 'min')} / {_t(r['attend'], 'mean')} / "

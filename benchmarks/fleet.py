@@ -83,7 +83,7 @@ cells:
 warehouse:
   shelves:
     - {{name: shelf_1, pose: [{width / 2:g}, {height - 0.25:g}, -90.0], length: 4.0, depth: 0.5,
-       levels: [0.15, 0.45, 0.75], slots_per_level: 3, first_tag: 100}}
+       levels: [0.10, 0.35, 0.60], slots_per_level: 3, first_tag: 100}}
 
 chargers:
   - {{name: charger_1, tag: 20, pose: [{width - 1.0:g}, 2.5, 0.0], power_w: 320.0}}

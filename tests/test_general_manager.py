@@ -99,7 +99,9 @@ def _wrong(field_type):
             "float in [0, 1]": 1.5, "float": math.nan, "int": 1.0, "int >= 0": -1}.get(field_type.name, ("bad",))
 
 
-@pytest.mark.parametrize("kind", sorted(SCHEMAS))
+# The GM protocol's own kinds (those with a constructor in messages.py); kinds that
+# other modules register (e.g. the baseline's robot-to-robot traffic) are tested there.
+@pytest.mark.parametrize("kind", sorted(M.CONSTRUCTORS))
 def test_every_kind_valid_and_invalid(kind):
     spec = SCHEMAS[kind]
     fields = {f.name: _example(f.type) for f in spec.fields}

@@ -208,11 +208,11 @@ def test_no_go_regions_and_overlap_geometry():
 def test_overrides_top_level_nested_and_list_index():
     s = load_scenario(str(ONE_CELL), overrides=[
         "duration=5", "seed=3", "output.replay_fps=2", "robots[0].battery.initial=0.2",
-        "robots.0.pose=[6, 6, 90]", "name=3", "warehouse.shelves[0].levels[2]=0.7"])
+        "robots.0.pose=[6, 6, 90]", "name=3", "warehouse.shelves[0].levels[2]=0.55"])
     assert s.duration == 5.0 and s.seed == 3 and s.output.replay_fps == 2.0
     assert s.robots[0].battery.initial == 0.2 and s.robots[0].battery.capacity_wh == 960.0
     assert s.robots[0].pose == [6.0, 6.0, 90.0] and s.name == "3"
-    assert s.warehouse.shelves[0].levels == [0.15, 0.45, 0.7]
+    assert s.warehouse.shelves[0].levels == [0.10, 0.35, 0.55]
     assert s.cells[0].spots[1].name == "a_out", "the rest of the file is untouched"
 
 
@@ -296,7 +296,7 @@ MALFORMED = {
         "location: shelf_1.L0S0,", "location: a_in,",
         ["packages[1].location: location 'a_in' already holds packages[0]"]),
     "slot out of reach": (
-        "levels: [0.15, 0.45, 0.75]", "levels: [0.15, 0.45, 1.6]",
+        "levels: [0.10, 0.35, 0.60]", "levels: [0.10, 0.35, 1.6]",
         ["warehouse.shelves[0].levels[2]: slot shelf_1.L2S0 is out of the UR5's reach",
          "1.72 m", "reachable"]),
     "spot out of reach": (

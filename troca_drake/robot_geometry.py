@@ -39,6 +39,8 @@ CAMERA_RIGHT = (0.30, -0.22, CAMERA_HEIGHT, math.radians(-60))
 ARM_MOUNT = (0.25, 0.0, DECK_HEIGHT)
 # Simple parallel gripper: the tool centre point is this far along tool0's z.
 GRIPPER_LENGTH = 0.12
+# A pick or place descends vertically onto the grasp point from this far above it.
+APPROACH_HEIGHT = 0.12
 
 # Internal package slots on the deck, behind the arm: (x, y) of each slot centre.
 SLOT_POSITIONS = ((-0.05, 0.14), (-0.05, -0.14), (-0.27, 0.14), (-0.27, -0.14))

@@ -30,7 +30,7 @@ import numpy as np
 import yaml
 from pydrake.common.yaml import yaml_dump, yaml_load_data, yaml_load_typed
 
-from troca_drake.robot_geometry import (FOOTPRINT_RADIUS, 
+from troca_drake.robot_geometry import (FOOTPRINT_RADIUS, APPROACH_HEIGHT, 
     APPROACH_STANDOFF,
     ARM_MOUNT,
     BASE_LENGTH,
@@ -73,7 +73,7 @@ class Shelf:
     pose: list[float] = dc.field(default_factory=list)
     length: float = 2.0           # m, along the face
     depth: float = 0.5            # m
-    levels: list[float] = dc.field(default_factory=lambda: [0.15, 0.45, 0.75])  # slot surface heights, m
+    levels: list[float] = dc.field(default_factory=lambda: [0.10, 0.35, 0.60])  # slot surface heights, m
     slots_per_level: int = 3
     first_tag: int = -1           # slot tags: first_tag + level * slots_per_level + index
 
@@ -421,9 +421,14 @@ def _reach_check():
     return tcp_reachable
 
 
+def _reach_with_descent(reach, p) -> bool:
+    """The grasp point and the start of the vertical descent onto it are both reachable."""
+    return bool(reach(p)) and bool(reach((p[0], p[1], p[2] + APPROACH_HEIGHT)))
+
+
 def reachable(location: Location) -> bool:
-    """Whether the UR5 can grasp a package at `location` from its approach pose."""
-    return bool(_reach_check()(grasp_in_arm_base(location)))
+    """Whether the UR5 can grasp a package at `location` from its approach pose, descending onto it."""
+    return _reach_with_descent(_reach_check(), grasp_in_arm_base(location))
 
 
 # ---- 2D geometry ------------------------------------------------------------------
@@ -1028,12 +1033,14 @@ def _check_approach(location: Location, floor, regions, path, reach, what, heigh
     _check_on_floor(footprint, floor, path, f"{what}: the robot footprint at its {pose}")
     _check_clear(footprint, regions, path, f"{what}: the robot footprint at its {pose}")
     p = grasp_in_arm_base(location)
-    if not reach(p):
-        heights = [z / 100 for z in range(0, 251) if reach((p[0], p[1], z / 100 - ARM_MOUNT[2]))]
+    if not _reach_with_descent(reach, p):
+        heights = [z / 100 for z in range(0, 251)
+                   if _reach_with_descent(reach, (p[0], p[1], z / 100 - ARM_MOUNT[2]))]
         span = (f"grasp points between {heights[0]:.2f} and {heights[-1]:.2f} m are reachable"
                 if heights else "no height is reachable")
         _fail(height_path, f"{what} is out of the UR5's reach: its grasp point at "
-                           f"{location.grasp[2]:.2f} m, seen from the approach pose, fails "
+                           f"{location.grasp[2]:.2f} m, or the start of the descent "
+                           f"{APPROACH_HEIGHT} m above it, seen from the approach pose, fails "
                            f"tcp_reachable ({span}; a package adds {PACKAGE_SIZE[2]} m to "
                            "the surface height)")
 

@@ -54,7 +54,7 @@ from troca_drake.systems import ur5_kinematics as kin
 # Approach heights of the tcp above a grasp point: the external pose (pre-grasp,
 # pre-place) and a deck slot, where the carried package must clear its
 # neighbours' tops.
-APPROACH_HEIGHT = 0.12        # m
+APPROACH_HEIGHT = geo.APPROACH_HEIGHT   # m
 SLOT_CLEARANCE = 0.15         # m
 APPROACH_STEPS = 3            # IK points on the vertical approach, so it stays straight
 # UR publishes 180 deg/s but no acceleration limit; 3 rad/s^2 keeps the PD

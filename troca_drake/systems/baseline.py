@@ -31,6 +31,8 @@ Traffic (reservations)
   it is available for work.  Before each leg it waits while a peer stands within
   CLEAR_RADIUS of the leg's end, or while a peer of higher priority (smaller
   name) holds a reservation there or drives a head-on leg against it.  After
+  RETREAT_AFTER s waiting for a robot of higher priority it backs off RETREAT m
+  away from it (giving way: this breaks two-robot stand-offs); after
   WAIT_REPLAN s of waiting it replans around the peers; after WAIT_GIVE_UP s it
   goes anyway (the S300 fields still stop it, and a move blocked for 30 s fails
   and is replanned).  Held by its protective field for STOP_DETOUR_S (people
@@ -94,6 +96,8 @@ CLEAR_RADIUS = 1.5        # m around a leg's end that must be free of other robo
 HEAD_ON_RADIUS = 1.2      # m: legs closer than this, driven in opposite directions, conflict
 WAIT_REPLAN = 15.0        # s waiting before replanning around the peers
 WAIT_GIVE_UP = 40.0       # s waiting before driving anyway
+RETREAT_AFTER = 5.0       # s waiting for a robot of higher priority before backing off
+RETREAT = 2.0             # m backed off, away from it
 PEER_OBSTACLE_RADIUS = 1.1  # m disk marked around a peer when planning around it
 MAX_MOVE_RETRIES = 3
 STOP_DETOUR_S = 8.0       # s held by the protective field before detouring round what is ahead
@@ -520,6 +524,19 @@ def _drive(cfg: Config, state: BaseState, inp: Inputs, t: float, xy) -> BaseStat
             since = state.wait_since if state.wait_since >= 0 else t
             state = replace(state, wait_since=since, note=f"waiting for {blocker}")
             waited = t - since
+            peer = next((p for p in state.peers if p.name == blocker), None)
+            if peer is not None and blocker < cfg.name and waited >= RETREAT_AFTER and not state.replanned_wait:
+                # Give way to the robot with priority: back off RETREAT m away from it, then go on.
+                dx, dy = xy[0] - peer.x, xy[1] - peer.y
+                n = math.hypot(dx, dy) or 1.0
+                for k in (1.0, 0.6):
+                    rx, ry = xy[0] + RETREAT * k * dx / n, xy[1] + RETREAT * k * dy / n
+                    if cfg.grid.in_bounds(cfg.grid.cell_of(rx, ry)) and cfg.grid.is_free(cfg.grid.cell_of(rx, ry)):
+                        rest = plan_legs(cfg.grid, (rx, ry), state.goal)
+                        if rest:
+                            back = (rx, ry, math.atan2(ry - xy[1], rx - xy[0]))
+                            return replace(state, legs=(back,) + rest, replanned_wait=True, wait_since=-1.0,
+                                           note=f"giving way to {blocker}")
             if waited >= WAIT_REPLAN and not state.replanned_wait and len(state.legs) > 1:
                 legs = plan_legs(grid_without_peers(cfg.grid, state.peers, cfg.name, t), xy, state.goal)
                 return replace(state, legs=legs or state.legs, replanned_wait=True)
