@@ -148,3 +148,12 @@ def test_people_phones_and_demand_reach_the_general_manager(operations_run):
 def test_perturbations_are_recorded(operations_run):
     # At 200 an hour over 90 s some person takes or moves a package off the shelf.
     assert operations_run.metrics["inventory"]["perturbations"] >= 1
+
+
+def test_a_person_kept_waiting_counts_the_time():
+    p = hu.Person(0.0, 0.0, 0.0, route=((10.0, 0.0),), mode="walking")
+    robot_ahead = np.array([[1.0, 0.0]])
+    for _ in range(5):
+        p = hu.walk(p, 1.2, 1.0, robot_ahead)
+    assert p.blocked_for == 5.0 > hu.YIELD_PATIENCE and p.x == 0.0
+    assert hu.walk(p, 1.2, 1.0, np.zeros((0, 2))).blocked_for == 0.0

@@ -40,6 +40,9 @@ HUMAN_COLOR = [0.95, 0.45, 0.1, 1.0]   # high-visibility vest orange
 # A person yields while a robot's centre is this close ahead of them.
 YIELD_DISTANCE = 1.4       # m
 YIELD_HALF_ANGLE = math.radians(70)
+# A person kept waiting this long by a robot (itself stopped for them) turns away
+# and goes somewhere else, which breaks the standoff.
+YIELD_PATIENCE = 4.0       # s
 # People stand this far out from a shelf slot's grasp point to handle its package.
 HANDLING_STANDOFF = 0.55   # m
 # Humans plan on a coarser grid than robots: they are small and patient.
@@ -87,6 +90,7 @@ class Person:
     errand: tuple = ()         # ("take", location) or ("put", location), while walking to it
     carrying: int = -1         # package tag
     keeps: bool = False        # a taken package is carried away rather than moved
+    blocked_for: float = 0.0   # s spent standing aside for a robot
 
 
 @value_type
@@ -129,11 +133,12 @@ def walk(person: Person, speed: float, dt: float, robots_xy: np.ndarray) -> Pers
         ox, oy = rx - person.x, ry - person.y
         d = math.hypot(ox, oy)
         if d < YIELD_DISTANCE and abs(math.remainder(math.atan2(oy, ox) - heading, 2 * math.pi)) < YIELD_HALF_ANGLE:
-            return replace(person, yaw=heading)
+            return replace(person, yaw=heading, blocked_for=person.blocked_for + dt)
     step = speed * dt
     if step >= dist:
-        return replace(person, x=tx, y=ty, yaw=heading, route=person.route[1:])
-    return replace(person, x=person.x + dx / dist * step, y=person.y + dy / dist * step, yaw=heading)
+        return replace(person, x=tx, y=ty, yaw=heading, route=person.route[1:], blocked_for=0.0)
+    return replace(person, x=person.x + dx / dist * step, y=person.y + dy / dist * step, yaw=heading,
+                   blocked_for=0.0)
 
 
 class HumanOperators(LeafSystem):
@@ -286,7 +291,9 @@ class HumanOperators(LeafSystem):
                     person = replace(person, mode="deciding")
             elif person.mode == "walking":
                 person = walk(person, self._speed, self._period, robots_xy)
-                if not person.route:
+                if person.blocked_for > YIELD_PATIENCE:
+                    person = replace(person, route=(), errand=(), mode="deciding", blocked_for=0.0)
+                elif not person.route:
                     if person.errand and state.event is None:
                         event = HumanEvent(state.event_seq + 1, k, person.errand[0], person.errand[1])
                         state = replace(state, event=event, event_seq=event.seq)

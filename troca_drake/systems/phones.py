@@ -32,6 +32,10 @@ MISTYPE_PROBABILITY = 0.2   # chance an operator mistypes the password at a logi
 LEAVE_PROBABILITY = 0.5
 ABSENCE = (60.0, 240.0)     # s, the range of an absence
 OUTBOX_CAPACITY = 64
+# A registration the GM rejects (say the package it expects at the spot is being
+# picked right now) is sent again this much later, up to REGISTER_TRIES times.
+REGISTER_RETRY = 10.0       # s
+REGISTER_TRIES = 12
 
 
 @value_type
@@ -44,6 +48,8 @@ class Phone:
     last_seq: int = 0             # last inbox delivery handled
     registered: int = 0           # arrivals handled (index into the arrivals tuple)
     mistyped: bool = False
+    # Registrations awaiting the GM's answer: (msg_id, arrival index, retry_at or -1, tries).
+    pending: tuple = ()
 
 
 @value_type
@@ -97,8 +103,16 @@ class OperatorPhones(LeafSystem):
         fresh = [m for seq, m in inbox if seq > phone.last_seq]
         last_seq = max([phone.last_seq] + [seq for seq, _ in inbox])
         logged_in, mistyped = phone.logged_in, phone.mistyped
+        pending = {entry[0]: entry for entry in phone.pending}
         for m in fresh:
-            if m.kind == "login_ok":
+            if m.kind == "package_info":   # the GM's answer to a registration it applied
+                for key in [k for k, e in pending.items() if e[1] < len(arrivals) and arrivals[e[1]].tag == m.get("tag")]:
+                    del pending[key]
+            elif m.kind in ("accepted", "rejected") and m.get("about") == "register_package":
+                entry = pending.pop(m.get("ref_msg_id"), None)
+                if entry is not None and m.kind == "rejected" and entry[3] < REGISTER_TRIES:
+                    pending[entry[0]] = (entry[0], entry[1], t + REGISTER_RETRY, entry[3])
+            elif m.kind == "login_ok":
                 logged_in = True
             elif m.kind == "login_failed":
                 logged_in = False
@@ -119,16 +133,28 @@ class OperatorPhones(LeafSystem):
             send("ping")
             last_ping = t
         registered = phone.registered
+
+        def register(index: int, tries: int) -> None:
+            arrival = arrivals[index]
+            msg_id = phone.next_msg_id + len(out)
+            send("register_package", tag=arrival.tag, contents=arrival.contents,
+                 location=arrival.location, destination=arrival.destination)
+            pending[msg_id] = (msg_id, index, -1.0, tries + 1)
+
         if logged_in and here:
-            for arrival in arrivals[registered:]:
+            for index in range(registered, len(arrivals)):
+                arrival = arrivals[index]
                 # The operator of the arrival's cell registers it; a supervisor covers cells with no one.
                 if arrival.cell == op.cell or (op.role == "supervisor" and not self._cell_has_operator(arrival.cell, t)):
-                    send("register_package", tag=arrival.tag, contents=arrival.contents,
-                         location=arrival.location, destination=arrival.destination)
+                    register(index, 0)
             registered = len(arrivals)
+            for msg_id, index, retry_at, tries in sorted(pending.values()):
+                if 0 <= retry_at <= t:
+                    del pending[msg_id]
+                    register(index, tries)
         new = replace(phone, logged_in=logged_in, login_sent_at=login_sent_at, last_ping=last_ping,
                       next_msg_id=phone.next_msg_id + len(out), last_seq=last_seq, registered=registered,
-                      mistyped=mistyped)
+                      mistyped=mistyped, pending=tuple(sorted(pending.values())))
         return new, out
 
     def _cell_has_operator(self, cell: str, t: float) -> bool:
