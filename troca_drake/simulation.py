@@ -25,6 +25,7 @@ from pydrake.systems.analysis import Simulator
 from troca_drake import plots
 from troca_drake.factory import DRIVER_PERIOD, Factory, build
 from troca_drake.scenario import Scenario, load_scenario
+from troca_drake.systems.general_manager import check_invariants
 from troca_drake.systems.slam import ate_rmse
 from troca_drake.systems.world import static_obstacles
 
@@ -89,7 +90,10 @@ def collect_metrics(factory: Factory, context) -> dict:
     }
     flat.update(factory.metrics.summary(factory.metrics.GetMyContextFromRoot(context)))
     ops = factory.operations
+    registry = ops.gm.registry(ops.gm.GetMyContextFromRoot(context))
     flat.update(ops.gm.metrics(ops.gm.GetMyContextFromRoot(context)))
+    # No request is ever lost: the GM's own invariant check, over the final registry.
+    flat["gm_invariants"] = len(check_invariants(registry))
     flat.update(ops.network.metrics(ops.network.GetMyContextFromRoot(context)))
     hours = context.get_time() / 3600.0
     if hours > 0 and factory.robots:
