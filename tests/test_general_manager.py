@@ -228,6 +228,19 @@ def test_presence_times_out_and_returns_on_ping(d):
 
 # ---- requests -----------------------------------------------------------------------------------
 
+def test_receipt_at_a_cell_frees_its_spot(d):
+    d.login("alice")
+    d.step(d.msg(M.claim, "troca_1", 2))
+    d.step(d.msg(M.picked, "troca_1", 2, tag=201))
+    d.step(d.msg(M.delivered, "troca_1", 2))
+    assert d.state.packages[201].location == "a_out"
+    d.step(d.msg(M.acknowledge, "phone.alice", 201))
+    assert d.state.packages[201].location == "cell_a"
+    # The spot is free again: a new package can be registered there.
+    d.step(d.msg(M.register_package, "phone.alice", 300, "bolts", "a_out", "shelf_1.L2S2"))
+    assert d.state.packages[300].location == "a_out"
+
+
 def test_claim_conflict_grants_exactly_one(d):
     # Both robots claim request 1 in the same period; troca_2's claim was sent earlier.
     a = d.msg(M.claim, "troca_1", 1, sent_at=0.40)

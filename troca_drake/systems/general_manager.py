@@ -838,6 +838,10 @@ def _on_acknowledge(w: _Work, m: Message) -> None:
         raise _Reject("not permitted", f"acknowledge: {user} works at {person.cell}; package {tag} was "
                                        f"delivered to {request.destination} ({owner})")
     w.put("requests", request.request_id, replace(request, acknowledged_by=user, acknowledged_at=w.t))
+    # Receipt at a cell's spot means the cell took the package in (paper 3): it is
+    # in the cell now, and the spot is free for the next one.
+    if w.s.locations[request.destination].kind == "spot" and package.location == request.destination:
+        _move_package(w, tag, owner)
     w.count("acknowledged")
     w.event("acknowledged", user, f"request {request.request_id}", f"package {tag} at {request.destination}")
     w.send("accepted", m.sender, ref_msg_id=m.msg_id, about="acknowledge")
