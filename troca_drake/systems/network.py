@@ -235,6 +235,18 @@ def network_metrics(state: NetState) -> dict:
     return out
 
 
+def _nothing_new(outbox, last_taken: int) -> bool:
+    """True when an outbox holds only messages the network has taken already.
+
+    Anything but a window of Messages (junk, None) is left to network_step,
+    which counts it."""
+    if outbox is None or (isinstance(outbox, tuple) and not outbox):
+        return True
+    if not isinstance(outbox, tuple):
+        return False
+    return all(isinstance(m, Message) and type(m.msg_id) is int and m.msg_id <= last_taken for m in outbox)
+
+
 class Network(LeafSystem):
     """The message bus; see the module docstring for ports and rules."""
 
@@ -273,8 +285,10 @@ class Network(LeafSystem):
 
     def _update(self, context, state) -> None:
         outboxes = [p.Eval(context) if p.HasValue(context) else None for p in self._outboxes]
-        inboxes = [context.get_abstract_state(i).get_value() for i in self._inbox_index]
         current = context.get_abstract_state(self._state_index).get_value()
+        if not current.in_flight and all(_nothing_new(box, taken) for box, taken in zip(outboxes, current.last_taken)):
+            return  # a quiet tick: the state Drake copied is already the answer
+        inboxes = [context.get_abstract_state(i).get_value() for i in self._inbox_index]
         new_state, new_inboxes = network_step(self.config, current, inboxes, outboxes, context.get_time())
         state.get_mutable_abstract_state(self._state_index).set_value(new_state)
         for i, box, old in zip(self._inbox_index, new_inboxes, inboxes):

@@ -59,6 +59,7 @@ from typing import Collection, Optional, Sequence
 
 import gtsam
 import numpy as np
+from scipy.spatial import cKDTree
 from gtsam.symbol_shorthand import L, X
 from pydrake.systems.framework import LeafSystem
 
@@ -389,12 +390,6 @@ def _thin(points: np.ndarray, limit: int) -> np.ndarray:
     return points[np.linspace(0, len(points) - 1, limit).astype(np.int64)]
 
 
-def _squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    d2 = (a[:, 0:1] - b[None, :, 0]) ** 2
-    d2 += (a[:, 1:2] - b[None, :, 1]) ** 2
-    return d2
-
-
 def _beam_normals(rays: ScanRays) -> tuple[np.ndarray, np.ndarray]:
     """(points, normal angles) of a scan's returns, each normal fitted to the beams beside it.
 
@@ -452,16 +447,15 @@ def icp(source: np.ndarray, target: MatchCloud, guess) -> ScanMatch:
     """Point-to-line ICP: the pose of `source`'s frame in `target`'s, starting from `guess`."""
     x, y, th = guess
     q, nq = target.points, target.normals
-    rows = np.arange(len(source))
+    tree = cKDTree(q)   # exact nearest neighbours, built once per match
     iterations = 0
     for it in range(ICP_ITERATIONS):
         iterations = it + 1
         frac = min(1.0, it / ICP_GATE_ITERATIONS)
         gate = ICP_CORRESPONDENCE_START * (ICP_CORRESPONDENCE_END / ICP_CORRESPONDENCE_START) ** frac
         P = transform_points((x, y, th), source)
-        d2 = _squared_distances(P, q)
-        nearest = np.argmin(d2, axis=1)
-        inlier = d2[rows, nearest] < gate * gate
+        distance, nearest = tree.query(P)
+        inlier = distance < gate
         if inlier.sum() < MATCH_MIN_POINTS:
             return ScanMatch((x, y, th), 0.0, math.inf, 0.0, iterations)
         Pi, qi, ni = P[inlier], q[nearest[inlier]], nq[nearest[inlier]]
@@ -476,9 +470,8 @@ def icp(source: np.ndarray, target: MatchCloud, guess) -> ScanMatch:
         if frac >= 1.0 and abs(step[0]) + abs(step[1]) < ICP_CONVERGED and abs(step[2]) < ICP_CONVERGED:
             break
     P = transform_points((x, y, th), source)
-    d2 = _squared_distances(P, q)
-    nearest = np.argmin(d2, axis=1)
-    inlier = d2[rows, nearest] < ICP_INLIER_DISTANCE ** 2
+    distance, nearest = tree.query(P)
+    inlier = distance < ICP_INLIER_DISTANCE
     count = int(inlier.sum())
     if count < MATCH_MIN_POINTS:
         return ScanMatch((x, y, th), count / len(source), math.inf, 0.0, iterations)
