@@ -200,8 +200,8 @@ def add_operations(builder, scenario: Scenario, world: WorldInfo, custody: Packa
     demand = None
     if scenario.demand.pattern != "none":
         pool = pool_packages(scenario)
-        demand = builder.AddSystem(TransportDemand(scenario, world.locations, tuple(p.tag for p in pool)))
-        demand.set_package_tags(tuple(p.tag for p in list(scenario.packages) + pool))
+        demand = builder.AddSystem(TransportDemand(scenario, world.locations, tuple(p.tag for p in pool),
+                                                   tuple(p.tag for p in list(scenario.packages) + pool)))
         builder.Connect(custody.GetOutputPort("custody"), demand.GetInputPort("custody"))
         builder.Connect(custody.GetOutputPort("demand_status"), demand.GetInputPort("demand_status"))
         builder.Connect(demand.GetOutputPort("demand_event"), custody.GetInputPort("demand_event"))

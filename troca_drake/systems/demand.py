@@ -92,13 +92,15 @@ class TransportDemand(LeafSystem):
     """Brings packages in and takes delivered ones away (see module doc)."""
 
     def __init__(self, scenario: Scenario, locations: tuple[Location, ...], pool_tags: tuple[int, ...],
-                 period: float = 0.5):
+                 package_tags: tuple[int, ...], period: float = 0.5):
+        """`package_tags`: every package's tag in custody's order (the scenario's, then the pool)."""
         super().__init__()
         self.set_name("transport_demand")
         d = scenario.demand
         self._schedule = schedule(scenario)
         self._to_shelf = d.to_shelf_fraction
         self._pool = tuple(pool_tags)
+        self._all_tags = tuple(package_tags)
         by_name = {loc.name: loc for loc in locations}
         self._cell_of = {sp.name: c.name for c in scenario.cells for sp in c.spots}
         self._pickup = tuple(sp.name for c in scenario.cells for sp in c.spots if sp.role in ("pickup", "both"))
@@ -146,7 +148,7 @@ class TransportDemand(LeafSystem):
         occupied = {c.holder for c in custody.packages if c.kind == "location"}
         destinations = dict(zip(range(len(custody.packages)), custody.destinations))
         # Intake: a package standing at its destination cell spot leaves after a while.
-        tags = self._tags_of(custody)
+        tags = self._all_tags
         waiting = []
         for i, c in enumerate(custody.packages):
             if c.kind == "location" and c.holder in self._cell_of and destinations.get(i) == c.holder:
@@ -185,13 +187,6 @@ class TransportDemand(LeafSystem):
         event = DemandEvent(state.event_seq + 1, "appear", tag, spot, destination)
         arrival = Arrival(event.seq, round(t, 3), tag, contents, spot, destination, self._cell_of[spot])
         return replace(state, event=event, event_seq=event.seq, pending=arrival, next_index=state.next_index + 1)
-
-    def _tags_of(self, custody) -> tuple[int, ...]:
-        return self._all_tags
-
-    def set_package_tags(self, tags: tuple[int, ...]) -> None:
-        """The tags of custody's packages, in custody's order (set by the factory)."""
-        self._all_tags = tuple(tags)
 
     def _update(self, context, state_out):
         state = self._demand(context)
