@@ -101,7 +101,13 @@ def test_full_run_log_is_readable_mcap(scripted_run):
         summary = reader.get_summary()
         topics = {c.topic for c in summary.channels.values()}
         assert {"/troca_1/pose", "/tf", "/troca_1/odometry", "/troca_1/battery",
-                "/troca_1/feedback/move", "/packages/custody"} <= topics
+                "/troca_1/feedback/move", "/packages/custody", "/troca_1/scan_front", "/troca_1/scan_back",
+                "/troca_1/aruco"} <= topics
+        # The ARUCO node's detections carry the paper's JSON string.
+        import json
+        aruco = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/troca_1/aruco"])]
+        assert any(a["left"] or a["right"] for a in aruco)
+        assert all(len(json.loads(a["json"])) == 2 for a in aruco)
         counts = {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
         # Poses at the log rate (5 Hz) for 60 s.
         assert counts["/troca_1/pose"] >= 250 and counts["/tf"] >= 250

@@ -398,6 +398,16 @@ def add_mcap_log(builder, plant, scenario: Scenario, robots: dict[str, RobotHard
             # One scan a second is plenty to look at and keeps the log small.
             builder.Connect(hw.outputs[scanner], logger.add_abstract_topic(
                 scan_spec, None, every=max(1, round(scenario.output.log_rate_hz))))
+        if "tag_detections" in hw.outputs:
+            # The ARUCO node's output, as the paper's JSON string and as typed detections.
+            spec = mcap_log.json_topic(
+                f"/{name}/aruco", "troca.ArucoDetections",
+                {"stamp": 0.0, "json": "[[],[]]", "left": [{"id": 1, "pose": [0.0] * 7}],
+                 "right": [{"id": 1, "pose": [0.0] * 7}]},
+                lambda v, t: {"stamp": v.stamp, "json": v.to_json(),
+                              "left": [{"id": d.id, "pose": list(d.pose)} for d in v.left],
+                              "right": [{"id": d.id, "pose": list(d.pose)} for d in v.right]})
+            builder.Connect(hw.outputs["tag_detections"], logger.add_abstract_topic(spec, None, only_on_change=True))
         text = mcap_log.json_topic(f"/{name}/display", "troca.DisplayText", {"lines": ["text"]},
                                    lambda v, t: {"lines": list(v.lines)})
         builder.Connect(hw.display.GetOutputPort("shown_text"), logger.add_abstract_topic(text, None, only_on_change=True))
