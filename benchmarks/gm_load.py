@@ -12,13 +12,13 @@ Writes benchmarks/results/gm_load.md.
 from __future__ import annotations
 
 import argparse
-import datetime
-import os
-import platform
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report_header import header  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -49,12 +49,7 @@ def main(argv=None) -> int:
         result = run(scenario, out_dir=out, controller="baseline", progress=False, replay=False)
         wall = time.perf_counter() - wall
     m = result.metrics
-    lines = [
-        "# Operations under load: 10 robots, 1000 packages an hour offered",
-        "",
-        f"- date: {datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}",
-        f"- machine: {os.cpu_count()} cores, {platform.machine()}, {platform.platform()}",
-        f"- command: `python benchmarks/gm_load.py {' '.join(argv or sys.argv[1:])}`".rstrip(),
+    lines = header("Operations under load: 10 robots, 1000 packages an hour offered", "gm_load.py", argv) + [
         f"- simulated {args.duration:.0f} s, wall {wall:.0f} s (real-time factor {args.duration / wall:.1f})",
         "",
         "| figure | value |",

@@ -15,14 +15,12 @@ Writes benchmarks/results/gm_protocol_load.md.
 from __future__ import annotations
 
 import argparse
-import datetime
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report_header import header  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PICK_S, CARRY_S = 10.0, 15.0
@@ -90,7 +88,7 @@ def main(argv=None) -> int:
                 targets = [s for s in spots if s not in occupied and cell_of[s] != cell_of.get(where)]
                 if targets:
                     to = targets[int(choice[next_arrival, 1] * len(targets))]
-                    phone = phone_of_cell.get(cell_of[where], phones[0]) if cell_of[where] in phone_of_cell else phones[0]
+                    phone = phone_of_cell.get(cell_of[where], phones[0])
                     pending.append(msg(M.register_package, phone, next_tag, "load", where, to))
                     next_tag += 1
                     registered += 1
@@ -152,12 +150,7 @@ def main(argv=None) -> int:
     metrics = gm_metrics(state)
     delivered, created = metrics["requests.delivered"], metrics["requests.created"]
     handled = state.counter("handled")
-    lines = [
-        "# The GM's protocol under load",
-        "",
-        f"- date: {datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}",
-        f"- machine: {os.cpu_count()} cores, {platform.machine()}, {platform.platform()}",
-        f"- command: `python benchmarks/gm_protocol_load.py {' '.join(argv or sys.argv[1:])}`".rstrip(),
+    lines = header("The GM's protocol under load", "gm_protocol_load.py", argv) + [
         f"- {args.robots} robots, {len(operators)} cell operators, {args.hours:g} simulated h at {args.rate:g} new packages/h offered",
         "",
         "| figure | value |",

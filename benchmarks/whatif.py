@@ -124,7 +124,7 @@ def main(argv=None) -> int:
         child(args.child, args.robots, args.duration)
         return 0
     print(f"1-min load average at start: {os.getloadavg()[0]:.2f}\n")
-    print(f"| variant | robots | RTF | wall s | solver failure | notes |\n| --- | ---: | ---: | ---: | --- | --- |")
+    print("| variant | robots | RTF | wall s | solver failure | notes |\n| --- | ---: | ---: | ---: | --- | --- |")
     for variant in args.variants:
         out = subprocess.run([sys.executable, __file__, "--child", variant, "--robots", str(args.robots),
                               "--duration", str(args.duration)], capture_output=True, text=True)

@@ -67,9 +67,9 @@ def truth_trajectory(laps: int = 2) -> np.ndarray:
     waypoints = LOOP[1:] * laps
     for gx, gy in waypoints:
         heading = math.atan2(gy - y, gx - x)
-        turn = S.wrap(heading - th)
+        turn = S.wrap_angle(heading - th)
         for k in range(1, int(math.ceil(abs(turn) / (TURN_RATE * PERIOD))) + 1):
-            poses.append((x, y, S.wrap(th + turn * min(1.0, k * TURN_RATE * PERIOD / abs(turn)))))
+            poses.append((x, y, S.wrap_angle(th + turn * min(1.0, k * TURN_RATE * PERIOD / abs(turn)))))
         th = heading
         dist = math.hypot(gx - x, gy - y)
         n = int(math.ceil(dist / (SPEED * PERIOD)))
@@ -296,7 +296,7 @@ def test_landmarks_near_their_true_positions(loop_run):
         x, y, z, yaw = TAGS[tag_id]
         assert math.hypot(lm.x - x, lm.y - y) < 0.12, (tag_id, lm)
         assert abs(lm.z - z) < 0.05
-        assert abs(S.wrap(lm.theta - yaw)) < 0.1
+        assert abs(S.wrap_angle(lm.theta - yaw)) < 0.1
         cov = np.array(lm.covariance)
         assert cov.shape == (3, 3) and np.all(np.linalg.eigvalsh(cov) > 0)
         assert lm.observations >= 1
@@ -479,7 +479,7 @@ def test_camera_mount_matches_the_urdf_and_tags_land_in_the_base_frame():
         x, y, z, yaw = TAGS[m.tag_id]
         wx, wy, wth = S.compose(pose, (m.x, m.y, m.theta))
         assert math.hypot(wx - x, wy - y) < 0.05 and abs(m.z - z) < 0.03
-        assert abs(S.wrap(wth - yaw)) < 0.05
+        assert abs(S.wrap_angle(wth - yaw)) < 0.05
     assert S.tag_measurements(det, (geo.CAMERA_LEFT, geo.CAMERA_RIGHT), frozenset()) == ()
 
 

@@ -146,12 +146,11 @@ class TransportDemand(LeafSystem):
                 state = replace(state, arrivals=state.arrivals + (state.pending,))
             state = replace(state, event=None, pending=None)
         occupied = {c.holder for c in custody.packages if c.kind == "location"}
-        destinations = dict(zip(range(len(custody.packages)), custody.destinations))
         # Intake: a package standing at its destination cell spot leaves after a while.
         tags = self._all_tags
         waiting = []
         for i, c in enumerate(custody.packages):
-            if c.kind == "location" and c.holder in self._cell_of and destinations.get(i) == c.holder:
+            if c.kind == "location" and c.holder in self._cell_of and custody.destinations[i] == c.holder:
                 since = next((s for tag, loc, s in state.seen_at_destination if tag == tags[i] and loc == c.holder), t)
                 waiting.append((tags[i], c.holder, since))
         state = replace(state, seen_at_destination=tuple(waiting))

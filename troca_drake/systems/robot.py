@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
@@ -117,11 +116,6 @@ def set_arm_default(plant: MultibodyPlant, handles: RobotHandles, q) -> None:
         joint = plant.get_joint(joint_index)
         if joint.num_positions() == 1:
             joint.set_default_angle(float(angle))
-
-
-def base_pose_from_state(x: np.ndarray) -> tuple[float, float, float]:
-    """(x, y, yaw) from a base model instance's state vector [x, y, yaw, vx, vy, wz]."""
-    return float(x[0]), float(x[1]), float(x[2])
 
 
 def wrap_angle(a: float) -> float:

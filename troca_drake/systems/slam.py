@@ -65,6 +65,7 @@ from pydrake.systems.framework import LeafSystem
 
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import LaserScan, TagDetections, abstract_value, value_type
+from troca_drake.systems.robot import wrap_angle
 
 # ---- keyframes -------------------------------------------------------------------
 
@@ -152,21 +153,17 @@ MAP_DEFAULT_HALF_SIZE = 25.0      # m around the initial pose when no map extent
 # ---- plain 2D pose algebra (x, y, theta) ---------------------------------------------
 
 
-def wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 def compose(a, b) -> tuple[float, float, float]:
     """a ⊕ b: pose b given in frame a, expressed in a's parent frame."""
     c, s = math.cos(a[2]), math.sin(a[2])
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap(a[2] + b[2]))
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap_angle(a[2] + b[2]))
 
 
 def between(a, b) -> tuple[float, float, float]:
     """a⁻¹ ⊕ b: pose b expressed in frame a."""
     c, s = math.cos(a[2]), math.sin(a[2])
     dx, dy = b[0] - a[0], b[1] - a[1]
-    return (c * dx + s * dy, -s * dx + c * dy, wrap(b[2] - a[2]))
+    return (c * dx + s * dy, -s * dx + c * dy, wrap_angle(b[2] - a[2]))
 
 
 def transform_points(pose, points: np.ndarray) -> np.ndarray:
@@ -466,7 +463,7 @@ def icp(source: np.ndarray, target: MatchCloud, guess) -> ScanMatch:
         g = np.array([(w * J[:, i] * r).sum() for i in range(3)])
         step = -np.linalg.solve(H + 1e-9 * np.eye(3), g)
         c, s = math.cos(step[2]), math.sin(step[2])
-        x, y, th = c * x - s * y + step[0], s * x + c * y + step[1], wrap(th + step[2])
+        x, y, th = c * x - s * y + step[0], s * x + c * y + step[1], wrap_angle(th + step[2])
         if frac >= 1.0 and abs(step[0]) + abs(step[1]) < ICP_CONVERGED and abs(step[2]) < ICP_CONVERGED:
             break
     P = transform_points((x, y, th), source)
@@ -788,7 +785,7 @@ def odometry_at(history, t: float) -> tuple[float, float, float]:
         return tuple(history[-1][1:])
     (t0, *a), (t1, *b) = history[-2], history[-1]
     f = (min(max(t, t0), t1 + ODOMETRY_MAX_EXTRAPOLATION) - t0) / (t1 - t0)
-    return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), wrap(a[2] + f * wrap(b[2] - a[2])))
+    return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]), wrap_angle(a[2] + f * wrap_angle(b[2] - a[2])))
 
 
 def needs_keyframe(state: SlamState, t: float, odometry, scanned: bool,

@@ -1,0 +1,17 @@
+"""The header every benchmark result file starts with: what, when, where, how."""
+
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import sys
+
+
+def header(title: str, script: str, argv=None) -> list[str]:
+    """Markdown lines: the title, date, machine and the command that made the file."""
+    args = " ".join(argv if argv is not None else sys.argv[1:])
+    return [f"# {title}", "",
+            f"- date: {datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}",
+            f"- machine: {os.cpu_count()} cores, {platform.machine()}, {platform.platform()}",
+            f"- command: `{f'python benchmarks/{script} {args}'.rstrip()}`"]
