@@ -108,9 +108,15 @@ def test_default_urgency_crossings():
     assert proc_of(H, mv.HumanCareInput(0.99)) == mv.Drive("HumanCare", 1.0, True)
     assert not proc_of(H, mv.HumanCareInput(1.01)).urgent
     assert proc_of(D, mv.DangerInput(0.3)).urgent and not proc_of(D, mv.DangerInput(0.5)).urgent
+    # An open request makes Transportation urgent (0.5 + 0.3), still below the safety and energy drives.
+    T = mv.TransportationMotivationalCodelet
+    assert not proc_of(T, mv.TransportationInput(0)).urgent
+    busy = proc_of(T, mv.TransportationInput(1))
+    assert busy.urgent and busy.activation == pytest.approx(0.8)
+    assert busy.activation < proc_of(E, mv.EnergyInput(0.1)).activation
     # Never-urgent drives stay below every urgent one.
-    worst = proc_of(mv.TransportationMotivationalCodelet, mv.TransportationInput(10 ** 6))
-    assert not worst.urgent and worst.activation < 0.5
+    worst = proc_of(mv.CuriosityMotivationalCodelet, mv.CuriosityInput(1.0, 10 ** 6))
+    assert not worst.urgent and worst.activation <= 0.5
 
 
 def test_every_codelet_is_declared_consistently():
@@ -171,7 +177,7 @@ def test_drives_memory_picks_the_strongest_drive_in_a_simulation():
         diagram.GetInputPort(port).FixValue(ctx, value)
     winner = lambda: drives.GetOutputPort("winner").Eval(drives.GetMyContextFromRoot(ctx))
     sim.AdvanceTo(0.25)            # codelets at 0.0 and 0.1, the container one period behind
-    assert winner().value == mv.Drive("Transportation", pytest.approx(0.2), False)
+    assert winner().value == mv.Drive("Transportation", pytest.approx(0.8), True)
     diagram.GetInputPort("battery").FixValue(ctx, mv.EnergyInput(0.1))
     diagram.GetInputPort("humans").FixValue(ctx, mv.HumanCareInput(0.8))
     sim.AdvanceTo(0.45)

@@ -44,6 +44,7 @@ from troca_drake.systems.ur5_kinematics import Q_HOME
 from troca_drake.systems.world import WorldInfo, add_world, static_obstacles
 
 CONTROLLERS = ("scripted", "baseline", "troca", "none")
+MONITOR_PREFIX = "mind."   # controller outputs for logs and metrics only
 # Driver and sensor rates (s).
 DRIVER_PERIOD = 0.1
 BATTERY_PERIOD = 0.5
@@ -102,11 +103,15 @@ def add_plant(builder: DiagramBuilder, scenario: Scenario) -> tuple[MultibodyPla
     return AddMultibodyPlant(config, builder)
 
 
+def static_map(scenario: Scenario, resolution: float = 0.1) -> OccupancyGrid:
+    """The General Manager's map of the static factory (walls, cells, shelves, chargers)."""
+    return grid_from_polygons(scenario.floor.size, [poly for _, poly in static_obstacles(scenario)],
+                              resolution=resolution)
+
+
 def known_map(scenario: Scenario, resolution: float = 0.1) -> OccupancyGrid:
     """The pre-built map an AGV fleet would have, inflated for the robot footprint."""
-    grid = grid_from_polygons(scenario.floor.size, [poly for _, poly in static_obstacles(scenario)],
-                              resolution=resolution)
-    return inflate(grid, geo.FOOTPRINT_RADIUS + ROUTE_MARGIN)
+    return inflate(static_map(scenario, resolution), geo.FOOTPRINT_RADIUS + ROUTE_MARGIN)
 
 
 def add_robot_hardware(builder: DiagramBuilder, plant: MultibodyPlant, handles: RobotHandles,
@@ -271,7 +276,10 @@ def make_controller(kind: str, scenario: Scenario, index: int, grid: OccupancyGr
     if kind == "baseline":
         from troca_drake.systems.baseline import BaselineController
         return BaselineController(name, scenario, index, grid)
-    raise NotImplementedError(f"controller {kind!r} is not built yet; use 'scripted' or 'baseline'")
+    if kind == "troca":
+        from troca_drake.mind.agent import troca_agent
+        return troca_agent(scenario, index, grid, static_map(scenario))
+    raise ValueError(f"unknown controller {kind!r}; choose one of {CONTROLLERS}")
 
 
 def add_controllers(builder, scenario: Scenario, robots: dict[str, RobotHardware],
@@ -295,6 +303,8 @@ def add_controllers(builder, scenario: Scenario, robots: dict[str, RobotHardware
             builder.Connect(hw.outputs[port.get_name()], port)
         for k in range(controller.num_output_ports()):
             port = controller.get_output_port(k)
+            if port.get_name().startswith(MONITOR_PREFIX):
+                continue    # the mind's monitoring vectors: logged, not wired to the robot
             if port.get_name() not in hw.inputs:
                 raise ValueError(f"controller {kind!r} writes {port.get_name()!r}, which is not a robot input")
             builder.Connect(port, hw.inputs[port.get_name()])
@@ -305,7 +315,8 @@ def add_controllers(builder, scenario: Scenario, robots: dict[str, RobotHardware
 
 def controllers_drive(controller: LeafSystem) -> tuple[str, ...]:
     """The robot command inputs a controller drives: the ones it has an output port for."""
-    return tuple(controller.get_output_port(i).get_name() for i in range(controller.num_output_ports()))
+    return tuple(controller.get_output_port(i).get_name() for i in range(controller.num_output_ports())
+                 if not controller.get_output_port(i).get_name().startswith(MONITOR_PREFIX))
 
 
 def export_interface(builder, robots: dict[str, RobotHardware], controllers) -> None:
@@ -462,6 +473,11 @@ def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat
         for name, hw in robots.items():
             builder.Connect(hw.outputs["tag_detections"], tag_metrics.GetInputPort(f"{name}.tag_detections"))
     traces = add_traces(builder, plant, robots)
+    for name, controller in controllers.items():
+        for k in range(controller.num_output_ports()):
+            port = controller.get_output_port(k)
+            if port.get_name().startswith(MONITOR_PREFIX):
+                traces[f"{name}.{port.get_name()}"] = LogVectorOutput(port, builder, TRACE_PERIOD)
     logger = add_mcap_log(builder, plant, scenario, robots, custody, log_path) if log_path else None
     visualizer = None
     if meshcat is not None:

@@ -48,17 +48,21 @@ SENSOR_PORTS = ("move_feedback", "arm_feedback", "slot_occupancy", "battery", "o
                 "slam_pose", "slam_degraded", "inbox")
 
 
-def value_type(cls):
+def value_type(cls=None, *, eq: bool = True):
     """`@dataclass(frozen=True)` for values that live in Drake contexts.
 
     Drake clones a Python abstract value with copy.deepcopy before every
     unrestricted update.  These values are immutable all the way down (numbers,
-    strings, tuples, other value types), so a copy is the value itself.
+    strings, tuples, other value types, read-only arrays), so a copy is the value
+    itself.  ``@value_type(eq=False)`` is for values holding arrays: compared by
+    identity.
     """
-    cls = dataclass(frozen=True)(cls)
-    cls.__copy__ = lambda self: self
-    cls.__deepcopy__ = lambda self, memo: self
-    return cls
+    def wrap(cls):
+        cls = dataclass(frozen=True, eq=eq)(cls)
+        cls.__copy__ = lambda self: self
+        cls.__deepcopy__ = lambda self, memo: self
+        return cls
+    return wrap if cls is None else wrap(cls)
 
 
 def abstract_value(model) -> AbstractValue:
@@ -85,6 +89,7 @@ class MoveToPosition:
     x: float
     y: float
     theta: float  # rad
+    hold: bool = False  # stop where the motion now is and stay (x, y, theta unused); succeeds at once
 
 
 @value_type

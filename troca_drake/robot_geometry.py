@@ -34,6 +34,8 @@ LASER_BACK = (-BASE_LENGTH / 2, -BASE_WIDTH / 2, LASER_HEIGHT, math.radians(-135
 CAMERA_HEIGHT = 0.75
 CAMERA_LEFT = (0.30, 0.22, CAMERA_HEIGHT, math.radians(60))
 CAMERA_RIGHT = (0.30, -0.22, CAMERA_HEIGHT, math.radians(-60))
+# Both look down by this much below the horizontal (URDF frames camera_left / camera_right).
+CAMERA_TILT = math.radians(15)
 
 # UR5 base_link mounted on the deck, forward of centre, z up.
 ARM_MOUNT = (0.25, 0.0, DECK_HEIGHT)

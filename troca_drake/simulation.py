@@ -23,7 +23,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from troca_drake import plots
-from troca_drake.factory import DRIVER_PERIOD, Factory, build
+from troca_drake.factory import TRACE_PERIOD, DRIVER_PERIOD, Factory, build
 from troca_drake.scenario import Scenario, load_scenario
 from troca_drake.systems.general_manager import check_invariants
 from troca_drake.systems.slam import ate_rmse
@@ -111,6 +111,7 @@ def collect_metrics(factory: Factory, context) -> dict:
     if factory.tag_metrics is not None:
         flat.update(factory.tag_metrics.summary(factory.tag_metrics.GetMyContextFromRoot(context)))
     flat.update(slam_metrics(factory, context))
+    flat.update(mind_metrics(factory, context))
     for name, hw in factory.robots.items():
         battery_ctx = hw.battery.GetMyContextFromRoot(context)
         final = float(hw.battery.GetOutputPort("battery").Eval(battery_ctx)[0])
@@ -118,7 +119,7 @@ def collect_metrics(factory: Factory, context) -> dict:
         # FleetMetrics samples the battery before its own update at the same instant.
         flat[f"robots.{name}.min_battery"] = min(flat[f"robots.{name}.min_battery"], final)
         flat[f"robots.{name}.energy_wh"] = float(hw.battery.GetOutputPort("energy_used").Eval(battery_ctx)[0]) / 3600.0
-        if name in factory.controllers:
+        if name in factory.controllers and hasattr(factory.controllers[name], "progress"):
             progress = factory.controllers[name].progress(factory.controllers[name].GetMyContextFromRoot(context))
             flat[f"robots.{name}.commands_succeeded"] = progress.succeeded
             flat[f"robots.{name}.commands_failed"] = progress.failed
@@ -159,6 +160,26 @@ def slam_metrics(factory: Factory, context) -> dict:
     return out
 
 
+def mind_metrics(factory: Factory, context) -> dict:
+    """Per TROCA agent: time under each winning plan, and each drive's mean and max."""
+    from troca_drake.mind.agent import PLAN_SLOTS
+    from troca_drake.mind.motivation import MOTIVATIONAL_CODELETS
+    out = {}
+    for name in factory.robots:
+        if f"{name}.mind.plan" not in factory.traces:
+            continue
+        plan = factory.traces[f"{name}.mind.plan"].FindLog(context).data()[0]
+        for k, slot in enumerate(PLAN_SLOTS):
+            out[f"mind.{name}.plan_time_s.{slot}"] = float(np.sum(plan == k) * TRACE_PERIOD)
+        out[f"mind.{name}.plan_time_s.none"] = float(np.sum(plan < 0) * TRACE_PERIOD)
+        drives = factory.traces[f"{name}.mind.drives"].FindLog(context).data()
+        for k, cls in enumerate(MOTIVATIONAL_CODELETS):
+            row = drives[k] if drives.shape[1] else np.zeros(1)
+            out[f"mind.{name}.drives.{cls.drive_name}.mean"] = float(np.mean(row))
+            out[f"mind.{name}.drives.{cls.drive_name}.max"] = float(np.max(row))
+    return out
+
+
 def _progress_bar(duration: float, enabled: bool):
     if not enabled:
         return None
@@ -193,6 +214,14 @@ def _write_plots(factory: Factory, context, out: Path) -> list[str]:
     if t_battery is not None:
         files.append(plots.plot_time_series(out / "battery.png", t_battery, batteries, "battery (%)",
                                             title=f"{scenario.name}: battery", ylim=(0, 100)))
+    from troca_drake.mind.motivation import MOTIVATIONAL_CODELETS
+    for name in factory.robots:
+        if f"{name}.mind.drives" in factory.traces:
+            log = factory.traces[f"{name}.mind.drives"].FindLog(context)
+            series = {cls.drive_name: log.data()[k] for k, cls in enumerate(MOTIVATIONAL_CODELETS)}
+            files.append(plots.plot_step_series(out / f"drives_{name}.png", log.sample_times(), series,
+                                                "drive activation", title=f"{scenario.name}: {name}'s drives",
+                                                ylim=(0, 1.05)))
     return [str(f) for f in files]
 
 

@@ -19,6 +19,7 @@ Contract of the shell:
 
 - One input port per ``inputs`` entry, in order.  An int model (e.g. ``{"battery": 1}``)
   declares a vector port of that size, and proc gets a read-only numpy array;
+  a str model (e.g. ``{"aruco_json": ""}``) declares a ``Value[str]`` port;
   anything else declares an abstract port and proc gets the Python value.  An
   input port with no value (not connected, not fixed) reads None.
 - ``inputs["time"]`` is the context time when ``clock = True`` (no port).
@@ -49,6 +50,7 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from troca_drake.interfaces import abstract_value
@@ -135,6 +137,8 @@ class Codelet(LeafSystem):
         for key, model in self.inputs.items():
             if _is_vector_size(model):
                 self._ports[key] = (self.DeclareVectorInputPort(key, model), True)
+            elif isinstance(model, str):   # a string topic (the ARUCO JSON) is a Value[str] port
+                self._ports[key] = (self.DeclareAbstractInputPort(key, AbstractValue.Make(model)), False)
             else:
                 model_value = None if isinstance(model, type) else model
                 self._ports[key] = (self.DeclareAbstractInputPort(key, abstract_value(model_value)), False)

@@ -34,7 +34,7 @@ codelet             input port, value     simple activation (units)             
 HumanCare           humans                1 at <= 1.0 m, 0 at >= 3.0 m            0.50     human <= 1.0 m
 DangerAvoidance     obstacle              1 at <= 0.4 m, 0 at >= 1.5 m            0.45     obstacle <= 0.4 m
 Energy              battery               1 at <= 20 %, 0 at >= 60 %              0.40     battery <= 20 %
-Transportation      transport_requests    n / (n + 3)                            0.30     never
+Transportation      transport_requests    n / (n + 1)                            0.30     n >= 1
 Communication       messages              n / (n + 1)                            0.25     never
 Consistency         inventory             n / (n + 1), n = all three kinds       0.20     never
 Curiosity           exploration           1 - (1 - unknown)(1 - age / 600 s)     0.15     never
@@ -197,7 +197,7 @@ class TransportationInput:
 
 @value_type
 class TransportationShape:
-    half_saturation: float = 3.0   # requests at which the simple activation is 1/2
+    half_saturation: float = 1.0   # requests at which the simple activation is 1/2 (urgent)
 
 
 def transportation_simple_activation(x: TransportationInput,
@@ -364,7 +364,7 @@ class TransportationMotivationalCodelet(MotivationalCodelet):
     drive_name, input_port, output_port = "Transportation", "transport_requests", "transportation_drive"
     inputs = {input_port: TransportationInput}
     outputs = {output_port: drive_memory(drive_name)}
-    params = MotivationalParams(DriveParams(0.3), TransportationShape())
+    params = MotivationalParams(DriveParams(0.3, 0.5), TransportationShape())
     proc = staticmethod(motivational_proc(drive_name, input_port, output_port,
                                           transportation_simple_activation))
 

@@ -298,6 +298,10 @@ class BaseDriver(LeafSystem):
                 return BaseDriverState(rid, None, fb), np.array([*base[:3], 0.0, 0.0, 0.0])
             return mode, np.array([*desired[:3], 0.0, 0.0, 0.0])
         if command is not None and command.request_id != mode.last_request_id:
+            if command.hold:
+                # Stop at the PD setpoint the motion has reached (the human-care stop).
+                fb = ActionFeedback("move", command.request_id, SUCCEEDED, "held", t)
+                return BaseDriverState(command.request_id, None, fb), np.array([*desired[:3], 0.0, 0.0, 0.0])
             if not all(math.isfinite(v) for v in (command.x, command.y, command.theta)):
                 # The new request replaces the running one: fail it and hold here.
                 fb = ActionFeedback("move", command.request_id, FAILED, "target pose is not finite", t)

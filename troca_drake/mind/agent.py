@@ -1,0 +1,200 @@
+"""One TROCA agent: MECA's System 1 for one robot as a Drake Diagram (paper Fig. 3).
+
+``troca_agent(scenario, index, grid)`` builds the Diagram named after the
+robot; ``add_troca_agent(builder, scenario, index, grid)`` adds it to the
+factory diagram (the factory wires it to the robot by port name, as every
+controller).  The flow (DESIGN.md, "The mind"):
+
+  sensory codelets -> Perception -> motivational codelets -> Drives memory
+  Percept + drives -> multistep codelets -> Plan container -> ActivityTracking
+  executive plan -> action codelets -> Motor Memory containers -> motor codelets
+
+Pipelining.  Every System 1 codelet runs at 10 Hz, and outputs come from
+state, so each stage sees what the stage before wrote in an earlier update.
+The stages are offset by STAGE_OFFSET (one plant step), in flow order, so a
+sensation reaches the motors within the same 0.1 s period instead of nine.
+
+Ports.  Inputs are robot-interface outputs only (named as in
+``interfaces.SENSOR_PORTS``): aruco_json, scan_front, scan_back, inbox,
+battery, slam_pose, slam_degraded, move_feedback, arm_feedback,
+slot_occupancy.  Outputs are the robot's command inputs (move_to_position,
+arm_command, outbox, display_text) and two monitoring vectors that the
+factory logs: ``mind.drives`` (the 8 drives' activations, in
+``DRIVE_SLOTS`` order) and ``mind.plan`` ([index in PLAN_SLOTS of the
+winning plan, -1 for none; its current step]).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+
+from troca_drake.interfaces import abstract_value
+from troca_drake.mind import actions, motor, sensory
+from troca_drake.mind.memory import MemoryContainer, MemoryObject
+from troca_drake.mind.motivation import DRIVE_SLOTS, MOTIVATIONAL_CODELETS
+from troca_drake.mind.multistep import (AvoidCollisionCodelet, ExplorationCodelet, GoToEnergySpotCodelet,
+                                        ProvideTransportationCodelet)
+from troca_drake.mind.perception import FactoryMap, PerceptionCodelet
+from troca_drake.mind.plans import SYSTEM1_PERIOD, ActivityTrackingCodelet
+from troca_drake.navigation import OccupancyGrid
+
+STAGE_OFFSET = 0.01       # s, one plant step between pipeline stages
+MONITOR_PORTS = ("mind.drives", "mind.plan")
+# Plan container slots: AvoidCollision first, so it wins an evaluation tie.
+PLAN_SLOTS = ("AvoidCollision", "GoToEnergySpot", "ProvideTransportation", "Exploration")
+MOTOR_MEMORY = {"MIR100": ("MoveToLocation",), "UR5": ("Pick", "Place"), "Socket": ("Communication",),
+                "Display": ("DisplayWriting",)}
+
+
+class MindMonitor(LeafSystem):
+    """Drive activations and the winning plan as vectors, for logs, metrics and the drives plot."""
+
+    def __init__(self, robot: str):
+        super().__init__()
+        self.set_name(f"{robot}.MindMonitor")
+        self._slots = self.DeclareAbstractInputPort("drive_slots", abstract_value(()))
+        self._plan = self.DeclareAbstractInputPort("executive_plan", abstract_value(None))
+        self.DeclareVectorOutputPort("drives", len(DRIVE_SLOTS), self._drives,
+                                     prerequisites_of_calc={self._slots.ticket()})
+        self.DeclareVectorOutputPort("plan", 2, self._winner, prerequisites_of_calc={self._plan.ticket()})
+
+    def _drives(self, context, output):
+        slots = self._slots.Eval(context) or ()
+        output.SetFromVector([float(s.evaluation) if isinstance(s, MemoryObject) else 0.0 for s in
+                              (tuple(slots) + (None,) * len(DRIVE_SLOTS))[:len(DRIVE_SLOTS)]])
+
+    def _winner(self, context, output):
+        mo = self._plan.Eval(context)
+        plan = mo.value if isinstance(mo, MemoryObject) else None
+        if plan is None or plan.requester not in PLAN_SLOTS:
+            output.SetFromVector([-1.0, 0.0])
+        else:
+            output.SetFromVector([float(PLAN_SLOTS.index(plan.requester)), float(plan.current_step)])
+
+
+def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: OccupancyGrid | None = None) -> Diagram:
+    """The TROCA mind of robot `index` (see module doc).  `grid` is the inflated route map,
+    `static_grid` the uninflated map of static structure (laser points on it are explained)."""
+    robot = scenario.robots[index].name
+    if static_grid is None:
+        from troca_drake.factory import static_map
+        static_grid = static_map(scenario)
+    fmap = FactoryMap.from_scenario(scenario, robot, static_grid)
+    b = DiagramBuilder()
+    period = SYSTEM1_PERIOD
+
+    def stage(k: int) -> float:
+        return k * STAGE_OFFSET
+
+    def add(system):
+        return b.AddSystem(system)
+
+    # Sensory codelets (stage 0) on the robot interface.
+    camera = add(sensory.CameraCodelet(robot, offset=stage(0)))
+    laser = add(sensory.LaserRangeFinderCodelet(robot, offset=stage(0)))
+    socket = add(sensory.SocketCodelet(robot, offset=stage(0)))
+    battery = add(sensory.BatteryCodelet(robot, offset=stage(0)))
+    slam = add(sensory.SlamCodelet(robot, offset=stage(0)))
+    feedback = add(sensory.FeedbackCodelet(robot, slots=scenario.robots[index].slots, offset=stage(0)))
+    for system, ports in ((camera, ("aruco_json",)), (laser, ("scan_front", "scan_back")), (socket, ("inbox",)),
+                          (battery, ("battery",)), (slam, ("slam_pose", "slam_degraded")),
+                          (feedback, ("move_feedback", "arm_feedback", "slot_occupancy"))):
+        for port in ports:
+            b.ExportInput(system.GetInputPort(port), port)
+
+    # Perception (stage 1).
+    perception = add(PerceptionCodelet(robot, fmap, offset=stage(1)))
+    for name, system in (("camera", camera), ("laser", laser), ("socket", socket),
+                         ("battery_level", battery), ("slam", slam), ("feedback", feedback)):
+        b.Connect(system.GetOutputPort(name), perception.GetInputPort(name))
+    percept = perception.GetOutputPort("percept")
+
+    # Motivational codelets (stage 2) and the Drives memory (stage 3).
+    drives = {}
+    drives_memory = add(MemoryContainer("Drives", DRIVE_SLOTS, period=period, robot=robot, offset=stage(3)))
+    for cls in MOTIVATIONAL_CODELETS:
+        codelet = add(cls(robot, period=period, offset=stage(2)))
+        b.Connect(perception.GetOutputPort(cls.input_port), codelet.GetInputPort(cls.input_port))
+        drives[cls.output_port] = codelet.GetOutputPort(cls.output_port)
+        b.Connect(drives[cls.output_port], drives_memory.GetInputPort(f"{cls.drive_name}Drive"))
+
+    # Multistep codelets (stage 3), the Plan and PlanRequest containers (stage 4),
+    # ActivityTracking (stage 5).
+    plan_memory = add(MemoryContainer("Plan", PLAN_SLOTS, period=period, robot=robot, offset=stage(4)))
+    request_memory = add(MemoryContainer("PlanRequest", tuple(f"R_{s}" for s in PLAN_SLOTS), period=period,
+                                         robot=robot, offset=stage(4)))
+    tracking = add(ActivityTrackingCodelet(robot, offset=stage(5)))
+    multistep = {
+        "AvoidCollision": add(AvoidCollisionCodelet(robot, offset=stage(3))),
+        "GoToEnergySpot": add(GoToEnergySpotCodelet(robot, fmap, grid, offset=stage(3))),
+        "ProvideTransportation": add(ProvideTransportationCodelet(robot, fmap, grid, offset=stage(3))),
+        "Exploration": add(ExplorationCodelet(robot, fmap, grid, offset=stage(3))),
+    }
+    for name, codelet in multistep.items():
+        for k in range(codelet.num_input_ports()):
+            port = codelet.get_input_port(k)
+            if port.get_name() == "percept":
+                b.Connect(percept, port)
+            elif port.get_name() == "plan_progress":
+                b.Connect(tracking.GetOutputPort("plan_progress"), port)
+            elif port.get_name() in drives:
+                b.Connect(drives[port.get_name()], port)
+            # global_input stays open until System 2 broadcasts (the mind's part 2)
+        b.Connect(codelet.GetOutputPort("plan"), plan_memory.GetInputPort(name))
+        b.Connect(codelet.GetOutputPort("plan_request"), request_memory.GetInputPort(f"R_{name}"))
+    b.Connect(plan_memory.GetOutputPort("winner"), tracking.GetInputPort("plan"))
+    b.Connect(percept, tracking.GetInputPort("percept"))
+    executive = tracking.GetOutputPort("executive_plan")
+
+    # Action codelets (stage 6) and the Motor Memory containers (stage 7).
+    containers = {name: add(MemoryContainer(name, slots, period=period, robot=robot, offset=stage(7)))
+                  for name, slots in MOTOR_MEMORY.items()}
+    move = add(actions.MoveToLocationCodelet(robot, offset=stage(6)))
+    pick = add(actions.PickCodelet(robot, fmap, offset=stage(6)))
+    place = add(actions.PlaceCodelet(robot, fmap, offset=stage(6)))
+    communication = add(actions.CommunicationCodelet(robot, offset=stage(6)))
+    display = add(actions.DisplayWritingCodelet(robot, offset=stage(6)))
+    for codelet, slot, container, out in ((move, "MoveToLocation", "MIR100", "mir100"),
+                                          (pick, "Pick", "UR5", "ur5"), (place, "Place", "UR5", "ur5"),
+                                          (communication, "Communication", "Socket", "socket"),
+                                          (display, "DisplayWriting", "Display", "display")):
+        b.Connect(executive, codelet.GetInputPort("executive_plan"))
+        if codelet.HasInputPort("percept"):
+            b.Connect(percept, codelet.GetInputPort("percept"))
+        b.Connect(codelet.GetOutputPort(out), containers[container].GetInputPort(slot))
+    b.Connect(drives["consistency_drive"], communication.GetInputPort("consistency_drive"))
+    b.Connect(drives["communication_drive"], communication.GetInputPort("communication_drive"))
+    b.Connect(drives["self_criticism_drive"], display.GetInputPort("self_criticism_drive"))
+    b.Connect(drives_memory.GetOutputPort("winner"), display.GetInputPort("motivation"))
+
+    # Motor codelets (stage 8) -> the robot interface.
+    mir100 = add(motor.MIR100MotorCodelet(robot, offset=stage(8)))
+    ur5 = add(motor.UR5MotorCodelet(robot, offset=stage(8)))
+    socket_motor = add(motor.SocketMotorCodelet(robot, offset=stage(8)))
+    display_motor = add(motor.DisplayMotorCodelet(robot, offset=stage(8)))
+    for codelet, container in ((mir100, "MIR100"), (ur5, "UR5"), (socket_motor, "Socket"),
+                               (display_motor, "Display")):
+        b.Connect(containers[container].GetOutputPort("winner"), codelet.GetInputPort("command"))
+    b.ExportOutput(mir100.GetOutputPort("move_to_position"), "move_to_position")
+    b.ExportOutput(ur5.GetOutputPort("arm_command"), "arm_command")
+    b.ExportOutput(socket_motor.GetOutputPort("outbox"), "outbox")
+    b.ExportOutput(display_motor.GetOutputPort("display_text"), "display_text")
+    # The Feedback codelet ties feedback to commands through the motors' records.
+    b.Connect(ur5.GetOutputPort("arm_issued"), feedback.GetInputPort("arm_issued"))
+    b.Connect(socket_motor.GetOutputPort("sent"), feedback.GetInputPort("sent"))
+
+    monitor = add(MindMonitor(robot))
+    b.Connect(drives_memory.GetOutputPort("slots"), monitor.GetInputPort("drive_slots"))
+    b.Connect(executive, monitor.GetInputPort("executive_plan"))
+    b.ExportOutput(monitor.GetOutputPort("drives"), "mind.drives")
+    b.ExportOutput(monitor.GetOutputPort("plan"), "mind.plan")
+
+    diagram = b.Build()
+    diagram.set_name(robot)
+    return diagram
+
+
+def add_troca_agent(builder: DiagramBuilder, scenario, index: int, grid: OccupancyGrid) -> Diagram:
+    """Add robot `index`'s TROCA agent to `builder` (the factory connects it by port name)."""
+    return builder.AddSystem(troca_agent(scenario, index, grid))

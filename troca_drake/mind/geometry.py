@@ -1,0 +1,333 @@
+"""Laser geometry for the mind's Perception and AvoidCollision codelets.
+
+Pure numpy (plus OSQP for the one-step clearance QP), no Drake, deterministic:
+the same inputs always give bit-identical outputs.
+
+Pipeline, as Perception runs it each cycle:
+
+1. ``scan_points``   S300 ``LaserScan`` -> beam endpoints in the robot base frame;
+2. ``to_world``      base frame -> world frame with the robot pose (x, y, theta);
+3. ``unexplained``   drop points the static occupancy map already explains;
+4. ``cluster_points`` group what is left into objects (``Cluster``);
+5. ``track``         associate clusters over time, estimate velocity, classify.
+
+``free_distance`` is the DangerAvoidance drive's "laser distance along the
+velocity vector"; ``clearance_correction`` is AvoidCollision's correction step
+(paper 4.1.6).
+
+Units: metres, seconds, radians.  Frames: base frame B (+x forward, origin at
+the footprint centre, see ``robot_geometry``), world frame W (the floor).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from troca_drake.navigation import OccupancyGrid, inflate
+
+# ---- constants ------------------------------------------------------------------
+
+MIN_RANGE = 0.05            # m, shorter returns are the scanner's own cover / noise
+
+# Classification.  A person is a 0.25 m-radius cylinder (systems/humans.py); the
+# scanners see at most half of it, so its cluster has a 0.12-0.45 m half-extent.
+# A robot is a 0.89 x 0.58 m box: half-extent up to its half-diagonal, 0.53 m.
+HUMAN_MAX_RADIUS = 0.45          # m, larger clusters are not a person
+HUMAN_STATIC_MIN_RADIUS = 0.15   # m, a cluster this big is a person even standing still
+HUMAN_MIN_SPEED = 0.15           # m/s, a smaller cluster moving this fast is a person
+ROBOT_MAX_RADIUS = 0.80          # m, larger clusters are walls / furniture ("object")
+
+# AvoidCollision QP.
+MAX_QP_POINTS = 64               # keep-out constraints, nearest points first
+_OSQP_SETTINGS = {              # OSQP >= 1.0 setting names
+    "verbose": False,
+    "polishing": True,
+    "eps_abs": 1e-8,
+    "eps_rel": 1e-8,
+    "max_iter": 4000,
+    # A fixed interval: OSQP's default (0) adapts rho on wall-clock time, which
+    # would make the iterates, and so the answer, machine-load dependent.
+    "adaptive_rho_interval": 25,
+    "warm_starting": False,
+}
+_QP_FEAS_TOL = 1e-6              # m, slack accepted on the QP's constraints
+
+# Extent directions for cluster radius: the max width over 64 directions is the
+# diameter within 1 - cos(pi/128) = 0.03 %, in O(64 N) instead of O(N^2).
+_N_DIRS = 64
+_DIRS = np.stack([np.cos(np.arange(_N_DIRS) * math.pi / _N_DIRS),
+                  np.sin(np.arange(_N_DIRS) * math.pi / _N_DIRS)], axis=1)
+
+
+# ---- scan -> points ---------------------------------------------------------------
+
+
+def scan_points(scan, mount: Sequence[float]) -> np.ndarray:
+    """Beam endpoints of `scan` in the robot BASE frame, shape (N, 2), in beam order.
+
+    `mount` is the scanner pose (x, y, z, yaw) in the base frame (m, rad), e.g.
+    ``robot_geometry.LASER_FRONT``.  Only returns with MIN_RANGE < range <
+    scan.range_max (finite) are kept; no-hit beams read inf or > range_max.
+    A None scan or empty ranges (faulted scanner) gives an empty (0, 2) array.
+    """
+    if scan is None or len(scan.ranges) == 0:
+        return np.zeros((0, 2))
+    r = np.asarray(scan.ranges, dtype=float)
+    ok = np.isfinite(r) & (r < scan.range_max) & (r > MIN_RANGE)
+    idx = np.nonzero(ok)[0]
+    # Beam angle in the base frame: scanner yaw + beam angle in the scanner frame.
+    a = mount[3] + scan.angle_min + idx * scan.angle_increment
+    rr = r[idx]
+    return np.stack([mount[0] + rr * np.cos(a), mount[1] + rr * np.sin(a)], axis=1)
+
+
+def to_world(points_base: np.ndarray, pose: Sequence[float]) -> np.ndarray:
+    """Points (N, 2) from the base frame into the world frame; `pose` = (x, y, theta) of B in W."""
+    p = np.asarray(points_base, dtype=float).reshape(-1, 2)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    out = np.empty_like(p)
+    out[:, 0] = pose[0] + c * p[:, 0] - s * p[:, 1]
+    out[:, 1] = pose[1] + s * p[:, 0] + c * p[:, 1]
+    return out
+
+
+# ---- static-map filtering ------------------------------------------------------------
+
+# Inflated grids by (id(grid), margin).  The grid itself is kept with its entry so
+# a recycled id of a collected grid can never return a stale map.
+_INFLATED: dict[tuple[int, float], tuple[OccupancyGrid, OccupancyGrid]] = {}
+_INFLATED_MAX = 8
+
+
+def _inflated(grid: OccupancyGrid, margin: float) -> OccupancyGrid:
+    key = (id(grid), float(margin))
+    hit = _INFLATED.get(key)
+    if hit is not None and hit[0] is grid:
+        return hit[1]
+    if len(_INFLATED) >= _INFLATED_MAX:
+        _INFLATED.pop(next(iter(_INFLATED)))     # oldest first: insertion order
+    out = inflate(grid, margin)
+    _INFLATED[key] = (grid, out)
+    return out
+
+
+def unexplained(points_world: np.ndarray, grid: OccupancyGrid, margin: float) -> np.ndarray:
+    """Bool per world point (N, 2): True where no occupied cell of `grid` lies within `margin` m.
+
+    Those are returns the static map does not explain (humans, robots, moved
+    things).  Points off the grid count as explained: they are the walls.
+    Distances are cell-centre to cell-centre (``navigation.inflate``), so the
+    test is accurate to about half a cell.
+    """
+    pts = np.asarray(points_world, dtype=float).reshape(-1, 2)
+    if len(pts) == 0:
+        return np.zeros(0, dtype=bool)
+    # occupied_at is True off the grid too, which is exactly "explained".
+    return ~_inflated(grid, margin).occupied_at(pts)
+
+
+# ---- clustering -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Cluster:
+    """A group of laser points in the world frame: centroid (m), radius = half the max extent (m), point count."""
+
+    x: float
+    y: float
+    radius: float
+    n: int
+
+
+def _cluster_of(pts: np.ndarray) -> Cluster:
+    proj = pts @ _DIRS.T
+    extent = float(np.max(proj.max(axis=0) - proj.min(axis=0)))
+    c = pts.mean(axis=0)
+    return Cluster(float(c[0]), float(c[1]), 0.5 * extent, len(pts))
+
+
+def cluster_points(points: np.ndarray, gap: float = 0.2, min_points: int = 3) -> tuple[Cluster, ...]:
+    """Segment `points` (N, 2), given in beam order, into clusters sorted by (x, y).
+
+    A new segment starts wherever consecutive points are more than `gap` m apart;
+    segments with fewer than `min_points` points are dropped (noise).  Segments
+    whose centroids are closer than `gap` are then merged: one object seen by both
+    scanners, or split by a dropout.
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(pts) == 0:
+        return ()
+    step = np.hypot(*np.diff(pts, axis=0).T)
+    cuts = np.nonzero(step > gap)[0] + 1
+    segments = [s for s in np.split(pts, cuts) if len(s) >= min_points]
+    # Merge transitively (union-find over segment indices) so the result does not
+    # depend on which pair is looked at first.
+    parent = list(range(len(segments)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    if segments:
+        cent = np.array([s.mean(axis=0) for s in segments])
+        d = np.hypot(cent[:, None, 0] - cent[None, :, 0], cent[:, None, 1] - cent[None, :, 1])
+        for i, j in zip(*np.nonzero(np.triu(d < gap, k=1))):
+            ri, rj = root(int(i)), root(int(j))
+            if ri != rj:
+                parent[max(ri, rj)] = min(ri, rj)
+    groups: dict[int, list[np.ndarray]] = {}
+    for i, s in enumerate(segments):
+        groups.setdefault(root(i), []).append(s)
+    clusters = [_cluster_of(np.vstack(g)) for g in groups.values()]
+    return tuple(sorted(clusters, key=lambda c: (c.x, c.y)))
+
+
+# ---- tracking ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrackedObstacle:
+    """A cluster followed over time, world frame: position (m), radius (m), velocity (m/s), kind."""
+
+    x: float
+    y: float
+    radius: float
+    vx: float
+    vy: float
+    kind: str       # "human", "robot" or "object"
+
+
+def classify(radius: float, speed: float) -> str:
+    """Kind of a tracked cluster from its radius (m) and speed (m/s): "human", "robot" or "object".
+
+    A person is known by size alone (so one standing still stays "human"), or by
+    moving when partly occluded; small static clutter is an "object".
+    """
+    if radius <= HUMAN_MAX_RADIUS and (speed >= HUMAN_MIN_SPEED or radius >= HUMAN_STATIC_MIN_RADIUS):
+        return "human"
+    if HUMAN_MAX_RADIUS < radius <= ROBOT_MAX_RADIUS:
+        return "robot"
+    return "object"
+
+
+def track(previous: Sequence[TrackedObstacle], clusters: Sequence[Cluster], dt: float,
+          gate: float = 0.6) -> tuple[TrackedObstacle, ...]:
+    """Update tracks with this cycle's `clusters`; `dt` (s) since `previous`; one track per cluster, same order.
+
+    Greedy nearest-neighbour association: all (cluster, track) pairs within `gate`
+    m, shortest first (ties: lower cluster index, then lower track index), each
+    used once.  An associated cluster's velocity is its displacement / dt,
+    averaged 0.5/0.5 with the track's previous velocity (laser centroids jitter);
+    a new cluster starts at rest.  With dt <= 0 the previous velocity is kept.
+    """
+    prev = tuple(previous)
+    pairs = []
+    for i, c in enumerate(clusters):
+        for j, t in enumerate(prev):
+            d = math.hypot(c.x - t.x, c.y - t.y)
+            if d <= gate:
+                pairs.append((d, i, j))
+    pairs.sort()
+    match: dict[int, int] = {}
+    used: set[int] = set()
+    for _, i, j in pairs:
+        if i not in match and j not in used:
+            match[i] = j
+            used.add(j)
+    out = []
+    for i, c in enumerate(clusters):
+        vx = vy = 0.0
+        if i in match:
+            t = prev[match[i]]
+            if dt > 0.0:
+                vx = 0.5 * (c.x - t.x) / dt + 0.5 * t.vx
+                vy = 0.5 * (c.y - t.y) / dt + 0.5 * t.vy
+            else:
+                vx, vy = t.vx, t.vy
+        out.append(TrackedObstacle(c.x, c.y, c.radius, vx, vy, classify(c.radius, math.hypot(vx, vy))))
+    return tuple(out)
+
+
+# ---- distances and avoidance --------------------------------------------------------------
+
+
+def free_distance(points_base: np.ndarray, heading: float, half_width: float,
+                  max_range: float = 30.0) -> float:
+    """Distance (m) along `heading` to the nearest point in the corridor ahead; inf if none.
+
+    `points_base` (N, 2) in the base frame; `heading` (rad) in the base frame; the
+    corridor is `half_width` m either side of the ray from the base origin.  Only
+    points ahead (0 < along <= max_range) count.  The raw along-heading distance
+    is returned: subtracting the footprint is the caller's business.
+    """
+    pts = np.asarray(points_base, dtype=float).reshape(-1, 2)
+    c, s = math.cos(heading), math.sin(heading)
+    along = pts[:, 0] * c + pts[:, 1] * s
+    lateral = -pts[:, 0] * s + pts[:, 1] * c
+    ok = (along > 0.0) & (along <= max_range) & (np.abs(lateral) <= half_width)
+    return float(along[ok].min()) if ok.any() else math.inf
+
+
+def _step_away(pose: np.ndarray, nearest: np.ndarray, dist: float, clearance: float,
+               max_step: float) -> tuple[float, float]:
+    # Straight away from the nearest point; from on top of it, +x by convention.
+    n = (pose - nearest) / dist if dist > 1e-9 else np.array([1.0, 0.0])
+    step = min(clearance - dist, max_step)
+    return (float(pose[0] + step * n[0]), float(pose[1] + step * n[1]))
+
+
+def clearance_correction(points_world: np.ndarray, pose_xy: Sequence[float], clearance: float,
+                         max_step: float = 0.5) -> tuple[float, float] | None:
+    """AvoidCollision's one-step correction (paper 4.1.6): a corrected world (x, y), or None.
+
+    None when no obstacle point (world frame, (N, 2)) is closer than `clearance`
+    m to `pose_xy`.  Otherwise solves, with OSQP, the least displacement d:
+
+        min ||d||^2  s.t.  n_p . (pose + d - p) >= clearance,  |d_i| <= max_step
+
+    for the nearest MAX_QP_POINTS points p within clearance + max_step, n_p the
+    unit vector from p to the pose.  Each constraint is the tangent half-plane of
+    p's keep-out disc, so a solution keeps at least `clearance` from every such
+    point.  If the QP is infeasible (e.g. squeezed between two points) or OSQP
+    does not solve, steps straight away from the nearest point by
+    (clearance - distance), at most max_step.
+    """
+    pts = np.asarray(points_world, dtype=float).reshape(-1, 2)
+    pose = np.array([float(pose_xy[0]), float(pose_xy[1])])
+    if len(pts) == 0:
+        return None
+    diff = pose - pts
+    dist = np.hypot(diff[:, 0], diff[:, 1])
+    order = np.argsort(dist, kind="stable")          # ties by index
+    if not dist[order[0]] < clearance:
+        return None
+    nearest = order[0]
+    near = order[dist[order] <= clearance + max_step][:MAX_QP_POINTS]
+    near = near[dist[near] > 1e-9]                    # no normal from on top of a point
+    if len(near) == 0:
+        return _step_away(pose, pts[nearest], float(dist[nearest]), clearance, max_step)
+    normals = diff[near] / dist[near, None]
+    # n.(pose + d - p) >= c  <=>  n.d >= c - |pose - p|.
+    A = np.vstack([normals, np.eye(2)])
+    lo = np.concatenate([clearance - dist[near], [-max_step, -max_step]])
+    hi = np.concatenate([np.full(len(near), np.inf), [max_step, max_step]])
+    solver = osqp.OSQP()                              # fresh each call: no warm start
+    solver.setup(sp.csc_matrix(2.0 * np.eye(2)), np.zeros(2), sp.csc_matrix(A), lo, hi,
+                 **_OSQP_SETTINGS)
+    res = solver.solve(raise_error=False)   # failures take the fallback below
+    d = None if res.x is None else np.asarray(res.x, dtype=float)
+    solved = (res.info.status_val == 1                # OSQP_SOLVED (exact, not "inaccurate")
+              and d is not None and np.all(np.isfinite(d))
+              and np.all(A @ d >= lo - _QP_FEAS_TOL) and np.all(A @ d <= hi + _QP_FEAS_TOL))
+    if not solved:
+        return _step_away(pose, pts[nearest], float(dist[nearest]), clearance, max_step)
+    d = np.clip(d, -max_step, max_step)
+    return (float(pose[0] + d[0]), float(pose[1] + d[1]))

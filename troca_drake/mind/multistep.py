@@ -1,0 +1,543 @@
+"""The multistep Behavioral codelets (paper 4.1.6, Figs. 11-12).
+
+Each writes a ``Plan`` (or None) into its slot of the Plan container, with
+its activation as the evaluation, and a ``PlanRequest`` (or None) into the
+PlanRequest memory for System 2.  Plans here are static ("a priori", built in
+code from the Percept and the FactoryMap); a plan arriving on ``global_input``
+(System 2's broadcast) for this codelet replaces the static one.  Each codelet
+reads the ActivityTracking progress to know how its last plan ended.
+
+Activation follows MECA's BehaviorCodelet (the mean of its input drives'
+evaluations), with two TROCA rules the paper asks for:
+* AvoidCollision "usually has the highest activity level, in order to subsume
+  all other plans": 1.0 whenever it has a correction or a human-care stop;
+* a started errand is not dropped for a slightly stronger whim: charging
+  keeps CHARGING_ACTIVATION until the battery is full ("staying there until
+  the batteries are recharged"), and a granted transport keeps at least
+  COMMITTED_ACTIVATION.
+
+=====================  =========================================  ======================
+codelet                drives                                      plan
+=====================  =========================================  ======================
+GoToEnergySpot         Energy                                     route to the nearest
+                                                                  reachable charger, stay
+                                                                  until full
+AvoidCollision         DangerAvoidance, HumanCare                 one step: hold while a
+                                                                  human is close, or the
+                                                                  OSQP clearance correction
+ProvideTransportation  Transportation                             claim; route, pick, picked;
+                                                                  route, place, delivered
+Exploration            Curiosity, Consistency                     unseen floor first, then the
+                                                                  stalest region or a shelf pass
+=====================  =========================================  ======================
+
+Command ids: plan_id = serial * 8 + codelet index, and a step's command id
+is plan_id * 64 + step index + 1, so every robot command and message key is
+unique and tied to its step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from troca_drake import robot_geometry as geo
+from troca_drake.mind import geometry as mg
+from troca_drake.mind.codelet import Codelet
+from troca_drake.mind.memories import (DONE, FAILED_PLAN, RUNNING_PLAN, Percept, Plan, PlanRequest, PlanStep)
+from troca_drake.mind.memory import MemoryObject
+from troca_drake.mind.perception import FactoryMap
+from troca_drake.mind.plans import SYSTEM1_PERIOD, find_progress
+from troca_drake.navigation import OccupancyGrid, plan_route
+from troca_drake.systems.robot import wrap_angle
+
+CHARGING_ACTIVATION = 0.9     # while GoToEnergySpot's plan runs after an urgent start
+CHARGED_LEVEL = 0.9           # state of charge at which charging ends
+COMMITTED_ACTIVATION = 0.7    # a granted transport, whatever the Transportation drive says
+SECURITY_DISTANCE = 1.0       # m, HumanCare: stop while a human is this close
+CLEAR_MARGIN = 0.3            # m, resume only once the human is this much farther
+CLEARANCE = geo.FOOTPRINT_RADIUS + 0.15   # m, AvoidCollision keeps obstacle points this far from the centre
+FINAL_APPROACH = 0.6          # m, straight in to a service pose
+MAX_MOVE_RETRIES = 3
+MAX_PICK_RETRIES = 1
+CLAIM_AVOID = 60.0            # s, a request whose claim was rejected is not claimed again for this long
+INSPECTION_STANDOFF = 1.4     # m, a shelf pass drives parallel to the shelf face this far out
+CODELET_INDEX = {"GoToEnergySpot": 0, "AvoidCollision": 1, "ProvideTransportation": 2, "Exploration": 3}
+
+
+def drive_value(mo) -> float:
+    return float(mo.evaluation) if isinstance(mo, MemoryObject) else 0.0
+
+
+def drive_urgent(mo) -> bool:
+    return bool(isinstance(mo, MemoryObject) and getattr(mo.value, "urgent", False))
+
+
+def mean_activation(*drives) -> float:
+    """MECA's BehaviorCodelet activation: the mean of the input drives' evaluations."""
+    return min(1.0, max(0.0, sum(drive_value(d) for d in drives) / max(1, len(drives))))
+
+
+# ---- building plans ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MultistepMemory:
+    serial: int = 0               # plans built so far
+    plan: Plan | None = None      # the plan in the slot
+    retries: int = 0
+    note: str = ""                # what the codelet is after (e.g. a request id, a target)
+    avoid: tuple = ()             # (thing, until): targets not to try again for a while
+    extra: tuple = ()             # codelet-specific small state
+
+
+def new_plan(memory: MultistepMemory, requester: str, steps: list[PlanStep], activation: float,
+             purpose: str) -> tuple[Plan, MultistepMemory]:
+    plan_id = memory.serial * 8 + CODELET_INDEX[requester]
+    numbered = tuple(replace(s, command_id=plan_id * 64 + i + 1, termination=_bind(s.termination, plan_id * 64 + i + 1))
+                     for i, s in enumerate(steps))
+    plan = Plan(plan_id, requester, numbered, 0, activation, purpose)
+    return plan, replace(memory, serial=memory.serial + 1, plan=plan)
+
+
+def _bind(condition: tuple, command_id: int) -> tuple:
+    """Put the step's command id into its own feedback conditions ("?" placeholders)."""
+    if not condition:
+        return condition
+    if condition[0] == "all":
+        return ("all",) + tuple(_bind(c, command_id) for c in condition[1:])
+    if condition[0] in ("move_succeeded", "arm_succeeded") and condition[1:] == ("?",):
+        return (condition[0], command_id)
+    return condition
+
+
+def message_key(kind: str, request_id: int, command_id: int) -> str:
+    """The Communication step's message key: '<kind>.<request id>.<command id>' (Perception parses it)."""
+    return f"{kind}.{request_id}.{command_id}"
+
+
+def move_step(x: float, y: float, theta: float, label: str = "", extra_termination: tuple = ()) -> PlanStep:
+    term = ("move_succeeded", "?")
+    if extra_termination:
+        term = ("all", term, extra_termination)
+    return PlanStep("MoveToLocation", (("x", float(x)), ("y", float(y)), ("theta", float(theta)),
+                                       ("label", label)), termination=term)
+
+
+def route_steps(grid: OccupancyGrid, start_xy, goal: tuple[float, float, float], label: str = "",
+                final_termination: tuple = ()) -> list[PlanStep] | None:
+    """MoveToLocation steps along an A* route to a point behind `goal`, then straight in."""
+    gx, gy, gyaw = goal
+    pre = (gx - FINAL_APPROACH * math.cos(gyaw), gy - FINAL_APPROACH * math.sin(gyaw))
+    waypoints = plan_route(grid, tuple(start_xy), pre)
+    if waypoints is None:
+        return None
+    points = [tuple(start_xy)] + [tuple(w) for w in waypoints] + [(gx, gy)]
+    steps = []
+    for a, b in zip(points[:-1], points[1:]):
+        if math.hypot(b[0] - a[0], b[1] - a[1]) < 1e-3:
+            continue
+        steps.append(move_step(b[0], b[1], math.atan2(b[1] - a[1], b[0] - a[0]), label))
+    steps.append(move_step(gx, gy, gyaw, label, final_termination))
+    if len(steps) >= 2 and math.hypot(steps[-2].param("x") - gx, steps[-2].param("y") - gy) < 1e-3:
+        steps.pop(-2)
+    return steps
+
+
+def route_length(grid: OccupancyGrid, start_xy, goal_xy) -> float:
+    w = plan_route(grid, tuple(start_xy), tuple(goal_xy))
+    if w is None:
+        return math.inf
+    pts = [tuple(start_xy)] + [tuple(p) for p in w]
+    return float(sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(pts[:-1], pts[1:])))
+
+
+def _global_plan(inputs: dict, requester: str) -> Plan | None:
+    """A System 2 plan broadcast to this codelet (part 2), or None."""
+    mo = inputs.get("global_input")
+    plan = mo.value if isinstance(mo, MemoryObject) else mo
+    return plan if isinstance(plan, Plan) and plan.requester == requester else None
+
+
+def _status(inputs: dict, memory: MultistepMemory) -> str:
+    if memory.plan is None:
+        return ""
+    record = find_progress(inputs.get("plan_progress") or (), memory.plan.plan_id)
+    return record.status if record is not None else RUNNING_PLAN
+
+
+def _reason(inputs: dict, memory: MultistepMemory) -> str:
+    record = find_progress(inputs.get("plan_progress") or (), memory.plan.plan_id) if memory.plan else None
+    return record.reason if record is not None else ""
+
+
+def _percept(inputs: dict) -> Percept | None:
+    mo = inputs.get("percept")
+    return mo.value if isinstance(mo, MemoryObject) else None
+
+
+def _write(requester: str, plan: Plan | None, activation: float, request: PlanRequest | None = None) -> dict:
+    out = {"plan": None if plan is None else MemoryObject(requester, replace(plan, activation=activation),
+                                                          activation),
+           "plan_request": None if request is None else MemoryObject(f"R_{requester}", request,
+                                                                     request.activation)}
+    return out
+
+
+# ---- GoToEnergySpot -------------------------------------------------------------------------
+
+
+def go_to_energy_spot_proc(inputs: dict, memory: MultistepMemory, params):
+    fmap, grid = params
+    me = "GoToEnergySpot"
+    p = _percept(inputs)
+    energy = inputs.get("energy_drive")
+    if p is None:
+        return {}, memory
+    activation = mean_activation(energy)
+    charging = bool(memory.extra and memory.extra[0])
+    status = _status(inputs, memory)
+    if charging:
+        if p.battery >= CHARGED_LEVEL or status == DONE or \
+                (status == FAILED_PLAN and memory.retries >= MAX_MOVE_RETRIES):
+            return _write(me, None, activation), replace(memory, plan=None, extra=(False,), retries=0)
+        if status == FAILED_PLAN:
+            memory = replace(memory, plan=None, retries=memory.retries + 1)
+    elif not drive_urgent(energy):
+        return _write(me, None, activation), replace(memory, plan=None)
+    activation = max(activation, CHARGING_ACTIVATION)
+    plan = _global_plan(inputs, me)
+    if plan is not None and (memory.plan is None or plan.plan_id != memory.plan.plan_id):
+        memory = replace(memory, plan=plan, serial=memory.serial + 1)
+    if memory.plan is None:
+        best = None
+        for name, tag, dock in fmap.chargers:
+            length = route_length(grid, p.pose[:2], dock[:2])
+            if best is None or length < best[0]:
+                best = (length, name, dock)
+        steps = None if best is None or not math.isfinite(best[0]) else \
+            route_steps(grid, p.pose[:2], best[2], f"charger {best[1]}", ("battery_at_least", CHARGED_LEVEL))
+        if steps is None:
+            return _write(me, None, activation), replace(memory, note="no reachable charger")
+        plan, memory = new_plan(memory, me, steps, activation, f"charge at {best[1]}")
+        memory = replace(memory, note=best[1])
+    return _write(me, memory.plan, activation), replace(memory, extra=(True,))
+
+
+class GoToEnergySpotCodelet(Codelet):
+    """Paper 4.1.6: go to the nearest reachable charger and stay until the battery is full."""
+
+    inputs = {"percept": MemoryObject, "energy_drive": MemoryObject, "plan_progress": tuple,
+              "global_input": MemoryObject}
+    outputs = {"plan": None, "plan_request": None}
+    memory = MultistepMemory(extra=(False,))
+    period = SYSTEM1_PERIOD
+    proc = staticmethod(go_to_energy_spot_proc)
+
+    def __init__(self, robot: str, fmap: FactoryMap, grid: OccupancyGrid, **kwargs):
+        super().__init__(robot, params=(fmap, grid), **kwargs)
+
+
+# ---- AvoidCollision ----------------------------------------------------------------------------
+
+
+def obstacle_points(p: Percept, samples: int = 8) -> np.ndarray:
+    """Points on the rim of every perceived obstacle (world frame), for the clearance QP."""
+    if not p.obstacles:
+        return np.zeros((0, 2))
+    a = np.arange(samples) * (2 * math.pi / samples)
+    rims = [np.stack([o.x + o.radius * np.cos(a), o.y + o.radius * np.sin(a)], axis=1) for o in p.obstacles]
+    return np.concatenate(rims)
+
+
+def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
+    me = "AvoidCollision"
+    p = _percept(inputs)
+    danger, human = inputs.get("danger_avoidance_drive"), inputs.get("human_care_drive")
+    if p is None:
+        return {}, memory
+    activation = mean_activation(danger, human)
+    mode = memory.extra[0] if memory.extra else ""
+    status = _status(inputs, memory)
+    # Human care: stop and wait until the closest human is beyond the security limit.
+    if p.closest_human_distance <= SECURITY_DISTANCE or (mode == "hold" and status == RUNNING_PLAN):
+        if mode != "hold" or memory.plan is None:
+            step = PlanStep("MoveToLocation", (("hold", True), ("label", "waiting for a human")),
+                            termination=("all", ("move_succeeded", "?"),
+                                         ("human_clear", SECURITY_DISTANCE + CLEAR_MARGIN)))
+            plan, memory = new_plan(memory, me, [step], 1.0, "waiting for a human to pass")
+            memory = replace(memory, extra=("hold",), note="human")
+        return _write(me, memory.plan, 1.0), memory
+    # Danger: a small correction of the pose keeping clearance from the obstacle points.
+    if mode == "correct" and status == RUNNING_PLAN:
+        return _write(me, memory.plan, 1.0), memory
+    if drive_urgent(danger):
+        target = mg.clearance_correction(obstacle_points(p), p.pose[:2], CLEARANCE)
+        if target is not None:
+            step = move_step(target[0], target[1], p.theta, "clearance")
+            plan, memory = new_plan(memory, me, [step], 1.0, "keeping clear of an obstacle")
+            return _write(me, plan, 1.0), replace(memory, extra=("correct",), note="obstacle")
+    return _write(me, None, activation), replace(memory, plan=None, extra=("",))
+
+
+class AvoidCollisionCodelet(Codelet):
+    """Paper 4.1.6: one-step corrections that subsume the other plans near obstacles and humans."""
+
+    inputs = {"percept": MemoryObject, "danger_avoidance_drive": MemoryObject,
+              "human_care_drive": MemoryObject, "plan_progress": tuple, "global_input": MemoryObject}
+    outputs = {"plan": None, "plan_request": None}
+    memory = MultistepMemory(extra=("",))
+    period = SYSTEM1_PERIOD
+    proc = staticmethod(avoid_collision_proc)
+
+
+# ---- ProvideTransportation -------------------------------------------------------------------
+
+
+def reachable_locations(fmap: FactoryMap) -> frozenset:
+    """Locations the UR5 can pick at from their approach pose (checked once with the arm's IK)."""
+    from troca_drake.systems.baseline import arm_reaches
+    return frozenset(name for name, loc in fmap.locations.items() if arm_reaches(loc))
+
+
+def transport_steps(grid: OccupancyGrid, p: Percept, fmap: FactoryMap, grant, slot: int,
+                    carrying: bool) -> list[PlanStep] | None:
+    pickup, dest = fmap.locations.get(grant.pickup), fmap.locations.get(grant.destination)
+    if dest is None or (pickup is None and not carrying):
+        return None
+    steps: list[PlanStep] = []
+    here = p.pose[:2]
+    if not carrying:
+        to_pickup = route_steps(grid, here, pickup.approach, f"pickup {pickup.name}")
+        if to_pickup is None:
+            return None
+        steps += to_pickup
+        steps.append(PlanStep("Pick", (("tag", grant.tag), ("slot", slot), ("location", pickup.name)),
+                              precondition=("slot_empty", slot), termination=("arm_succeeded", "?")))
+        steps.append(PlanStep("Communication", (("kind", "picked"), ("request_id", grant.request_id),
+                                                ("tag", grant.tag)), termination=("message_sent", "?")))
+        here = pickup.approach[:2]
+    to_dest = route_steps(grid, here, dest.approach, f"deliver {dest.name}")
+    if to_dest is None:
+        return None
+    steps += to_dest
+    steps.append(PlanStep("Place", (("tag", grant.tag), ("slot", slot), ("location", dest.name)),
+                          precondition=("slot_holds", slot, grant.tag), termination=("arm_succeeded", "?")))
+    steps.append(PlanStep("Communication", (("kind", "delivered"), ("request_id", grant.request_id),
+                                            ("location", dest.name)), termination=("message_sent", "?")))
+    return steps
+
+
+def _bind_messages(plan: Plan) -> Plan:
+    """Message steps terminate when their key was sent (key from the step's own command id)."""
+    steps = []
+    for s in plan.steps:
+        if s.behavior == "Communication" and s.termination == ("message_sent", "?"):
+            s = replace(s, termination=("message_sent", message_key(s.param("kind"), s.param("request_id", 0),
+                                                                    s.command_id)))
+        steps.append(s)
+    return replace(plan, steps=tuple(steps))
+
+
+def failure_step(request_id: int, reason: str) -> PlanStep:
+    return PlanStep("Communication", (("kind", "failed"), ("request_id", request_id), ("reason", reason[:200])),
+                    termination=("message_sent", "?"))
+
+
+def claim_step(request_id: int) -> PlanStep:
+    return PlanStep("Communication", (("kind", "claim"), ("request_id", request_id)),
+                    termination=("claim_granted", request_id))
+
+
+def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
+    fmap, grid, reach = params
+    me = "ProvideTransportation"
+    p = _percept(inputs)
+    drive = inputs.get("transportation_drive")
+    if p is None:
+        return {}, memory
+    t = p.time
+    activation = mean_activation(drive)
+    avoid = tuple(a for a in memory.avoid if a[1] > t)
+    memory = replace(memory, avoid=avoid)
+    status = _status(inputs, memory)
+    kind = memory.extra[0] if memory.extra else ""
+    grant = next((g for g in p.grants if g.request_id == (memory.extra[1] if len(memory.extra) > 1 else -1)),
+                 None) or (p.grants[0] if p.grants else None)
+
+    if status == RUNNING_PLAN and memory.plan is not None:
+        # A claim already made, a request being served or given up: the GM's open count no
+        # longer includes it, so the drive alone would drop the errand half-way.
+        act = max(activation, COMMITTED_ACTIVATION)
+        return _write(me, memory.plan, act), memory
+    if status == FAILED_PLAN and kind == "serve" and grant is not None:
+        why = _reason(inputs, memory)
+        limit = MAX_PICK_RETRIES if "pick" in why else MAX_MOVE_RETRIES
+        if memory.retries >= limit:
+            plan, memory = new_plan(memory, me, [failure_step(grant.request_id, why)], COMMITTED_ACTIVATION,
+                                    f"give up request {grant.request_id}")
+            memory = replace(memory, plan=_bind_messages(plan), extra=("fail", grant.request_id),
+                             avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0)
+            return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
+        memory = replace(memory, retries=memory.retries + 1, plan=None)
+    elif status in (DONE, FAILED_PLAN):
+        if kind == "claim" and status == FAILED_PLAN:
+            memory = replace(memory, avoid=memory.avoid + ((memory.extra[1], t + CLAIM_AVOID),))
+        if kind == "serve" and status == DONE:
+            memory = replace(memory, avoid=memory.avoid + ((memory.extra[1], t + CLAIM_AVOID),))
+        memory = replace(memory, plan=None, extra=("",), retries=0 if kind != "serve" else memory.retries)
+
+    # A granted request: serve it (the package may already be on board).
+    if grant is not None and not any(a[0] == grant.request_id for a in memory.avoid):
+        plan = _global_plan(inputs, me)
+        carrying = grant.tag in p.cargo
+        slot = p.cargo.index(grant.tag) if carrying else (p.free_slots()[0] if p.free_slots() else -1)
+        if plan is None:
+            if slot < 0:
+                return _write(me, None, activation), memory
+            steps = transport_steps(grid, p, fmap, grant, slot, carrying)
+            if steps is None:
+                plan, memory = new_plan(memory, me, [failure_step(grant.request_id, "no route")],
+                                        COMMITTED_ACTIVATION, f"give up request {grant.request_id}")
+                memory = replace(memory, plan=_bind_messages(plan), extra=("fail", grant.request_id))
+                return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
+            plan, memory = new_plan(memory, me, steps, activation,
+                                    f"deliver {grant.tag} from {grant.pickup} to {grant.destination}")
+        else:
+            memory = replace(memory, plan=plan, serial=memory.serial + 1)
+        memory = replace(memory, plan=_bind_messages(memory.plan), extra=("serve", grant.request_id))
+        act = max(activation, COMMITTED_ACTIVATION)
+        return _write(me, memory.plan, act), memory
+
+    # Otherwise claim the cheapest open request the arm can serve.
+    if not p.free_slots() or p.grants:
+        return _write(me, None, activation), memory
+    best = None
+    for r in p.open_requests:
+        if any(a[0] == r.request_id for a in memory.avoid) or r.pickup not in reach or r.destination not in reach:
+            continue
+        pick, dest = fmap.locations[r.pickup], fmap.locations[r.destination]
+        cost = math.hypot(pick.approach[0] - p.x, pick.approach[1] - p.y) + \
+            math.hypot(dest.approach[0] - pick.approach[0], dest.approach[1] - pick.approach[1])
+        key = (r.created_at, cost, r.request_id)    # the older request first
+        if best is None or key < best[0]:
+            best = (key, r)
+    if best is None:
+        return _write(me, None, activation), memory
+    r = best[1]
+    plan, memory = new_plan(memory, me, [claim_step(r.request_id)], activation, f"claim request {r.request_id}")
+    memory = replace(memory, extra=("claim", r.request_id))
+    return _write(me, plan, activation), memory
+
+
+class ProvideTransportationCodelet(Codelet):
+    """Paper 4.1.6: claim a request, go to the pick spot, pick, go to the destination, place."""
+
+    inputs = {"percept": MemoryObject, "transportation_drive": MemoryObject, "plan_progress": tuple,
+              "global_input": MemoryObject}
+    outputs = {"plan": None, "plan_request": None}
+    memory = MultistepMemory(extra=("",))
+    period = SYSTEM1_PERIOD
+    proc = staticmethod(provide_transportation_proc)
+
+    def __init__(self, robot: str, fmap: FactoryMap, grid: OccupancyGrid, **kwargs):
+        super().__init__(robot, params=(fmap, grid, reachable_locations(fmap)), **kwargs)
+
+
+# ---- Exploration ----------------------------------------------------------------------------------
+
+
+def shelf_passes(fmap: FactoryMap) -> tuple[tuple[str, tuple, tuple], ...]:
+    """(shelf, start pose, end pose) of a drive along each shelf face, for inventory."""
+    shelves: dict[str, list] = {}
+    for loc in fmap.locations.values():
+        if loc.kind == "shelf_slot":
+            shelves.setdefault(loc.name.split(".")[0], []).append(loc)
+    passes = []
+    for name in sorted(shelves):
+        locs = shelves[name]
+        yaw = locs[0].grasp[3]          # points out of the shelf face, toward a serving robot
+        xs = [(l.grasp[0], l.grasp[1]) for l in locs]
+        nx, ny = math.cos(yaw), math.sin(yaw)
+        tx, ty = -ny, nx                # along the face
+        along = [x * tx + y * ty for x, y in xs]
+        cx = sum(x for x, _ in xs) / len(xs) + nx * INSPECTION_STANDOFF
+        cy = sum(y for _, y in xs) / len(xs) + ny * INSPECTION_STANDOFF
+        half = (max(along) - min(along)) / 2 + 0.5
+        heading = math.atan2(ty, tx)
+        start = (cx - tx * half, cy - ty * half, heading)
+        end = (cx + tx * half, cy + ty * half, heading)
+        passes.append((name, start, end))
+    return tuple(passes)
+
+
+def exploration_proc(inputs: dict, memory: MultistepMemory, params):
+    fmap, grid, passes = params
+    me = "Exploration"
+    p = _percept(inputs)
+    curiosity, consistency = inputs.get("curiosity_drive"), inputs.get("consistency_drive")
+    if p is None:
+        return {}, memory
+    t = p.time
+    activation = mean_activation(curiosity, consistency)
+    status = _status(inputs, memory)
+    last_pass = dict(memory.extra) if memory.extra else {}
+    if status == RUNNING_PLAN and memory.plan is not None:
+        return _write(me, memory.plan, activation), memory
+    if status == FAILED_PLAN:
+        memory = replace(memory, avoid=(memory.avoid + ((memory.note, t + 120.0),))[-16:])
+    if status == DONE and memory.note.startswith("pass "):
+        last_pass[memory.note[5:]] = t
+    memory = replace(memory, plan=None, extra=tuple(sorted(last_pass.items())))
+    if activation <= 0.0:
+        return _write(me, None, activation), memory
+    avoided = {a[0] for a in memory.avoid if a[1] > t}
+    plan = _global_plan(inputs, me)
+    if plan is not None:
+        memory = replace(memory, plan=plan, serial=memory.serial + 1, note="system 2")
+        return _write(me, plan, activation), memory
+    # 1. unseen floor; 2. the shelf pass done longest ago; 3. the stalest region.
+    targets = []
+    if p.unknown_fraction > 0.05:
+        targets += [(f"frontier {f[0]:.1f},{f[1]:.1f}", f, None) for f in p.frontiers]
+    for name, start, end in sorted(passes, key=lambda s: (last_pass.get(s[0], -math.inf), s[0])):
+        targets.append((f"pass {name}", start, end))
+    if p.stale_region is not None:
+        targets.append((f"region {p.stale_region[0]:.1f},{p.stale_region[1]:.1f}", p.stale_region, None))
+    for note, goal, end in targets:
+        if note in avoided:
+            continue
+        if end is None:
+            heading = math.atan2(goal[1] - p.y, goal[0] - p.x)
+            steps = route_steps(grid, p.pose[:2], (goal[0], goal[1], heading), note)
+        else:
+            steps = route_steps(grid, p.pose[:2], goal, note)
+            if steps is not None:
+                steps.append(move_step(end[0], end[1], end[2], note))
+        if steps is None:
+            memory = replace(memory, avoid=(memory.avoid + ((note, t + 120.0),))[-16:])
+            continue
+        plan, memory = new_plan(memory, me, steps, activation, f"explore: {note}")
+        return _write(me, plan, activation), replace(memory, note=note)
+    return _write(me, None, activation), memory
+
+
+class ExplorationCodelet(Codelet):
+    """Paper 4.1.6: unknown regions first, then shelf passes for inventory and the stalest regions."""
+
+    inputs = {"percept": MemoryObject, "curiosity_drive": MemoryObject, "consistency_drive": MemoryObject,
+              "plan_progress": tuple, "global_input": MemoryObject}
+    outputs = {"plan": None, "plan_request": None}
+    memory = MultistepMemory()
+    period = SYSTEM1_PERIOD
+    proc = staticmethod(exploration_proc)
+
+    def __init__(self, robot: str, fmap: FactoryMap, grid: OccupancyGrid, **kwargs):
+        super().__init__(robot, params=(fmap, grid, shelf_passes(fmap)), **kwargs)
+
+
+MULTISTEP_CODELETS = (GoToEnergySpotCodelet, AvoidCollisionCodelet, ProvideTransportationCodelet,
+                      ExplorationCodelet)
+PLAN_SLOTS = tuple(c.__name__.removesuffix("Codelet") for c in MULTISTEP_CODELETS)

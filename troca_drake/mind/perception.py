@@ -1,0 +1,511 @@
+"""The Perception codelet (paper 4.1.2): Sensory Memory -> the Percept.
+
+It unifies the sensory codelets' outputs into one ``Percept`` and the eight
+drive inputs the motivational codelets read.  What it derives:
+
+* pose and velocity: the SLAM pose, and its rate over the last cycle;
+* obstacles: laser points the factory map does not explain, clustered and
+  tracked; humans are told from other obstacles by cluster size and motion;
+* tags: camera detections moved into the world frame with the SLAM pose and
+  the cameras' mounting, resolved through the map (locations, chargers,
+  robots) and the GM's answers (``tag_info``); the rest are "unresolved" and
+  the Communication codelet asks the GM about them;
+* cargo: what each deck slot holds, from arm feedback tied to the arm
+  command that caused it (and cleared when the slot reads empty);
+* the GM's open requests, the grants and rejections of this robot's claims,
+  the GM's accepted / rejected answers to this robot's messages (by key);
+* inventory: package tags seen at locations, set against what the GM said
+  of them: the paper's three discrepancies (missing, wrong, unexpected);
+* exploration: the fraction of the open floor the lasers have not yet swept,
+  and the age of the least recently visited region;
+* performance: requests delivered and the mean time from claim to delivery.
+
+The a-priori knowledge is ``FactoryMap``: the map, locations and chargers the
+General Manager holds (paper 3), handed to the agent when it is built.
+
+Ports: inputs camera, laser, socket, battery_level, slam, feedback (the
+sensory MemoryObjects); outputs percept (MemoryObject of Percept) and the
+drive inputs humans, obstacle, battery, transport_requests, messages,
+inventory, exploration, performance.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from troca_drake import robot_geometry as geo
+from troca_drake.interfaces import ActionFeedback, SUCCEEDED, value_type
+from troca_drake.messages import Message
+from troca_drake.mind import geometry as mg
+from troca_drake.mind.codelet import Codelet
+from troca_drake.mind.memories import (Discrepancy, Grant, OpenRequest, Percept, PerceivedObstacle,
+                                       PerceivedTag)
+from troca_drake.mind.memory import MemoryObject
+from troca_drake.mind.motivation import (CommunicationInput, ConsistencyInput, CuriosityInput, DangerInput,
+                                         EnergyInput, HumanCareInput, SelfCriticismInput,
+                                         TransportationInput)
+from troca_drake.mind.plans import SYSTEM1_PERIOD
+from troca_drake.navigation import OccupancyGrid
+from troca_drake.systems.robot import wrap_angle
+
+MAP_MARGIN = 0.15          # m, laser points this close to mapped structure are "explained"
+CLUSTER_GAP = 0.2          # m
+MAX_OBSTACLE_RANGE = 8.0   # m, farther clusters are not tracked
+COVERAGE_CELL = 0.5        # m, cells of the exploration coverage grid
+COVERAGE_RANGE = 6.0       # m, a beam sweeps the floor up to this range
+COVERAGE_EVERY = 5         # cycles between coverage updates (2 Hz at 10 Hz)
+REGION = 3.0               # m, side of a visiting region
+VISIT_RADIUS = 1.5         # m, the robot visits the regions within this distance
+AT_LOCATION = 0.12         # m, a package tag this close to a location's grasp point stands there
+CHECK_DISTANCE = 2.5       # m, a location tag seen this close counts as the location checked
+MISSING_AFTER = 2.0        # s, a checked location whose expected package has not been seen for this long
+RECENT = 24                # answers / rejections / sightings kept
+TAG_FRESH = 0.5            # s, a tag seen this recently is "visible"
+FRONTIERS = 6              # unswept cells offered to Exploration
+
+
+# ---- what the robot knows a priori ---------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class FactoryMap:
+    """The General Manager's map (paper 3): the floor grid, the locations, chargers and tags it knows."""
+
+    robot: str
+    grid: OccupancyGrid                                  # static structure (not inflated)
+    locations: dict = field(default_factory=dict)        # name -> scenario.Location
+    chargers: tuple = ()                                 # (name, tag, (x, y, yaw))
+    tag_kinds: dict = field(default_factory=dict)        # tag -> (kind, name)
+    open_mask: np.ndarray = None                         # bool, free coverage cells of the floor
+    open_cells: int = 0
+    slots: int = geo.DEFAULT_SLOTS
+
+    @staticmethod
+    def from_scenario(scenario, robot: str, grid: OccupancyGrid) -> "FactoryMap":
+        from troca_drake.scenario import charger_docks, locations
+        locs = {loc.name: loc for loc in locations(scenario)}
+        kinds = {loc.tag: (loc.kind, loc.name) for loc in locs.values()}
+        chargers = tuple(charger_docks(scenario))
+        kinds.update({tag: ("charger", name) for name, tag, _ in chargers})
+        kinds.update({r.tag: ("robot", r.name) for r in scenario.robots})
+        slots = next(r.slots for r in scenario.robots if r.name == robot)
+        mask = _open_mask(grid)
+        mask.flags.writeable = False
+        return FactoryMap(robot, grid, locs, chargers, kinds, mask, int(mask.sum()), slots)
+
+
+def _coverage_shape(grid: OccupancyGrid) -> tuple[int, int]:
+    sx, sy = grid.shape[1] * grid.resolution, grid.shape[0] * grid.resolution
+    return (int(math.ceil(sy / COVERAGE_CELL)), int(math.ceil(sx / COVERAGE_CELL)))
+
+
+def _coverage_centres(grid: OccupancyGrid) -> np.ndarray:
+    rows, cols = _coverage_shape(grid)
+    jj, ii = np.meshgrid(np.arange(cols), np.arange(rows))
+    return np.stack([grid.origin_xy[0] + (jj.ravel() + 0.5) * COVERAGE_CELL,
+                     grid.origin_xy[1] + (ii.ravel() + 0.5) * COVERAGE_CELL], axis=1)
+
+
+def _open_mask(grid: OccupancyGrid) -> np.ndarray:
+    return ~grid.occupied_at(_coverage_centres(grid)).reshape(_coverage_shape(grid))
+
+
+# ---- the codelet's own memory ---------------------------------------------------------
+
+
+@value_type(eq=False)
+class PerceptionMemory:
+    cycle: int = 0
+    last_seq: int = 0
+    last_time: float = -1.0
+    last_pose: tuple = ()
+    obstacles: tuple = ()                 # geometry.TrackedObstacle
+    known_tags: tuple = ()                # PerceivedTag by id
+    tag_info: tuple = ()                  # (tag, kind, name, location) from the GM
+    queried: tuple = ()                   # unresolved tags already listed once
+    cargo: tuple = ()
+    applied_arm: int = 0                  # the last arm request id whose success was applied
+    open_requests: tuple = ()
+    open_count: int = 0
+    grants: tuple = ()
+    grant_times: tuple = ()               # (request_id, granted at)
+    rejected: tuple = ()
+    acked: tuple = ()
+    attended: int = 0
+    attend_total: float = 0.0
+    coverage: np.ndarray = None           # bool, swept cells of the coverage grid
+    visits: np.ndarray = None             # float, last visit time per region (-inf never)
+    sightings: tuple = ()                 # (location, tag, time) recent, unreported
+    checked: tuple = ()                   # (location, time) unreported
+    reported: tuple = ()                  # keys of inventory reports already accepted
+
+
+def initial_memory(fmap: FactoryMap) -> PerceptionMemory:
+    rows, cols = _coverage_shape(fmap.grid)
+    regions = _region_shape(fmap.grid)
+    return PerceptionMemory(cargo=(0,) * fmap.slots, coverage=np.zeros((rows, cols), bool),
+                            visits=np.full(regions, -np.inf))
+
+
+def _region_shape(grid: OccupancyGrid) -> tuple[int, int]:
+    sx, sy = grid.shape[1] * grid.resolution, grid.shape[0] * grid.resolution
+    return (max(1, int(round(sy / REGION))), max(1, int(round(sx / REGION))))
+
+
+# ---- the pieces ---------------------------------------------------------------------------
+
+
+def _camera_rotation(side: int) -> np.ndarray:
+    """R_BC of camera `side` (0 left, 1 right): its yaw, tilted down, in Drake's camera convention."""
+    yaw = (geo.CAMERA_LEFT, geo.CAMERA_RIGHT)[side][3]
+    c, s = math.cos(yaw), math.sin(yaw)
+    ct, st = math.cos(geo.CAMERA_TILT), math.sin(geo.CAMERA_TILT)
+    forward = np.array([c * ct, s * ct, -st])       # the optical axis (camera +z)
+    right = np.array([s, -c, 0.0])                  # camera +x: image right
+    down = np.cross(forward, right)                 # camera +y: image down
+    return np.stack([right, down, forward], axis=1)
+
+
+CAMERA_R_BC = (_camera_rotation(0), _camera_rotation(1))
+CAMERA_P_BC = tuple(np.array(m[:3]) for m in (geo.CAMERA_LEFT, geo.CAMERA_RIGHT))
+
+
+def _quat_matrix(q) -> np.ndarray:
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def tag_in_base(side: int, pose7) -> tuple[np.ndarray, np.ndarray]:
+    """(position, rotation) in the base frame of a tag the camera `side` saw at `pose7` (camera frame)."""
+    R, p = CAMERA_R_BC[side], CAMERA_P_BC[side]
+    return R @ np.asarray(pose7[:3], float) + p, R @ _quat_matrix(pose7[3:])
+
+
+def package_grasp_in_base(p_BT: np.ndarray, R_BT: np.ndarray) -> tuple[np.ndarray, float]:
+    """A package's grasp point (top-face centre) and yaw from one of its tags, base frame.
+
+    The top tag's normal points up and sits at the grasp point; the front tag's
+    normal is the package's +x, half a package in front of and below the grasp point.
+    """
+    normal = R_BT[:, 2]
+    if normal[2] > 0.7:
+        x_axis = R_BT[:, 0]
+        return p_BT.copy(), math.atan2(x_axis[1], x_axis[0])
+    n = np.array([normal[0], normal[1], 0.0])
+    n /= max(np.linalg.norm(n), 1e-9)
+    w, _, h = geo.PACKAGE_SIZE
+    return p_BT - n * (w / 2) + np.array([0.0, 0.0, h / 2]), math.atan2(n[1], n[0])
+
+
+def _base_to_world(pose, p_B: np.ndarray, yaw_B: float = 0.0) -> tuple[float, float, float, float]:
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    return (x + c * p_B[0] - s * p_B[1], y + s * p_B[0] + c * p_B[1], float(p_B[2]), wrap_angle(th + yaw_B))
+
+
+def perceive_tags(camera, pose, t: float, fmap: FactoryMap, tag_info: tuple,
+                  known: tuple[PerceivedTag, ...]) -> tuple[tuple[PerceivedTag, ...], tuple[PerceivedTag, ...]]:
+    """(tags seen now, every tag seen so far with its latest estimate), world frame."""
+    info = {tag: (kind, name) for tag, kind, name, _ in tag_info}
+    seen = {}
+    for side, dets in enumerate((camera.left, camera.right) if camera is not None else ()):
+        for d in dets:
+            p_BT, R_BT = tag_in_base(side, d.pose)
+            distance = float(np.linalg.norm(d.pose[:3]))
+            kind, name = fmap.tag_kinds.get(d.id) or info.get(d.id) or ("unknown", "")
+            if kind == "package":
+                p_B, yaw_B = package_grasp_in_base(p_BT, R_BT)
+            else:
+                p_B, yaw_B = p_BT, math.atan2(R_BT[1, 2], R_BT[0, 2])
+            x, y, z, yaw = _base_to_world(pose, p_B, yaw_B)
+            tag = PerceivedTag(d.id, x, y, z, yaw, t, distance, kind, name)
+            if d.id not in seen or distance < seen[d.id].distance:
+                seen[d.id] = tag
+    visible = tuple(seen[k] for k in sorted(seen))
+    merged = {t_.id: t_ for t_ in known}
+    for tag in visible:
+        merged[tag.id] = tag
+    # A tag resolved later (tag_info) gets its kind on the stored estimate too.
+    for k, tag in merged.items():
+        if tag.kind == "unknown" and k in info:
+            merged[k] = replace(tag, kind=info[k][0], name=info[k][1])
+    return visible, tuple(merged[k] for k in sorted(merged))
+
+
+def perceive_obstacles(laser, pose, previous: tuple, dt: float, fmap: FactoryMap):
+    """(tracked obstacles, points of them in the world frame) from the laser points."""
+    if laser is None or laser.points is None or len(laser.points) == 0:
+        return (), np.zeros((0, 2))
+    pts_w = mg.to_world(laser.points, pose)
+    near = np.hypot(pts_w[:, 0] - pose[0], pts_w[:, 1] - pose[1]) <= MAX_OBSTACLE_RANGE
+    free = mg.unexplained(pts_w, fmap.grid, MAP_MARGIN) & near
+    clusters = mg.cluster_points(pts_w[free], CLUSTER_GAP)
+    tracked = mg.track(previous, clusters, dt if dt > 0 else SYSTEM1_PERIOD)
+    return tracked, pts_w[free]
+
+
+def _apply_messages(memory: PerceptionMemory, socket, sent: dict, t: float) -> PerceptionMemory:
+    """Fold the new messages (by seq) into the memory: requests, grants, answers, tag info."""
+    if socket is None:
+        return memory
+    m_ = memory
+    for seq, m in socket.messages:
+        if seq <= m_.last_seq:
+            continue
+        m_ = replace(m_, last_seq=seq)
+        m_ = _apply_message(m_, m, sent, t)
+    return m_
+
+
+def _apply_message(mem: PerceptionMemory, m: Message, sent: dict, t: float) -> PerceptionMemory:
+    k = m.kind
+    if k == "requests":
+        reqs = tuple(OpenRequest(int(r[0]), int(r[1]), str(r[2]), str(r[3]), float(r[4]))
+                     for r in m.get("requests", ()))
+        return replace(mem, open_requests=reqs, open_count=int(m.get("open_count", len(reqs))))
+    if k == "claim_granted":
+        g = Grant(int(m.get("request_id")), int(m.get("tag")), m.get("pickup"), m.get("destination"))
+        grants = tuple(x for x in mem.grants if x.request_id != g.request_id) + (g,)
+        times = tuple(x for x in mem.grant_times if x[0] != g.request_id) + ((g.request_id, t),)
+        info = tuple(x for x in mem.tag_info if x[0] != g.tag) + ((g.tag, "package", str(g.tag), g.pickup),)
+        return replace(mem, grants=grants, grant_times=times, tag_info=info)
+    if k == "claim_rejected":
+        return replace(mem, rejected=(mem.rejected + ((int(m.get("request_id")), str(m.get("reason"))),))[-RECENT:])
+    if k in ("accepted", "rejected"):
+        key = sent.get(int(m.get("ref_msg_id", -1)))
+        if key is None:
+            return mem
+        answer = (key, k, str(m.get("reason", "")))
+        mem = replace(mem, acked=(mem.acked + (answer,))[-RECENT:])
+        kind, _, rest = key.partition(".")
+        rid = int(rest.split(".")[0]) if rest.split(".")[0].isdigit() else 0
+        if k == "accepted" and kind in ("delivered", "failed"):
+            grants = tuple(g for g in mem.grants if g.request_id != rid)
+            if kind == "delivered":
+                since = dict(mem.grant_times).get(rid)
+                if since is not None:
+                    mem = replace(mem, attended=mem.attended + 1, attend_total=mem.attend_total + (t - since))
+            mem = replace(mem, grants=grants, grant_times=tuple(x for x in mem.grant_times if x[0] != rid))
+        if kind == "inventory":
+            mem = replace(mem, reported=(mem.reported + (key,))[-RECENT:])
+        return mem
+    if k == "tag_info" and m.get("known"):
+        tag = int(m.get("tag"))
+        info = tuple(x for x in mem.tag_info if x[0] != tag) + \
+            ((tag, str(m.get("object_kind")), str(m.get("name")), str(m.get("location"))),)
+        return replace(mem, tag_info=info)
+    return mem
+
+
+def _apply_feedback(mem: PerceptionMemory, feedback) -> PerceptionMemory:
+    """Cargo from the arm's success tied to the command that caused it; empty slots clear."""
+    if feedback is None:
+        return mem
+    cargo = list(mem.cargo)
+    arm = feedback.arm
+    applied = mem.applied_arm
+    if arm.status == SUCCEEDED and arm.request_id and arm.request_id != mem.applied_arm:
+        for issued in feedback.arm_issued:
+            if issued.request_id == arm.request_id and 0 <= issued.slot < len(cargo):
+                cargo[issued.slot] = issued.tag if issued.action == "pick" else 0
+        applied = arm.request_id
+    for i, occupied in enumerate(feedback.slots[:len(cargo)]):
+        if not occupied and cargo[i] and not (arm.status == "running"):
+            cargo[i] = 0       # the slot reads empty: whatever we thought was there is gone
+    return replace(mem, cargo=tuple(cargo), applied_arm=applied)
+
+
+def _sweep(mem: PerceptionMemory, laser, pose, fmap: FactoryMap, t: float) -> PerceptionMemory:
+    """Mark the coverage cells the beams crossed, and the regions visited."""
+    coverage, visits = mem.coverage.copy(), mem.visits.copy()
+    rows, cols = coverage.shape
+    if laser is not None and laser.points is not None and len(laser.points):
+        pts = mg.to_world(laser.points, pose)
+        d = pts - np.array(pose[:2])
+        r = np.hypot(d[:, 0], d[:, 1])
+        scale = np.minimum(1.0, COVERAGE_RANGE / np.maximum(r, 1e-9))
+        fractions = np.linspace(0.0, 1.0, int(COVERAGE_RANGE / (COVERAGE_CELL / 2)) + 1)
+        samples = np.array(pose[:2]) + (d * scale[:, None])[:, None, :] * fractions[None, :, None]
+        ij = np.floor((samples.reshape(-1, 2) - np.array(fmap.grid.origin_xy)) / COVERAGE_CELL).astype(int)
+        ok = (ij[:, 0] >= 0) & (ij[:, 0] < cols) & (ij[:, 1] >= 0) & (ij[:, 1] < rows)
+        coverage[ij[ok, 1], ij[ok, 0]] = True
+    vr, vc = visits.shape
+    cy = (np.arange(vr) + 0.5) * (rows * COVERAGE_CELL / vr) + fmap.grid.origin_xy[1]
+    cx = (np.arange(vc) + 0.5) * (cols * COVERAGE_CELL / vc) + fmap.grid.origin_xy[0]
+    half = REGION / 2 + VISIT_RADIUS
+    near = (np.abs(cy[:, None] - pose[1]) <= half) & (np.abs(cx[None, :] - pose[0]) <= half)
+    visits[near] = t
+    coverage.flags.writeable = False
+    visits.flags.writeable = False
+    return replace(mem, coverage=coverage, visits=visits)
+
+
+def _exploration(mem: PerceptionMemory, fmap: FactoryMap, t: float):
+    seen = int((mem.coverage & fmap.open_mask).sum())
+    unknown = 1.0 - seen / max(1, fmap.open_cells)
+    visits = mem.visits
+    k = int(np.argmin(visits))        # the first among the oldest (ties by index)
+    i, j = divmod(k, visits.shape[1])
+    rows, cols = mem.coverage.shape
+    centre = (fmap.grid.origin_xy[0] + (j + 0.5) * cols * COVERAGE_CELL / visits.shape[1],
+              fmap.grid.origin_xy[1] + (i + 0.5) * rows * COVERAGE_CELL / visits.shape[0])
+    age = t - float(visits[i, j]) if math.isfinite(visits[i, j]) else t
+    return unknown, age, centre
+
+
+def frontiers(mem: PerceptionMemory, fmap: FactoryMap, pose, count: int = FRONTIERS) -> tuple:
+    """Centres of the nearest open coverage cells not yet swept (ties by cell index)."""
+    unseen = (fmap.open_mask & ~mem.coverage).ravel()
+    if not unseen.any():
+        return ()
+    centres = _coverage_centres(fmap.grid)[unseen]
+    d = np.hypot(centres[:, 0] - pose[0], centres[:, 1] - pose[1])
+    order = np.lexsort((np.arange(len(d)), d))[:count]
+    return tuple((round(float(centres[k, 0]), 3), round(float(centres[k, 1]), 3)) for k in order)
+
+
+def _inventory(mem: PerceptionMemory, visible: tuple[PerceivedTag, ...], cargo: tuple, fmap: FactoryMap,
+               t: float) -> tuple[PerceptionMemory, tuple[Discrepancy, ...]]:
+    """Sightings of packages at locations, checked locations, and the three discrepancies.
+
+    Packages on board or granted to this robot are its own errand, not inventory."""
+    sightings = [s for s in mem.sightings if t - s[2] <= 60.0]
+    checked = [c for c in mem.checked if t - c[1] <= 60.0]
+    mine = set(cargo) | {g.tag for g in mem.grants}
+    for tag in visible:
+        if tag.kind == "package" and tag.id not in mine:
+            loc = _nearest_location(fmap, tag)
+            if loc is not None:
+                sightings = [s for s in sightings if s[1] != tag.id] + [(loc, tag.id, t)]
+        elif tag.kind in ("spot", "shelf_slot") and tag.distance <= CHECK_DISTANCE:
+            checked = [c for c in checked if c[0] != tag.name] + [(tag.name, t)]
+    expected = {}
+    for tag, kind, _, location in mem.tag_info:
+        if kind == "package" and location in fmap.locations and tag not in cargo:
+            expected[location] = tag
+    where = {tag: loc for loc, tag, _ in sightings}
+    found = []
+    for loc, tag, when in sightings:
+        gm_loc = next((x[3] for x in mem.tag_info if x[0] == tag), None)
+        if gm_loc is None or gm_loc == loc:
+            continue
+        want = expected.get(loc, 0)
+        found.append(Discrepancy("wrong" if want else "unexpected", loc, want, tag, when))
+    for loc, when in checked:
+        want = expected.get(loc)
+        if want and where.get(want) != loc and t - when <= MISSING_AFTER \
+                and not any(s[0] == loc and s[1] == want and t - s[2] <= MISSING_AFTER for s in sightings):
+            # Only once the location has been in view a while without its package.
+            first = min((c[1] for c in mem.checked if c[0] == loc), default=t)
+            if t - first >= MISSING_AFTER:
+                found.append(Discrepancy("missing", loc, want, 0, when))
+    found.sort(key=lambda d: (d.location, d.kind, d.seen))
+    return replace(mem, sightings=tuple(sightings)[-RECENT:], checked=tuple(checked)[-RECENT:]), tuple(found)
+
+
+def _nearest_location(fmap: FactoryMap, tag: PerceivedTag) -> str | None:
+    best, best_d = None, AT_LOCATION
+    for name, loc in fmap.locations.items():
+        gx, gy, gz, _ = loc.grasp
+        d = math.sqrt((gx - tag.x) ** 2 + (gy - tag.y) ** 2 + (gz - tag.z) ** 2)
+        if d < best_d:
+            best, best_d = name, d
+    return best
+
+
+# ---- the proc ---------------------------------------------------------------------------
+
+
+def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
+    def value(key):
+        mo = inputs.get(key)
+        return mo.value if isinstance(mo, MemoryObject) else None
+
+    t = float(inputs.get("time", 0.0))
+    slam, battery, feedback = value("slam"), value("battery_level"), value("feedback")
+    camera, laser, socket = value("camera"), value("laser"), value("socket")
+    if slam is None:
+        return {}, memory
+    pose = (slam.x, slam.y, slam.theta)
+    dt = t - memory.last_time if memory.last_time >= 0 else 0.0
+    vx = vy = 0.0
+    if memory.last_pose and dt > 0:
+        vx, vy = (pose[0] - memory.last_pose[0]) / dt, (pose[1] - memory.last_pose[1]) / dt
+
+    sent = dict((mid, key) for key, mid in (feedback.sent if feedback else ()))
+    mem = _apply_messages(memory, socket, sent, t)
+    mem = _apply_feedback(mem, feedback)
+    tracked, _ = perceive_obstacles(laser, pose, memory.obstacles, dt, fmap)
+    visible, known = perceive_tags(camera, pose, t, fmap, mem.tag_info, mem.known_tags)
+    visible = tuple(v for v in visible if t - v.seen_at <= TAG_FRESH)
+    if mem.cycle % COVERAGE_EVERY == 0:
+        mem = _sweep(mem, laser, pose, fmap, t)
+    mem, discrepancies = _inventory(mem, visible, mem.cargo, fmap, t)
+    unknown, age, stale = _exploration(mem, fmap, t)
+    frontier = frontiers(mem, fmap, pose) if unknown > 0.0 else ()
+
+    obstacles = tuple(PerceivedObstacle(o.x, o.y, o.radius, o.vx, o.vy, o.kind) for o in tracked)
+    humans = [math.hypot(o.x - pose[0], o.y - pose[1]) - o.radius for o in obstacles if o.kind == "human"]
+    closest_human = max(0.0, min(humans)) if humans else math.inf
+    speed = math.hypot(vx, vy)
+    if laser is not None and laser.points is not None and speed > 0.05:
+        heading = wrap_angle(math.atan2(vy, vx) - pose[2])
+        free = mg.free_distance(laser.points, heading, geo.BASE_WIDTH / 2 + 0.1) - geo.BASE_LENGTH / 2
+        free = max(0.0, free)
+    else:
+        free = math.inf
+    unresolved = tuple(tag.id for tag in known if tag.kind == "unknown")
+    sent_keys = tuple(key for key, _ in (feedback.sent if feedback else ()))
+    percept = Percept(
+        time=t, x=pose[0], y=pose[1], theta=pose[2], slam_degraded=slam.degraded, vx=vx, vy=vy,
+        battery=battery.level if battery else 1.0, obstacles=obstacles,
+        closest_human_distance=closest_human, free_distance=free,
+        visible_tags=visible, known_tags=known, cargo=mem.cargo,
+        slots_occupied=feedback.slots if feedback else (), open_requests=mem.open_requests,
+        open_count=mem.open_count, grants=mem.grants, rejected_claims=mem.rejected, acked=mem.acked,
+        sent=sent_keys, pending_replies=(),
+        move_feedback=feedback.move if feedback else ActionFeedback("move"),
+        arm_feedback=feedback.arm if feedback else ActionFeedback("pick"),
+        discrepancies=discrepancies,
+        checked=tuple(c[0] for c in mem.checked), sightings=tuple((s[0], s[1]) for s in mem.sightings),
+        unresolved_tags=unresolved,
+        unknown_fraction=unknown, oldest_visit_age=age, stale_region=stale, frontiers=frontier, attended=mem.attended,
+        mean_attend_time=mem.attend_total / mem.attended if mem.attended else 0.0)
+    mem = replace(mem, cycle=mem.cycle + 1, last_time=t, last_pose=pose, obstacles=tracked, known_tags=known)
+    counts = {"missing": 0, "wrong": 0, "unexpected": 0}
+    for d in discrepancies:
+        counts[d.kind] += 1
+    outputs = {
+        "percept": MemoryObject("Percept", percept),
+        "humans": HumanCareInput(closest_human),
+        "obstacle": DangerInput(free),
+        "battery": EnergyInput(percept.battery),
+        "transport_requests": TransportationInput(percept.open_count),
+        "messages": CommunicationInput(len(percept.pending_replies)),
+        "inventory": ConsistencyInput(counts["missing"], counts["wrong"], counts["unexpected"]),
+        "exploration": CuriosityInput(unknown, age),
+        "performance": SelfCriticismInput(percept.mean_attend_time, percept.attended),
+    }
+    return outputs, mem
+
+
+class PerceptionCodelet(Codelet):
+    """Paper 4.1.2: the Perception codelet (see module doc)."""
+
+    inputs = {"camera": MemoryObject, "laser": MemoryObject, "socket": MemoryObject,
+              "battery_level": MemoryObject, "slam": MemoryObject, "feedback": MemoryObject}
+    outputs = {"percept": None, "humans": None, "obstacle": None, "battery": None,
+               "transport_requests": None, "messages": None, "inventory": None, "exploration": None,
+               "performance": None}
+    clock = True
+    skip_unchanged = False       # the laser points are arrays; every cycle is new
+    period = SYSTEM1_PERIOD
+    proc = staticmethod(perception_proc)
+
+    def __init__(self, robot: str, fmap: FactoryMap, **kwargs):
+        super().__init__(robot, params=fmap, memory=initial_memory(fmap), **kwargs)
