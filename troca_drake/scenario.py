@@ -179,6 +179,19 @@ class Sensing:
 
 
 @dc.dataclass
+class DriveConfig:
+    priority: float = 0.0          # MECA's priority (> 0): 0.5 + priority when urgent; 0 = the codelet's default
+    urgency_threshold: float = 0.0 # simple activation at which the drive turns urgent; 0 = default, > 1 never
+
+
+@dc.dataclass
+class Mind:
+    period: float = 0.1            # s, System 1 codelets (sensory to motor)
+    security_distance: float = 1.0 # m, HumanCare: the robot stops while a person is this close
+    drives: dict[str, DriveConfig] = dc.field(default_factory=dict)  # by drive name, e.g. Energy
+
+
+@dc.dataclass
 class Output:
     replay_fps: float = 4.0       # Meshcat recording frames per simulated second
     log_rate_hz: float = 5.0      # MCAP pose/battery topics
@@ -203,6 +216,7 @@ class Scenario:
     humans: Humans = dc.field(default_factory=Humans)
     network: Network = dc.field(default_factory=Network)
     sensing: Sensing = dc.field(default_factory=Sensing)
+    mind: Mind = dc.field(default_factory=Mind)
     output: Output = dc.field(default_factory=Output)
 
 
@@ -799,6 +813,23 @@ def _check_top_level(s: Scenario) -> None:
         _fail("floor.wall_thickness", f"must be >= 0 m, got {s.floor.wall_thickness}")
 
 
+DRIVE_NAMES = ("HumanCare", "DangerAvoidance", "Energy", "Transportation", "Communication", "Consistency",
+               "Curiosity", "SelfCriticism")
+
+
+def _check_mind(s: Scenario) -> None:
+    _check_positive(s.mind.period, "mind.period", " (s)")
+    _check_positive(s.mind.security_distance, "mind.security_distance", " (m)")
+    for name, drive in s.mind.drives.items():
+        path = f"mind.drives.{name}"
+        if name not in DRIVE_NAMES:
+            _fail(path, f"unknown drive '{name}'; drives are {', '.join(DRIVE_NAMES)}")
+        if not (_number(drive.priority) and drive.priority >= 0):
+            _fail(f"{path}.priority", f"must be > 0 (or 0 for the default), got {drive.priority}")
+        if not (_number(drive.urgency_threshold) and drive.urgency_threshold >= 0):
+            _fail(f"{path}.urgency_threshold", f"must be > 0 (or 0 for the default), got {drive.urgency_threshold}")
+
+
 def _check_sensing(s: Scenario) -> None:
     sensing = s.sensing
     if sensing.camera not in CAMERA_MODES:
@@ -1075,6 +1106,7 @@ def validate(scenario: Scenario) -> None:
     """Raise ScenarioError naming the first problem found, or return."""
     _check_top_level(scenario)
     _check_sensing(scenario)
+    _check_mind(scenario)
     _check_people_and_network(scenario)
     _check_shapes(scenario)
     _check_names(scenario)

@@ -11,8 +11,10 @@ controller).  The flow (DESIGN.md, "The mind"):
 
 Pipelining.  Every System 1 codelet runs at 10 Hz, and outputs come from
 state, so each stage sees what the stage before wrote in an earlier update.
-The stages are offset by STAGE_OFFSET (one plant step), in flow order, so a
-sensation reaches the motors within the same 0.1 s period instead of nine.
+The stages are offset by one plant step, in flow order, so a sensation
+reaches the motors within the same 0.1 s period instead of nine.  The
+scenario's ``mind`` section sets the period, the security distance and each
+drive's priority and urgency threshold.
 
 Ports.  Inputs are robot-interface outputs only (named as in
 ``interfaces.SENSOR_PORTS``): aruco_json, scan_front, scan_back, inbox,
@@ -26,20 +28,21 @@ winning plan, -1 for none; its current step]).
 
 from __future__ import annotations
 
-import numpy as np
+from dataclasses import replace
+
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
 from troca_drake.interfaces import abstract_value
 from troca_drake.mind import actions, motor, sensory
 from troca_drake.mind.memory import MemoryContainer, MemoryObject
-from troca_drake.mind.motivation import DRIVE_SLOTS, MOTIVATIONAL_CODELETS
+from troca_drake.mind.motivation import (DRIVE_SLOTS, MOTIVATIONAL_CODELETS, DriveParams, HumanCareShape,
+                                         MotivationalParams)
 from troca_drake.mind.multistep import (AvoidCollisionCodelet, ExplorationCodelet, GoToEnergySpotCodelet,
                                         ProvideTransportationCodelet)
 from troca_drake.mind.perception import FactoryMap, PerceptionCodelet
-from troca_drake.mind.plans import SYSTEM1_PERIOD, ActivityTrackingCodelet
+from troca_drake.mind.plans import ActivityTrackingCodelet
 from troca_drake.navigation import OccupancyGrid
 
-STAGE_OFFSET = 0.01       # s, one plant step between pipeline stages
 MONITOR_PORTS = ("mind.drives", "mind.plan")
 # Plan container slots: AvoidCollision first, so it wins an evaluation tie.
 PLAN_SLOTS = ("AvoidCollision", "GoToEnergySpot", "ProvideTransportation", "Exploration")
@@ -73,6 +76,21 @@ class MindMonitor(LeafSystem):
             output.SetFromVector([float(PLAN_SLOTS.index(plan.requester)), float(plan.current_step)])
 
 
+def drive_params(mind, cls) -> MotivationalParams:
+    """A motivational codelet's params with the scenario's priority / urgency threshold / security distance."""
+    params = cls.params
+    config = mind.drives.get(cls.drive_name)
+    drive = params.drive
+    if config is not None:
+        drive = DriveParams(config.priority or drive.priority,
+                            config.urgency_threshold or drive.urgency_threshold)
+    shape = params.shape
+    if isinstance(shape, HumanCareShape):
+        shape = replace(shape, security_distance=mind.security_distance,
+                        awareness_distance=max(shape.awareness_distance, mind.security_distance + 0.5))
+    return MotivationalParams(drive, shape)
+
+
 def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: OccupancyGrid | None = None) -> Diagram:
     """The TROCA mind of robot `index` (see module doc).  `grid` is the inflated route map,
     `static_grid` the uninflated map of static structure (laser points on it are explained)."""
@@ -82,21 +100,22 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
         static_grid = static_map(scenario)
     fmap = FactoryMap.from_scenario(scenario, robot, static_grid)
     b = DiagramBuilder()
-    period = SYSTEM1_PERIOD
+    period = scenario.mind.period
+    step = min(scenario.time_step, period / 10)
 
     def stage(k: int) -> float:
-        return k * STAGE_OFFSET
+        return k * step
 
     def add(system):
         return b.AddSystem(system)
 
     # Sensory codelets (stage 0) on the robot interface.
-    camera = add(sensory.CameraCodelet(robot, offset=stage(0)))
-    laser = add(sensory.LaserRangeFinderCodelet(robot, offset=stage(0)))
-    socket = add(sensory.SocketCodelet(robot, offset=stage(0)))
-    battery = add(sensory.BatteryCodelet(robot, offset=stage(0)))
-    slam = add(sensory.SlamCodelet(robot, offset=stage(0)))
-    feedback = add(sensory.FeedbackCodelet(robot, slots=scenario.robots[index].slots, offset=stage(0)))
+    camera = add(sensory.CameraCodelet(robot, period=period, offset=stage(0)))
+    laser = add(sensory.LaserRangeFinderCodelet(robot, period=period, offset=stage(0)))
+    socket = add(sensory.SocketCodelet(robot, period=period, offset=stage(0)))
+    battery = add(sensory.BatteryCodelet(robot, period=period, offset=stage(0)))
+    slam = add(sensory.SlamCodelet(robot, period=period, offset=stage(0)))
+    feedback = add(sensory.FeedbackCodelet(robot, slots=scenario.robots[index].slots, period=period, offset=stage(0)))
     for system, ports in ((camera, ("aruco_json",)), (laser, ("scan_front", "scan_back")), (socket, ("inbox",)),
                           (battery, ("battery",)), (slam, ("slam_pose", "slam_degraded")),
                           (feedback, ("move_feedback", "arm_feedback", "slot_occupancy"))):
@@ -104,7 +123,7 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
             b.ExportInput(system.GetInputPort(port), port)
 
     # Perception (stage 1).
-    perception = add(PerceptionCodelet(robot, fmap, offset=stage(1)))
+    perception = add(PerceptionCodelet(robot, fmap, period=period, offset=stage(1)))
     for name, system in (("camera", camera), ("laser", laser), ("socket", socket),
                          ("battery_level", battery), ("slam", slam), ("feedback", feedback)):
         b.Connect(system.GetOutputPort(name), perception.GetInputPort(name))
@@ -114,7 +133,7 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
     drives = {}
     drives_memory = add(MemoryContainer("Drives", DRIVE_SLOTS, period=period, robot=robot, offset=stage(3)))
     for cls in MOTIVATIONAL_CODELETS:
-        codelet = add(cls(robot, period=period, offset=stage(2)))
+        codelet = add(cls(robot, params=drive_params(scenario.mind, cls), period=period, offset=stage(2)))
         b.Connect(perception.GetOutputPort(cls.input_port), codelet.GetInputPort(cls.input_port))
         drives[cls.output_port] = codelet.GetOutputPort(cls.output_port)
         b.Connect(drives[cls.output_port], drives_memory.GetInputPort(f"{cls.drive_name}Drive"))
@@ -124,12 +143,13 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
     plan_memory = add(MemoryContainer("Plan", PLAN_SLOTS, period=period, robot=robot, offset=stage(4)))
     request_memory = add(MemoryContainer("PlanRequest", tuple(f"R_{s}" for s in PLAN_SLOTS), period=period,
                                          robot=robot, offset=stage(4)))
-    tracking = add(ActivityTrackingCodelet(robot, offset=stage(5)))
+    tracking = add(ActivityTrackingCodelet(robot, period=period, offset=stage(5)))
     multistep = {
-        "AvoidCollision": add(AvoidCollisionCodelet(robot, offset=stage(3))),
-        "GoToEnergySpot": add(GoToEnergySpotCodelet(robot, fmap, grid, offset=stage(3))),
-        "ProvideTransportation": add(ProvideTransportationCodelet(robot, fmap, grid, offset=stage(3))),
-        "Exploration": add(ExplorationCodelet(robot, fmap, grid, offset=stage(3))),
+        "AvoidCollision": add(AvoidCollisionCodelet(robot, params=scenario.mind.security_distance,
+                                                    period=period, offset=stage(3))),
+        "GoToEnergySpot": add(GoToEnergySpotCodelet(robot, fmap, grid, period=period, offset=stage(3))),
+        "ProvideTransportation": add(ProvideTransportationCodelet(robot, fmap, grid, period=period, offset=stage(3))),
+        "Exploration": add(ExplorationCodelet(robot, fmap, grid, period=period, offset=stage(3))),
     }
     for name, codelet in multistep.items():
         for k in range(codelet.num_input_ports()):
@@ -150,10 +170,10 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
     # Action codelets (stage 6) and the Motor Memory containers (stage 7).
     containers = {name: add(MemoryContainer(name, slots, period=period, robot=robot, offset=stage(7)))
                   for name, slots in MOTOR_MEMORY.items()}
-    move = add(actions.MoveToLocationCodelet(robot, offset=stage(6)))
-    pick = add(actions.PickCodelet(robot, fmap, offset=stage(6)))
-    place = add(actions.PlaceCodelet(robot, fmap, offset=stage(6)))
-    communication = add(actions.CommunicationCodelet(robot, offset=stage(6)))
+    move = add(actions.MoveToLocationCodelet(robot, period=period, offset=stage(6)))
+    pick = add(actions.PickCodelet(robot, fmap, period=period, offset=stage(6)))
+    place = add(actions.PlaceCodelet(robot, fmap, period=period, offset=stage(6)))
+    communication = add(actions.CommunicationCodelet(robot, period=period, offset=stage(6)))
     display = add(actions.DisplayWritingCodelet(robot, offset=stage(6)))
     for codelet, slot, container, out in ((move, "MoveToLocation", "MIR100", "mir100"),
                                           (pick, "Pick", "UR5", "ur5"), (place, "Place", "UR5", "ur5"),
@@ -169,9 +189,9 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
     b.Connect(drives_memory.GetOutputPort("winner"), display.GetInputPort("motivation"))
 
     # Motor codelets (stage 8) -> the robot interface.
-    mir100 = add(motor.MIR100MotorCodelet(robot, offset=stage(8)))
-    ur5 = add(motor.UR5MotorCodelet(robot, offset=stage(8)))
-    socket_motor = add(motor.SocketMotorCodelet(robot, offset=stage(8)))
+    mir100 = add(motor.MIR100MotorCodelet(robot, period=period, offset=stage(8)))
+    ur5 = add(motor.UR5MotorCodelet(robot, period=period, offset=stage(8)))
+    socket_motor = add(motor.SocketMotorCodelet(robot, period=period, offset=stage(8)))
     display_motor = add(motor.DisplayMotorCodelet(robot, offset=stage(8)))
     for codelet, container in ((mir100, "MIR100"), (ur5, "UR5"), (socket_motor, "Socket"),
                                (display_motor, "Display")):

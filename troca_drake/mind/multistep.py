@@ -56,7 +56,7 @@ from troca_drake.systems.robot import wrap_angle
 CHARGING_ACTIVATION = 0.9     # while GoToEnergySpot's plan runs after an urgent start
 CHARGED_LEVEL = 0.9           # state of charge at which charging ends
 COMMITTED_ACTIVATION = 0.7    # a granted transport, whatever the Transportation drive says
-SECURITY_DISTANCE = 1.0       # m, HumanCare: stop while a human is this close
+SECURITY_DISTANCE = 1.0       # m, HumanCare: stop while a human is this close (scenario mind.security_distance)
 CLEAR_MARGIN = 0.3            # m, resume only once the human is this much farther
 CLEARANCE = geo.FOOTPRINT_RADIUS + 0.15   # m, AvoidCollision keeps obstacle points this far from the centre
 FINAL_APPROACH = 0.6          # m, straight in to a service pose
@@ -252,7 +252,7 @@ def obstacle_points(p: Percept, samples: int = 8) -> np.ndarray:
     return np.concatenate(rims)
 
 
-def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
+def avoid_collision_proc(inputs: dict, memory: MultistepMemory, security_distance: float):
     me = "AvoidCollision"
     p = _percept(inputs)
     danger, human = inputs.get("danger_avoidance_drive"), inputs.get("human_care_drive")
@@ -262,11 +262,11 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
     mode = memory.extra[0] if memory.extra else ""
     status = _status(inputs, memory)
     # Human care: stop and wait until the closest human is beyond the security limit.
-    if p.closest_human_distance <= SECURITY_DISTANCE or (mode == "hold" and status == RUNNING_PLAN):
+    if p.closest_human_distance <= security_distance or (mode == "hold" and status == RUNNING_PLAN):
         if mode != "hold" or memory.plan is None:
             step = PlanStep("MoveToLocation", (("hold", True), ("label", "waiting for a human")),
                             termination=("all", ("move_succeeded", "?"),
-                                         ("human_clear", SECURITY_DISTANCE + CLEAR_MARGIN)))
+                                         ("human_clear", security_distance + CLEAR_MARGIN)))
             plan, memory = new_plan(memory, me, [step], 1.0, "waiting for a human to pass")
             memory = replace(memory, extra=("hold",), note="human")
         return _write(me, memory.plan, 1.0), memory
@@ -289,6 +289,7 @@ class AvoidCollisionCodelet(Codelet):
               "human_care_drive": MemoryObject, "plan_progress": tuple, "global_input": MemoryObject}
     outputs = {"plan": None, "plan_request": None}
     memory = MultistepMemory(extra=("",))
+    params = SECURITY_DISTANCE
     period = SYSTEM1_PERIOD
     proc = staticmethod(avoid_collision_proc)
 
