@@ -68,11 +68,9 @@ def test_two_robots(one_cell_text):
     assert inputs == {f"{r}.{p}" for r in ("troca_1", "troca_2") for p in itf.COMMAND_PORTS}
 
 
-def test_unknown_or_unbuilt_controllers_are_refused(one_cell):
+def test_unknown_controllers_are_refused(one_cell):
     with pytest.raises(ValueError, match="unknown controller"):
         build(one_cell, controller="magic")
-    with pytest.raises(NotImplementedError):
-        build(one_cell, controller="troca")
 
 
 def test_no_controller_input_is_connected_to_ground_truth(one_cell_text):

@@ -47,6 +47,7 @@ TAG_AT_LOCATION = 0.15        # m, ... if it lies this close to the location's g
 STATUS_PERIOD = 2.0           # s, the GM reopens a silent robot's requests after 10 s
 QUERY_PERIOD = 15.0           # s, requests_query (the GM also broadcasts every change)
 INVENTORY_PERIOD = 10.0       # s, at most one inventory report this often
+DISCREPANCY_PERIOD = 2.0      # s, ... and this often while a discrepancy is seen
 OUTGOING_WINDOW = 16          # messages the Communication slot holds (the socket motor sends each once)
 
 
@@ -220,7 +221,9 @@ def communication_proc(inputs: dict, memory: CommunicationMemory, params):
     # Inventory (Consistency drive): what was checked and seen, when it changed.
     report = (tuple(sorted(set(p.checked))), tuple(sorted(set(p.sightings))))
     consistency = inputs.get("consistency_drive")
-    if (report[0] or report[1]) and report != memory.reported and t - memory.last_inventory >= INVENTORY_PERIOD:
+    # A discrepancy (the Consistency drive up) is reported at once; plain checks every INVENTORY_PERIOD.
+    wait = DISCREPANCY_PERIOD if p.discrepancies else INVENTORY_PERIOD
+    if (report[0] or report[1]) and report != memory.reported and t - memory.last_inventory >= wait:
         key, memory = _next_key(memory, "inventory")
         memory = _queue(memory, OutgoingMessage(key, "inventory_report", GM,
                                                 (("checked", report[0]), ("seen", report[1]))))

@@ -12,7 +12,7 @@ controller).  The flow (DESIGN.md, "The mind"):
 Pipelining.  Every System 1 codelet runs at 10 Hz, and outputs come from
 state, so each stage sees what the stage before wrote in an earlier update.
 The stages are offset by one plant step, in flow order, so a sensation
-reaches the motors within the same 0.1 s period instead of nine.  The
+reaches the motors within the same 0.1 s period instead of eight later.  The
 scenario's ``mind`` section sets the period, the security distance and each
 drive's priority and urgency threshold.
 

@@ -4,8 +4,8 @@ Paper 4.1.4 and Fig. 9.  Each motivational codelet turns one need into a drive,
 the measure of that need's dissatisfaction.  It does so in two steps:
 
 1. A pure *simple activation* ``a`` in [0, 1] of a small input value, monotonic
-   in that input.  These inputs are minimal stand-ins until the Percept exists;
-   the Perception side fills them in.
+   in that input.  The Perception codelet puts out one such input per drive,
+   derived from the Percept.
 2. MECA's formula (CST ``MotivationalCodelet.verifingUrgencyThreshold``), with the
    emotional distortion ``e``:
 

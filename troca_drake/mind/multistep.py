@@ -32,8 +32,11 @@ Exploration            Curiosity, Consistency                     unseen floor f
 =====================  =========================================  ======================
 
 Command ids: plan_id = serial * 8 + codelet index, and a step's command id
-is plan_id * 64 + step index + 1, so every robot command and message key is
-unique and tied to its step.
+is plan_id * STEPS_PER_PLAN + step index + 1, so every robot command and
+message key is unique and tied to its step.
+
+The shell's activation (its ``activation`` port, which a consciousness
+codelet can read) is MECA's: the mean of the codelet's drives.
 """
 
 from __future__ import annotations
@@ -64,7 +67,15 @@ MAX_MOVE_RETRIES = 3
 MAX_PICK_RETRIES = 1
 CLAIM_AVOID = 60.0            # s, a request whose claim was rejected is not claimed again for this long
 INSPECTION_STANDOFF = 1.4     # m, a shelf pass drives parallel to the shelf face this far out
+STEPS_PER_PLAN = 256          # command ids: plan_id * STEPS_PER_PLAN + step index + 1
 CODELET_INDEX = {"GoToEnergySpot": 0, "AvoidCollision": 1, "ProvideTransportation": 2, "Exploration": 3}
+
+
+def drives_activation(*keys):
+    """The shell's activation for a multistep codelet: MECA's mean of its drives' evaluations."""
+    def activation(inputs: dict, memory, params) -> float:
+        return mean_activation(*(inputs.get(k) for k in keys))
+    return activation
 
 
 def drive_value(mo) -> float:
@@ -95,8 +106,11 @@ class MultistepMemory:
 
 def new_plan(memory: MultistepMemory, requester: str, steps: list[PlanStep], activation: float,
              purpose: str) -> tuple[Plan, MultistepMemory]:
+    if len(steps) >= STEPS_PER_PLAN:
+        raise ValueError(f"{requester}: a plan of {len(steps)} steps exceeds {STEPS_PER_PLAN - 1}")
     plan_id = memory.serial * 8 + CODELET_INDEX[requester]
-    numbered = tuple(replace(s, command_id=plan_id * 64 + i + 1, termination=_bind(s.termination, plan_id * 64 + i + 1))
+    numbered = tuple(replace(s, command_id=plan_id * STEPS_PER_PLAN + i + 1,
+                             termination=_bind(s.termination, plan_id * STEPS_PER_PLAN + i + 1))
                      for i, s in enumerate(steps))
     plan = Plan(plan_id, requester, numbered, 0, activation, purpose)
     return plan, replace(memory, serial=memory.serial + 1, plan=plan)
@@ -234,6 +248,7 @@ class GoToEnergySpotCodelet(Codelet):
     outputs = {"plan": None, "plan_request": None}
     memory = MultistepMemory(extra=(False,))
     period = SYSTEM1_PERIOD
+    activation = staticmethod(drives_activation("energy_drive"))
     proc = staticmethod(go_to_energy_spot_proc)
 
     def __init__(self, robot: str, fmap: FactoryMap, grid: OccupancyGrid, **kwargs):
@@ -261,8 +276,10 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, security_distanc
     activation = mean_activation(danger, human)
     mode = memory.extra[0] if memory.extra else ""
     status = _status(inputs, memory)
-    # Human care: stop and wait until the closest human is beyond the security limit.
-    if p.closest_human_distance <= security_distance or (mode == "hold" and status == RUNNING_PLAN):
+    # Human care (its drive is urgent within the security distance): stop and wait
+    # until the closest human is beyond the security limit.
+    if drive_urgent(human) or p.closest_human_distance <= security_distance \
+            or (mode == "hold" and status == RUNNING_PLAN):
         if mode != "hold" or memory.plan is None:
             step = PlanStep("MoveToLocation", (("hold", True), ("label", "waiting for a human")),
                             termination=("all", ("move_succeeded", "?"),
@@ -291,6 +308,7 @@ class AvoidCollisionCodelet(Codelet):
     memory = MultistepMemory(extra=("",))
     params = SECURITY_DISTANCE
     period = SYSTEM1_PERIOD
+    activation = staticmethod(drives_activation("danger_avoidance_drive", "human_care_drive"))
     proc = staticmethod(avoid_collision_proc)
 
 
@@ -441,6 +459,7 @@ class ProvideTransportationCodelet(Codelet):
     outputs = {"plan": None, "plan_request": None}
     memory = MultistepMemory(extra=("",))
     period = SYSTEM1_PERIOD
+    activation = staticmethod(drives_activation("transportation_drive"))
     proc = staticmethod(provide_transportation_proc)
 
     def __init__(self, robot: str, fmap: FactoryMap, grid: OccupancyGrid, **kwargs):
@@ -533,12 +552,12 @@ class ExplorationCodelet(Codelet):
     outputs = {"plan": None, "plan_request": None}
     memory = MultistepMemory()
     period = SYSTEM1_PERIOD
+    activation = staticmethod(drives_activation("curiosity_drive", "consistency_drive"))
     proc = staticmethod(exploration_proc)
 
     def __init__(self, robot: str, fmap: FactoryMap, grid: OccupancyGrid, **kwargs):
         super().__init__(robot, params=(fmap, grid, shelf_passes(fmap)), **kwargs)
 
 
-MULTISTEP_CODELETS = (GoToEnergySpotCodelet, AvoidCollisionCodelet, ProvideTransportationCodelet,
+MULTISTEP_CODELETS = (AvoidCollisionCodelet, GoToEnergySpotCodelet, ProvideTransportationCodelet,
                       ExplorationCodelet)
-PLAN_SLOTS = tuple(c.__name__.removesuffix("Codelet") for c in MULTISTEP_CODELETS)
