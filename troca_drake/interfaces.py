@@ -216,10 +216,12 @@ class TagDetections:
             for j, entry in enumerate(side):
                 if not isinstance(entry, dict) or "id" not in entry or "pose" not in entry:
                     raise ValueError(f"ARUCO JSON [{k}][{j}] must be an object with 'id' and 'pose'")
-                pose = entry["pose"]
-                if not isinstance(entry["id"], int) or not isinstance(pose, list) or len(pose) != 7 \
-                        or not all(isinstance(v, (int, float)) for v in pose):
-                    raise ValueError(f"ARUCO JSON [{k}][{j}]: 'id' must be an int and 'pose' 7 numbers")
+                pose, tag = entry["pose"], entry["id"]
+                if isinstance(tag, bool) or not isinstance(tag, int) or tag < 0:
+                    raise ValueError(f"ARUCO JSON [{k}][{j}]: 'id' must be a non-negative int, got {tag!r}")
+                if not isinstance(pose, list) or len(pose) != 7 or not all(
+                        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in pose):
+                    raise ValueError(f"ARUCO JSON [{k}][{j}]: 'pose' must be 7 finite numbers")
                 out.append(TagDetection(entry["id"], tuple(float(v) for v in pose)))
             sides.append(tuple(out))
         return TagDetections(stamp, sides[0], sides[1])

@@ -54,6 +54,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from troca_drake.interfaces import abstract_value
+from troca_drake.messages import Window
 from troca_drake.mind.memory import DEFAULT_PERIOD, MemoryObject, same
 
 Proc = Callable[[dict, Any, Any], tuple[dict, Any]]
@@ -201,7 +202,8 @@ class Codelet(LeafSystem):
 
     def _update(self, context, state):
         values = self.read_inputs(context)
-        key = tuple(tuple(v.tolist()) if isinstance(v, np.ndarray) else v for v in values.values())
+        # A Window is shared, not deep-copied, by Drake's per-update state copy.
+        key = Window(tuple(v.tolist()) if isinstance(v, np.ndarray) else v for v in values.values())
         if self.skip_unchanged and same(key, context.get_abstract_state(int(self._last_inputs)).get_value()):
             return
         memory = self.memory_value(context)

@@ -128,8 +128,13 @@ def unexplained(points_world: np.ndarray, grid: OccupancyGrid, margin: float) ->
     pts = np.asarray(points_world, dtype=float).reshape(-1, 2)
     if len(pts) == 0:
         return np.zeros(0, dtype=bool)
-    # occupied_at is True off the grid too, which is exactly "explained".
-    return ~_inflated(grid, margin).occupied_at(pts)
+    # occupied_at is True off the grid too, which is exactly "explained"; the walls
+    # beyond the grid's edge are not inflated into it, so the edge band counts too.
+    ox, oy = grid.origin_xy
+    rows, cols = grid.shape
+    inside = (pts[:, 0] >= ox + margin) & (pts[:, 0] <= ox + cols * grid.resolution - margin) & \
+        (pts[:, 1] >= oy + margin) & (pts[:, 1] <= oy + rows * grid.resolution - margin)
+    return ~_inflated(grid, margin).occupied_at(pts) & inside
 
 
 # ---- clustering -----------------------------------------------------------------------

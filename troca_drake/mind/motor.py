@@ -97,7 +97,9 @@ def socket_motor_proc(inputs: dict, memory: SocketMotorMemory, robot: str):
             message = msgs.make(m.kind, robot, m.recipient, next_id, float(inputs.get("time", 0.0)),
                                 **dict(m.fields))
         except (TypeError, ValueError, KeyError):
-            continue      # a malformed intent is dropped, never sent half-made
+            message = None
+        if message is None or msgs.validate(message) is not None:
+            continue      # a malformed intent is dropped, never sent half-made (and uses no msg_id)
         new.append(message)
         sent = (sent + ((m.key, next_id),))[-SENT_WINDOW:]
         sent_keys.add(m.key)

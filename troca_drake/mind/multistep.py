@@ -42,11 +42,12 @@ codelet can read) is MECA's: the mean of the codelet's drives.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
 from troca_drake import robot_geometry as geo
+from troca_drake.interfaces import value_type
 from troca_drake.mind import geometry as mg
 from troca_drake.mind.codelet import Codelet
 from troca_drake.mind.memories import (DONE, FAILED_PLAN, RUNNING_PLAN, Percept, Plan, PlanRequest, PlanStep)
@@ -94,7 +95,7 @@ def mean_activation(*drives) -> float:
 # ---- building plans ---------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
+@value_type
 class MultistepMemory:
     serial: int = 0               # plans built so far
     plan: Plan | None = None      # the plan in the slot

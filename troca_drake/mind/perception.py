@@ -51,9 +51,11 @@ from troca_drake.mind.plans import SYSTEM1_PERIOD
 from troca_drake.navigation import OccupancyGrid
 from troca_drake.systems.robot import wrap_angle
 
-MAP_MARGIN = 0.15          # m, laser points this close to mapped structure are "explained"
+MAP_MARGIN = 0.15          # m, laser points this close to mapped structure are "explained"...
+FAR_MARGIN = 0.30          # m, ... beyond FAR_RANGE, where a small heading error moves points more
+FAR_RANGE = 2.5            # m
 CLUSTER_GAP = 0.2          # m
-MAX_OBSTACLE_RANGE = 8.0   # m, farther clusters are not tracked
+MAX_OBSTACLE_RANGE = 5.0   # m, farther clusters are not tracked
 COVERAGE_CELL = 0.5        # m, cells of the exploration coverage grid
 COVERAGE_RANGE = 6.0       # m, a beam sweeps the floor up to this range
 COVERAGE_EVERY = 5         # cycles between coverage updates (2 Hz at 10 Hz)
@@ -80,6 +82,7 @@ class FactoryMap:
     chargers: tuple = ()                                 # (name, tag, (x, y, yaw))
     tag_kinds: dict = field(default_factory=dict)        # tag -> (kind, name)
     open_mask: np.ndarray = None                         # bool, free coverage cells of the floor
+    open_regions: np.ndarray = None                      # bool, visiting regions with open floor
     open_cells: int = 0
     slots: int = geo.DEFAULT_SLOTS
 
@@ -94,7 +97,8 @@ class FactoryMap:
         slots = next(r.slots for r in scenario.robots if r.name == robot)
         mask = _open_mask(grid)
         mask.flags.writeable = False
-        return FactoryMap(robot, grid, locs, chargers, kinds, mask, int(mask.sum()), slots)
+        return FactoryMap(robot, grid, locs, chargers, kinds, mask, _open_regions(grid, mask), int(mask.sum()),
+                          slots)
 
 
 def _coverage_shape(grid: OccupancyGrid) -> tuple[int, int]:
@@ -141,6 +145,7 @@ class PerceptionMemory:
     sightings: tuple = ()                 # (location, tag, time) recent, unreported
     checked: tuple = ()                   # (location, time) unreported
     reported: tuple = ()                  # keys of inventory reports already accepted
+    frontiers: tuple = ()                 # as of the last coverage update
 
 
 def initial_memory(fmap: FactoryMap) -> PerceptionMemory:
@@ -148,6 +153,21 @@ def initial_memory(fmap: FactoryMap) -> PerceptionMemory:
     regions = _region_shape(fmap.grid)
     return PerceptionMemory(cargo=(0,) * fmap.slots, coverage=np.zeros((rows, cols), bool),
                             visits=np.full(regions, -np.inf))
+
+
+def _open_regions(grid: OccupancyGrid, open_mask: np.ndarray) -> np.ndarray:
+    """Regions holding at least a quarter of their area in open coverage cells."""
+    vr, vc = _region_shape(grid)
+    rows, cols = open_mask.shape
+    ii = np.minimum((np.arange(rows) * vr) // rows, vr - 1)
+    jj = np.minimum((np.arange(cols) * vc) // cols, vc - 1)
+    count = np.zeros((vr, vc))
+    total = np.zeros((vr, vc))
+    np.add.at(count, (ii[:, None], jj[None, :]), open_mask)
+    np.add.at(total, (ii[:, None], jj[None, :]), 1.0)
+    out = count >= 0.25 * total
+    out.flags.writeable = False
+    return out
 
 
 def _region_shape(grid: OccupancyGrid) -> tuple[int, int]:
@@ -242,11 +262,25 @@ def perceive_obstacles(laser, pose, previous: tuple, dt: float, fmap: FactoryMap
     if laser is None or laser.points is None or len(laser.points) == 0:
         return (), np.zeros((0, 2))
     pts_w = mg.to_world(laser.points, pose)
-    near = np.hypot(pts_w[:, 0] - pose[0], pts_w[:, 1] - pose[1]) <= MAX_OBSTACLE_RANGE
-    free = mg.unexplained(pts_w, fmap.grid, MAP_MARGIN) & near
+    r = np.hypot(pts_w[:, 0] - pose[0], pts_w[:, 1] - pose[1])
+    free = np.where(r <= FAR_RANGE, mg.unexplained(pts_w, fmap.grid, MAP_MARGIN),
+                    mg.unexplained(pts_w, fmap.grid, FAR_MARGIN)) & (r <= MAX_OBSTACLE_RANGE)
     clusters = mg.cluster_points(pts_w[free], CLUSTER_GAP)
     tracked = mg.track(previous, clusters, dt if dt > 0 else SYSTEM1_PERIOD)
     return tracked, pts_w[free]
+
+
+def nearest_edge(points: np.ndarray, centre, radius: float, pose) -> float:
+    """Distance from the base centre to the nearest laser point of the obstacle at `centre`.
+
+    The scanners see only a body's near side, so the cluster's centroid lies in
+    front of its centre: the nearest point measures the body's edge directly."""
+    if len(points) == 0:
+        return math.inf
+    mine = np.hypot(points[:, 0] - centre[0], points[:, 1] - centre[1]) <= radius + 0.05
+    if not mine.any():
+        return math.inf
+    return float(np.min(np.hypot(points[mine, 0] - pose[0], points[mine, 1] - pose[1])))
 
 
 def _apply_messages(memory: PerceptionMemory, socket, sent: dict, t: float) -> PerceptionMemory:
@@ -284,6 +318,12 @@ def _apply_message(mem: PerceptionMemory, m: Message, sent: dict, t: float) -> P
         mem = replace(mem, acked=(mem.acked + (answer,))[-RECENT:])
         kind, _, rest = key.partition(".")
         rid = int(rest.split(".")[0]) if rest.split(".")[0].isdigit() else 0
+        grant = next((g for g in mem.grants if g.request_id == rid), None)
+        if k == "accepted" and grant is not None and kind in ("picked", "delivered"):
+            # The GM now has the package on board / at its destination: so does our expectation.
+            where = grant.destination if kind == "delivered" else ""
+            mem = replace(mem, tag_info=tuple(x for x in mem.tag_info if x[0] != grant.tag)
+                          + ((grant.tag, "package", str(grant.tag), where),))
         if k == "accepted" and kind in ("delivered", "failed"):
             grants = tuple(g for g in mem.grants if g.request_id != rid)
             if kind == "delivered":
@@ -348,7 +388,7 @@ def _sweep(mem: PerceptionMemory, laser, pose, fmap: FactoryMap, t: float) -> Pe
 def _exploration(mem: PerceptionMemory, fmap: FactoryMap, t: float):
     seen = int((mem.coverage & fmap.open_mask).sum())
     unknown = 1.0 - seen / max(1, fmap.open_cells)
-    visits = mem.visits
+    visits = np.where(fmap.open_regions, mem.visits, np.inf)   # only regions with open floor
     k = int(np.argmin(visits))        # the first among the oldest (ties by index)
     i, j = divmod(k, visits.shape[1])
     rows, cols = mem.coverage.shape
@@ -440,17 +480,19 @@ def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
     sent = dict((mid, key) for key, mid in (feedback.sent if feedback else ()))
     mem = _apply_messages(memory, socket, sent, t)
     mem = _apply_feedback(mem, feedback)
-    tracked, _ = perceive_obstacles(laser, pose, memory.obstacles, dt, fmap)
+    tracked, obstacle_points = perceive_obstacles(laser, pose, memory.obstacles, dt, fmap)
     visible, known = perceive_tags(camera, pose, t, fmap, mem.tag_info, mem.known_tags)
     visible = tuple(v for v in visible if t - v.seen_at <= TAG_FRESH)
     if mem.cycle % COVERAGE_EVERY == 0:
         mem = _sweep(mem, laser, pose, fmap, t)
     mem, discrepancies = _inventory(mem, visible, mem.cargo, fmap, t)
     unknown, age, stale = _exploration(mem, fmap, t)
-    frontier = frontiers(mem, fmap, pose) if unknown > 0.0 else ()
+    if mem.cycle % COVERAGE_EVERY == 0:     # the coverage changes only then
+        mem = replace(mem, frontiers=frontiers(mem, fmap, pose) if unknown > 0.0 else ())
+    frontier = mem.frontiers
 
     obstacles = tuple(PerceivedObstacle(o.x, o.y, o.radius, o.vx, o.vy, o.kind) for o in tracked)
-    humans = [math.hypot(o.x - pose[0], o.y - pose[1]) - o.radius for o in obstacles if o.kind == "human"]
+    humans = [nearest_edge(obstacle_points, (o.x, o.y), o.radius, pose) for o in obstacles if o.kind == "human"]
     closest_human = max(0.0, min(humans)) if humans else math.inf
     speed = math.hypot(vx, vy)
     if laser is not None and laser.points is not None and speed > 0.05:

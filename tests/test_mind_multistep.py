@@ -1,0 +1,374 @@
+"""The multistep codelets (paper 4.1.6): GoToEnergySpot, AvoidCollision, ProvideTransportation, Exploration."""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from troca_drake import factory
+from troca_drake import robot_geometry as geo
+from troca_drake.interfaces import SUCCEEDED, ActionFeedback
+from troca_drake.mind import multistep as ms
+from troca_drake.mind import plans as pl
+from troca_drake.mind.memories import (DONE, FAILED_PLAN, RUNNING_PLAN, Grant, OpenRequest, Percept,
+                                       PerceivedObstacle, PlanProgress)
+from troca_drake.mind.memory import MemoryObject
+from troca_drake.mind.motivation import drive_memory
+from troca_drake.mind.perception import FactoryMap
+
+ROBOT = "troca_1"
+HOME = dict(x=6.0, y=5.0, theta=0.0)
+
+
+@pytest.fixture(scope="module")
+def fmap(one_cell):
+    return FactoryMap.from_scenario(one_cell, ROBOT, factory.static_map(one_cell))
+
+
+@pytest.fixture(scope="module")
+def grid(one_cell):
+    return factory.known_map(one_cell)
+
+
+@pytest.fixture(scope="module")
+def transport(fmap, grid):
+    """A ProvideTransportation codelet (its params hold the arm-reachable locations)."""
+    return ms.ProvideTransportationCodelet(ROBOT, fmap, grid)
+
+
+def pmo(**kw):
+    kw = {**HOME, **kw}
+    kw.setdefault("cargo", (0, 0, 0, 0))
+    return MemoryObject("Percept", Percept(**kw))
+
+
+def progress(plan, status, reason="", step=0):
+    return (PlanProgress(plan.plan_id, plan.requester, step, status, reason),)
+
+
+def run_once(system, inputs: dict, t: float = 0.0):
+    ctx = system.CreateDefaultContext()
+    for name, value in inputs.items():
+        system.GetInputPort(name).FixValue(ctx, value)
+    ctx.SetTime(t)
+    system.ExecuteForcedEvents(ctx, publish=False)
+    return ctx
+
+
+# ---- GoToEnergySpot -------------------------------------------------------------------------
+
+
+def energy(inputs, memory, fmap, grid):
+    return ms.go_to_energy_spot_proc(inputs, memory, (fmap, grid))
+
+
+def test_go_to_energy_spot_writes_nothing_when_energy_is_not_urgent(fmap, grid):
+    out, memory = energy({"percept": pmo(battery=0.5), "energy_drive": drive_memory("Energy", 0.3, False)},
+                         ms.GoToEnergySpotCodelet.memory, fmap, grid)
+    assert out["plan"] is None and memory.plan is None
+
+
+def test_go_to_energy_spot_plans_to_the_charger_and_stays_until_charged(fmap, grid):
+    inputs = {"percept": pmo(battery=0.15), "energy_drive": drive_memory("Energy", 0.9, True)}
+    out, memory = energy(inputs, ms.GoToEnergySpotCodelet.memory, fmap, grid)
+    mo = out["plan"]
+    plan = mo.value
+    assert mo.evaluation >= ms.CHARGING_ACTIVATION and plan.activation >= ms.CHARGING_ACTIVATION
+    assert plan.requester == "GoToEnergySpot" and all(s.behavior == "MoveToLocation" for s in plan.steps)
+    last = plan.steps[-1]
+    name, _, dock = fmap.chargers[0]
+    assert (last.param("x"), last.param("y"), last.param("theta")) == pytest.approx(dock)
+    assert last.termination[0] == "all" and ("battery_at_least", ms.CHARGED_LEVEL) in last.termination[1:]
+    assert ("move_succeeded", last.command_id) in last.termination[1:]
+    # the drive falls (the battery charges) but the plan runs on, at the charging activation
+    for level in (0.5, 0.85):
+        inputs = {"percept": pmo(battery=level, x=dock[0], y=dock[1]), "energy_drive": drive_memory("Energy", 0.1),
+                  "plan_progress": progress(plan, RUNNING_PLAN)}
+        out, memory = energy(inputs, memory, fmap, grid)
+        assert out["plan"].value.plan_id == plan.plan_id
+        assert out["plan"].evaluation >= ms.CHARGING_ACTIVATION
+    # charged: the slot is released
+    inputs["percept"] = pmo(battery=ms.CHARGED_LEVEL, x=dock[0], y=dock[1])
+    out, memory = energy(inputs, memory, fmap, grid)
+    assert out["plan"] is None
+    # ... and it stays released while the drive is calm
+    out, memory = energy({"percept": pmo(battery=0.95), "energy_drive": drive_memory("Energy", 0.05)}, memory, fmap, grid)
+    assert out["plan"] is None
+
+
+def test_go_to_energy_spot_plan_is_done_when_tracking_reaches_the_battery_level(fmap, grid):
+    out, _ = energy({"percept": pmo(battery=0.1), "energy_drive": drive_memory("Energy", 0.9, True)},
+                    ms.GoToEnergySpotCodelet.memory, fmap, grid)
+    plan = out["plan"].value
+    last = plan.steps[-1]
+    at_dock = Percept(time=5.0, battery=0.5, move_feedback=ActionFeedback("move", last.command_id, SUCCEEDED))
+    prog = (PlanProgress(plan.plan_id, plan.requester, len(plan.steps) - 1, RUNNING_PLAN, "", 0.0),)
+    executive, prog = pl.track(plan, at_dock, prog)
+    assert executive is not None and prog[-1].status == RUNNING_PLAN       # docked, still charging
+    executive, prog = pl.track(plan, replace(at_dock, battery=0.9), prog)
+    assert executive is None and prog[-1].status == DONE
+
+
+def test_go_to_energy_spot_codelet_as_a_leaf_system(fmap, grid):
+    c = ms.GoToEnergySpotCodelet(ROBOT, fmap, grid)
+    ctx = run_once(c, {"percept": pmo(battery=0.1), "energy_drive": drive_memory("Energy", 0.95, True)}, t=0.1)
+    mo = c.GetOutputPort("plan").Eval(ctx)
+    assert mo.value.purpose == "charge at charger_1" and mo.evaluation >= ms.CHARGING_ACTIVATION
+    assert c.GetOutputPort("plan_request").Eval(ctx) is None
+
+
+# ---- AvoidCollision -------------------------------------------------------------------------
+
+
+def avoid(inputs, memory=ms.AvoidCollisionCodelet.memory):
+    return ms.avoid_collision_proc(inputs, memory, ms.SECURITY_DISTANCE)
+
+
+CALM = {"danger_avoidance_drive": drive_memory("DangerAvoidance", 0.1), "human_care_drive": drive_memory("HumanCare", 0.2)}
+
+
+def test_avoid_collision_holds_while_a_human_is_close_and_releases_once_clear():
+    near = {**CALM, "human_care_drive": drive_memory("HumanCare", 1.0, True),
+            "percept": pmo(closest_human_distance=0.7)}
+    out, memory = avoid(near)
+    mo = out["plan"]
+    assert mo.evaluation == 1.0
+    (step,) = mo.value.steps
+    assert step.behavior == "MoveToLocation" and step.param("hold") is True
+    plan = mo.value
+    # the human stays within the security distance: the same hold plan
+    out, memory = avoid({**near, "plan_progress": progress(plan, RUNNING_PLAN)}, memory)
+    assert out["plan"].value.plan_id == plan.plan_id and out["plan"].evaluation == 1.0
+    # the human steps away: ActivityTracking completes the hold once the base reports and the human is clear
+    far = Percept(time=3.0, closest_human_distance=ms.SECURITY_DISTANCE + ms.CLEAR_MARGIN + 0.1,
+                  move_feedback=ActionFeedback("move", step.command_id, SUCCEEDED))
+    executive, prog = pl.track(plan, far, progress(plan, RUNNING_PLAN))
+    assert executive is None and prog[-1].status == DONE
+    out, memory = avoid({**CALM, "percept": MemoryObject("Percept", far), "plan_progress": prog}, memory)
+    assert out["plan"] is None
+
+
+def test_avoid_collision_does_not_release_while_the_human_is_just_outside():
+    """Hysteresis: a human at 1.1 m (beyond the 1.0 m security distance, within the clear margin) keeps the hold."""
+    out, memory = avoid({**CALM, "percept": pmo(closest_human_distance=0.5)})
+    plan = out["plan"].value
+    step = plan.steps[0]
+    p = Percept(time=1.0, closest_human_distance=ms.SECURITY_DISTANCE + 0.1,
+                move_feedback=ActionFeedback("move", step.command_id, SUCCEEDED))
+    executive, prog = pl.track(plan, p, progress(plan, RUNNING_PLAN))
+    assert executive is not None
+    out, memory = avoid({**CALM, "percept": MemoryObject("Percept", p), "plan_progress": prog}, memory)
+    assert out["plan"].value.plan_id == plan.plan_id
+
+
+def test_avoid_collision_writes_nothing_when_calm():
+    out, memory = avoid({**CALM, "percept": pmo()})
+    assert out["plan"] is None and memory.plan is None
+    assert avoid({**CALM, "percept": None}) == ({}, ms.AvoidCollisionCodelet.memory)
+
+
+def rim(o: PerceivedObstacle, n: int) -> np.ndarray:
+    a = np.arange(n) * 2 * math.pi / n
+    return np.stack([o.x + o.radius * np.cos(a), o.y + o.radius * np.sin(a)], axis=1)
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.7])
+def test_qp_correction_keeping_the_clearance(theta):
+    """An obstacle 0.3 m from the side of the footprint: the correction restores CLEARANCE to every rim point."""
+    x, y = 6.0, 5.0
+    r = 0.1
+    side = np.array([-math.sin(theta), math.cos(theta)])           # the robot's left
+    ahead = np.array([math.cos(theta), math.sin(theta)])
+    c1 = np.array([x, y]) + side * (geo.BASE_WIDTH / 2 + 0.3 + r)
+    c2 = np.array([x, y]) + ahead * 0.2 + side * (geo.BASE_WIDTH / 2 + 0.35 + r)
+    obstacles = (PerceivedObstacle(*c1, r), PerceivedObstacle(*c2, r))
+    before = min(np.hypot(*(rim(o, 64) - [x, y]).T).min() for o in obstacles)
+    assert before < ms.CLEARANCE                                   # the situation does call for a correction
+    inputs = {"danger_avoidance_drive": drive_memory("DangerAvoidance", 0.95, True),
+              "human_care_drive": drive_memory("HumanCare", 0.0),
+              "percept": pmo(x=x, y=y, theta=theta, obstacles=obstacles)}
+    out, memory = avoid(inputs)
+    mo = out["plan"]
+    assert mo is not None and mo.evaluation == 1.0
+    (step,) = mo.value.steps
+    assert step.behavior == "MoveToLocation" and not step.param("hold")
+    target = np.array([step.param("x"), step.param("y")])
+    assert step.param("theta") == theta
+    for o in obstacles:
+        d = np.hypot(*(ms.obstacle_points(Percept(obstacles=(o,))) - target).T)
+        assert d.min() >= ms.CLEARANCE - 1e-6
+        # the whole rim, not only the 8 points the QP constrains: off by at most the chord sag r(1 - cos(pi/8))
+        dense = np.hypot(*(rim(o, 720) - target).T)
+        assert dense.min() >= ms.CLEARANCE - o.radius * (1 - math.cos(math.pi / 8)) - 1e-9
+    # a small move, away from the obstacles (to the right)
+    shift = target - [x, y]
+    assert np.linalg.norm(shift) <= 0.5 * math.sqrt(2) + 1e-9
+    assert float(shift @ side) < 0
+    assert np.linalg.norm(shift) <= ms.CLEARANCE - before + 0.05
+    # while the correction runs, it is kept at activation 1
+    out, memory = avoid({**inputs, "plan_progress": progress(mo.value, RUNNING_PLAN)}, memory)
+    assert out["plan"].value.plan_id == mo.value.plan_id and out["plan"].evaluation == 1.0
+
+
+def test_avoid_collision_codelet_as_a_leaf_system():
+    c = ms.AvoidCollisionCodelet(ROBOT)
+    ctx = run_once(c, {"percept": pmo(closest_human_distance=0.4),
+                       "human_care_drive": drive_memory("HumanCare", 1.0, True)}, t=0.2)
+    mo = c.GetOutputPort("plan").Eval(ctx)
+    assert mo.evaluation == 1.0 and mo.value.steps[0].param("hold") is True
+
+
+# ---- ProvideTransportation ----------------------------------------------------------------------
+
+
+REQUESTS = (OpenRequest(7, 200, "a_in", "shelf_1.L1S1", 5.0),
+            OpenRequest(8, 201, "shelf_1.L0S0", "a_out", 1.0),      # the oldest reachable one
+            OpenRequest(9, 202, "nowhere", "a_out", 0.5))           # older, but not a reachable location
+
+
+def serve(transport, inputs, memory):
+    return ms.provide_transportation_proc(inputs, memory, transport.params)
+
+
+def test_provide_transportation_claims_the_oldest_reachable_request(transport):
+    drive = drive_memory("Transportation", 0.8, True)
+    out, memory = serve(transport, {"percept": pmo(open_requests=REQUESTS, open_count=3),
+                                    "transportation_drive": drive}, ms.ProvideTransportationCodelet.memory)
+    plan = out["plan"].value
+    (step,) = plan.steps
+    assert step.behavior == "Communication"
+    assert step.param("kind") == "claim" and step.param("request_id") == 8
+    assert step.termination == ("claim_granted", 8)
+    assert out["plan"].evaluation == pytest.approx(0.8)
+
+
+def test_provide_transportation_serves_a_granted_request(transport, fmap):
+    drive = drive_memory("Transportation", 0.8, True)
+    out, memory = serve(transport, {"percept": pmo(open_requests=REQUESTS, open_count=3),
+                                    "transportation_drive": drive}, ms.ProvideTransportationCodelet.memory)
+    claim = out["plan"].value
+    grant = Grant(8, 201, "shelf_1.L0S0", "a_out")
+    # granted: the claim plan is done; the open count fell, so the drive is weak now
+    weak = drive_memory("Transportation", 0.1)
+    p = pmo(grants=(grant,), open_requests=REQUESTS[:1] + REQUESTS[2:], open_count=2)
+    out, memory = serve(transport, {"percept": p, "transportation_drive": weak,
+                                    "plan_progress": progress(claim, DONE)}, memory)
+    plan = out["plan"].value
+    assert plan.plan_id != claim.plan_id
+    assert out["plan"].evaluation >= ms.COMMITTED_ACTIVATION
+    behaviors = " ".join("M" if s.behavior == "MoveToLocation" else s.behavior for s in plan.steps)
+    assert re.fullmatch(r"(M )+Pick Communication (M )+Place Communication", behaviors), behaviors
+    pick_i = [s.behavior for s in plan.steps].index("Pick")
+    place_i = [s.behavior for s in plan.steps].index("Place")
+    pick, picked, place, delivered = (plan.steps[pick_i], plan.steps[pick_i + 1], plan.steps[place_i],
+                                      plan.steps[place_i + 1])
+    pickup, dest = fmap.locations["shelf_1.L0S0"], fmap.locations["a_out"]
+    before_pick = plan.steps[pick_i - 1]
+    assert (before_pick.param("x"), before_pick.param("y"), before_pick.param("theta")) == pytest.approx(pickup.approach)
+    before_place = plan.steps[place_i - 1]
+    assert (before_place.param("x"), before_place.param("y"), before_place.param("theta")) == pytest.approx(dest.approach)
+    assert dict(pick.params) == {"tag": 201, "slot": 0, "location": "shelf_1.L0S0"}
+    assert pick.precondition == ("slot_empty", 0) and pick.termination == ("arm_succeeded", pick.command_id)
+    assert picked.param("kind") == "picked" and picked.termination == (
+        "message_sent", ms.message_key("picked", 8, picked.command_id))
+    assert place.precondition == ("slot_holds", 0, 201) and place.termination == ("arm_succeeded", place.command_id)
+    assert delivered.param("kind") == "delivered" and delivered.termination == (
+        "message_sent", ms.message_key("delivered", 8, delivered.command_id))
+    assert len({s.command_id for s in plan.steps}) == len(plan.steps)
+    # while serving, the activation stays committed whatever the drive says
+    for t in (1.0, 2.0):
+        out, memory = serve(transport, {"percept": pmo(time=t, grants=(grant,)), "transportation_drive": weak,
+                                        "plan_progress": progress(plan, RUNNING_PLAN, step=3)}, memory)
+        assert out["plan"].value.plan_id == plan.plan_id and out["plan"].evaluation >= ms.COMMITTED_ACTIVATION
+
+
+def test_provide_transportation_gives_up_after_repeated_failures(transport):
+    grant = Grant(8, 201, "shelf_1.L0S0", "a_out")
+    memory = replace(ms.ProvideTransportationCodelet.memory, extra=("claim", 8))
+    weak = drive_memory("Transportation", 0.1)
+    out, memory = serve(transport, {"percept": pmo(grants=(grant,)), "transportation_drive": weak}, memory)
+    ids = [out["plan"].value.plan_id]
+    for attempt in range(ms.MAX_MOVE_RETRIES):
+        out, memory = serve(transport, {"percept": pmo(time=attempt + 1.0, grants=(grant,)), "transportation_drive": weak,
+                                        "plan_progress": progress(memory.plan, FAILED_PLAN, "move 99 failed: blocked")},
+                            memory)
+        plan = out["plan"].value
+        assert "Pick" in [s.behavior for s in plan.steps]          # tried again
+        ids.append(plan.plan_id)
+    assert len(set(ids)) == len(ids)
+    out, memory = serve(transport, {"percept": pmo(time=9.0, grants=(grant,)), "transportation_drive": weak,
+                                    "plan_progress": progress(memory.plan, FAILED_PLAN, "move 99 failed: blocked")},
+                        memory)
+    (step,) = out["plan"].value.steps
+    assert step.behavior == "Communication" and step.param("kind") == "failed"
+    assert step.param("request_id") == 8 and "blocked" in step.param("reason")
+    assert step.termination == ("message_sent", ms.message_key("failed", 8, step.command_id))
+    assert out["plan"].evaluation >= ms.COMMITTED_ACTIVATION
+
+
+def test_provide_transportation_gives_up_a_failed_pick_sooner(transport):
+    grant = Grant(8, 201, "shelf_1.L0S0", "a_out")
+    memory = replace(ms.ProvideTransportationCodelet.memory, extra=("claim", 8))
+    weak = drive_memory("Transportation", 0.1)
+    out, memory = serve(transport, {"percept": pmo(grants=(grant,)), "transportation_drive": weak}, memory)
+    kinds = []
+    for attempt in range(ms.MAX_PICK_RETRIES + 1):
+        out, memory = serve(transport, {"percept": pmo(time=attempt + 1.0, grants=(grant,)), "transportation_drive": weak,
+                                        "plan_progress": progress(memory.plan, FAILED_PLAN, "pick 70 failed: no package")},
+                            memory)
+        kinds.append(out["plan"].value.steps[-1].param("kind"))
+    assert kinds == ["delivered"] * ms.MAX_PICK_RETRIES + ["failed"]
+
+
+def test_provide_transportation_does_not_reclaim_a_rejected_request(transport):
+    out, memory = serve(transport, {"percept": pmo(open_requests=REQUESTS), "transportation_drive":
+                                    drive_memory("Transportation", 0.8, True)}, ms.ProvideTransportationCodelet.memory)
+    claim = out["plan"].value
+    out, memory = serve(transport, {"percept": pmo(time=1.0, open_requests=REQUESTS, rejected_claims=((8, "taken"),)),
+                                    "transportation_drive": drive_memory("Transportation", 0.8, True),
+                                    "plan_progress": progress(claim, FAILED_PLAN, "claim 8 rejected: taken")}, memory)
+    assert out["plan"].value.steps[0].param("request_id") == 7
+
+
+def test_provide_transportation_codelet_as_a_leaf_system(transport):
+    ctx = run_once(transport, {"percept": pmo(open_requests=REQUESTS, open_count=3),
+                               "transportation_drive": drive_memory("Transportation", 0.8, True)}, t=0.1)
+    mo = transport.GetOutputPort("plan").Eval(ctx)
+    assert mo.value.steps[0].param("kind") == "claim" and mo.value.steps[0].param("request_id") == 8
+
+
+# ---- Exploration ----------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def explorer(fmap, grid):
+    return ms.ExplorationCodelet(ROBOT, fmap, grid)
+
+
+def test_exploration_targets_frontiers_first(explorer):
+    inputs = {"percept": pmo(unknown_fraction=0.6, frontiers=((7.5, 5.5), (3.0, 6.0)), stale_region=(1.5, 8.5)),
+              "curiosity_drive": drive_memory("Curiosity", 0.6), "consistency_drive": drive_memory("Consistency", 0.2)}
+    out, memory = ms.exploration_proc(inputs, ms.ExplorationCodelet.memory, explorer.params)
+    plan = out["plan"].value
+    last = plan.steps[-1]
+    assert (last.param("x"), last.param("y")) == pytest.approx((7.5, 5.5))
+    assert "frontier" in plan.purpose and out["plan"].evaluation == pytest.approx(0.4)
+    # the floor is known: a shelf pass for inventory instead
+    inputs["percept"] = pmo(unknown_fraction=0.01, frontiers=((7.5, 5.5),), stale_region=(1.5, 8.5))
+    out, _ = ms.exploration_proc(inputs, ms.ExplorationCodelet.memory, explorer.params)
+    assert "pass shelf_1" in out["plan"].value.purpose
+    # no drive: nothing to explore for
+    inputs = {**inputs, "curiosity_drive": drive_memory("Curiosity", 0.0), "consistency_drive": None}
+    out, _ = ms.exploration_proc(inputs, ms.ExplorationCodelet.memory, explorer.params)
+    assert out["plan"] is None
+
+
+def test_exploration_codelet_as_a_leaf_system(explorer):
+    ctx = run_once(explorer, {"percept": pmo(unknown_fraction=0.9, frontiers=((4.5, 6.5),)),
+                              "curiosity_drive": drive_memory("Curiosity", 0.8)}, t=0.1)
+    plan = explorer.GetOutputPort("plan").Eval(ctx).value
+    assert (plan.steps[-1].param("x"), plan.steps[-1].param("y")) == pytest.approx((4.5, 6.5))

@@ -1,0 +1,279 @@
+"""The Perception codelet (paper 4.1.2): Sensory Memory -> the Percept."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.math import RotationMatrix
+
+from troca_drake import factory
+from troca_drake import messages as msgs
+from troca_drake import robot_geometry as geo
+from troca_drake.interfaces import RUNNING, SUCCEEDED, ActionFeedback, TagDetection
+from troca_drake.mind import perception as pc
+from troca_drake.mind.memories import (ArmIssued, BatterySensation, CameraSensation, FeedbackSensation, Grant,
+                                       LaserSensation, OpenRequest, SlamSensation, SocketSensation)
+from troca_drake.mind.memory import MemoryObject
+from troca_drake.mind.motivation import EnergyInput, HumanCareInput
+
+ROBOT = "troca_1"
+
+
+@pytest.fixture(scope="module")
+def fmap(one_cell):
+    return pc.FactoryMap.from_scenario(one_cell, ROBOT, factory.static_map(one_cell))
+
+
+def slam(x, y, th):
+    return MemoryObject("SLAM", SlamSensation(x, y, th))
+
+
+def laser(points_base):
+    pts = np.asarray(points_base, float).reshape(-1, 2)
+    pts.flags.writeable = False
+    return MemoryObject("LaserRangeFinder", LaserSensation(0.0, pts, False))
+
+
+def camera(left=(), right=(), stamp=0.0):
+    return MemoryObject("Camera", CameraSensation(stamp, tuple(left), tuple(right)))
+
+
+def feedback(move=ActionFeedback("move"), arm=ActionFeedback("pick"), slots=(False,) * 4, issued=(), sent=()):
+    return MemoryObject("Feedback", FeedbackSensation(move, arm, tuple(slots), tuple(issued), tuple(sent)))
+
+
+def socket(*messages):
+    return MemoryObject("Socket", SocketSensation(tuple((k + 1, m) for k, m in enumerate(messages))))
+
+
+def perceive(fmap, memory=None, t=0.0, pose=(6.0, 5.0, 0.0), **inputs):
+    inputs = dict(inputs, time=t, slam=slam(*pose))
+    out, memory = pc.perception_proc(inputs, memory or pc.initial_memory(fmap), fmap)
+    return out, memory
+
+
+# ---- tags -------------------------------------------------------------------------------
+
+
+def expected_camera_rotation(mount) -> np.ndarray:
+    """R_BC built independently: a forward-looking camera (optical axis = base +x, image right = -y,
+    image down = -z), tilted down by CAMERA_TILT about its horizontal axis, then yawed by the mount yaw."""
+    R_forward = RotationMatrix(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]))
+    return (RotationMatrix.MakeZRotation(mount[3]) @ RotationMatrix.MakeYRotation(geo.CAMERA_TILT)
+            @ R_forward).matrix()
+
+
+@pytest.mark.parametrize("side", [0, 1])
+def test_tag_in_base_uses_the_drake_camera_convention(side):
+    mount = (geo.CAMERA_LEFT, geo.CAMERA_RIGHT)[side]
+    R = expected_camera_rotation(mount)
+    # optical axis forward-ish and down by the tilt; image down has a negative z
+    assert R[2, 2] == pytest.approx(-math.sin(geo.CAMERA_TILT))
+    assert R[2, 1] < 0
+    p_C = np.array([0.1, -0.05, 1.5])
+    p, R_BT = pc.tag_in_base(side, (*p_C, 0.0, 0.0, 0.0, 1.0))
+    np.testing.assert_allclose(p, R @ p_C + np.array(mount[:3]), atol=1e-9)
+    np.testing.assert_allclose(R_BT, R, atol=1e-9)
+
+
+def test_a_detected_tag_lands_at_its_world_position(fmap):
+    pose = (6.0, 5.0, 0.3)
+    p_C = np.array([0.2, 0.1, 1.8])
+    det = TagDetection(14, (*p_C, 0.0, 0.0, 0.0, 1.0))       # tag 14 marks shelf_1.L1S1
+    out, _ = perceive(fmap, t=1.0, pose=pose, camera=camera(right=[det]))
+    p_B = expected_camera_rotation(geo.CAMERA_RIGHT) @ p_C + np.array(geo.CAMERA_RIGHT[:3])
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    expected = (pose[0] + c * p_B[0] - s * p_B[1], pose[1] + s * p_B[0] + c * p_B[1], p_B[2])
+    percept = out["percept"].value
+    (tag,) = percept.visible_tags
+    assert (tag.id, tag.kind, tag.name) == (14, "shelf_slot", "shelf_1.L1S1")
+    assert (tag.x, tag.y, tag.z) == pytest.approx(expected, abs=1e-9)
+    assert tag.distance == pytest.approx(float(np.linalg.norm(p_C)))
+    assert tag.seen_at == 1.0
+    assert percept.known_tag(14) == tag
+
+
+def test_unknown_tags_are_unresolved_until_the_gm_explains_them(fmap):
+    det = TagDetection(777, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0))
+    out, mem = perceive(fmap, t=0.0, camera=camera(left=[det]))
+    assert out["percept"].value.unresolved_tags == (777,)
+    info = msgs.tag_info("gm", ROBOT, 1, 0.0, 777, True, "package", "777", "a_in")
+    out, mem = perceive(fmap, mem, t=0.1, camera=camera(), socket=socket(info))
+    p = out["percept"].value
+    assert p.unresolved_tags == () and p.known_tag(777).kind == "package"
+
+
+# ---- messages ------------------------------------------------------------------------------
+
+
+def test_messages_update_requests_grants_rejections_and_answers(fmap):
+    reqs = msgs.requests("gm", ROBOT, 10, 0.0, [(5, 200, "a_in", "shelf_1.L1S1", 1.0),
+                                                 (6, 201, "shelf_1.L0S0", "a_out", 2.0)])
+    granted = msgs.claim_granted("gm", ROBOT, 11, 0.0, 5, 200, "a_in", "shelf_1.L1S1")
+    rejected = msgs.claim_rejected("gm", ROBOT, 12, 0.0, 6, "taken by troca_2")
+    ok = msgs.accepted("gm", ROBOT, 13, 0.0, 3, "claim")            # answers our msg_id 3
+    refused = msgs.rejected("gm", ROBOT, 14, 0.0, 4, "inventory_report", "unknown location")
+    stray = msgs.accepted("gm", ROBOT, 15, 0.0, 99, "status")       # a msg_id we never sent
+    sent = (("claim.5.65", 3), ("inventory..7", 4))
+    out, mem = perceive(fmap, t=3.0, socket=socket(reqs, granted, rejected, ok, refused, stray),
+                        feedback=feedback(sent=sent))
+    p = out["percept"].value
+    assert p.open_requests == (OpenRequest(5, 200, "a_in", "shelf_1.L1S1", 1.0),
+                               OpenRequest(6, 201, "shelf_1.L0S0", "a_out", 2.0))
+    assert p.open_count == 2 and out["transport_requests"].open_requests == 2
+    assert p.grants == (Grant(5, 200, "a_in", "shelf_1.L1S1"),)
+    assert p.rejected_claims == ((6, "taken by troca_2"),)
+    assert p.acked == (("claim.5.65", "accepted", ""), ("inventory..7", "rejected", "unknown location"))
+    assert p.sent == ("claim.5.65", "inventory..7")
+    # the same socket window again: messages are applied once (by seq)
+    out, mem = perceive(fmap, mem, t=3.1, socket=socket(reqs, granted, rejected, ok, refused, stray),
+                        feedback=feedback(sent=sent))
+    assert out["percept"].value.acked == p.acked and out["percept"].value.rejected_claims == p.rejected_claims
+    # the GM accepts our 'delivered' for request 5: the grant ends, one request attended (3 s -> 10 s)
+    delivered_ok = msgs.accepted("gm", ROBOT, 16, 0.0, 8, "delivered")
+    window = SocketSensation(((1, reqs), (2, granted), (3, rejected), (4, ok), (5, refused), (6, stray),
+                              (7, delivered_ok)))
+    out, mem = perceive(fmap, mem, t=10.0, socket=MemoryObject("Socket", window),
+                        feedback=feedback(sent=sent + (("delivered.5.70", 8),)))
+    p = out["percept"].value
+    assert p.grants == ()
+    assert p.attended == 1 and p.mean_attend_time == pytest.approx(7.0)
+    assert p.acked[-1] == ("delivered.5.70", "accepted", "")
+
+
+# ---- cargo ----------------------------------------------------------------------------------
+
+
+def test_pick_success_puts_the_tag_in_the_slot_and_place_clears_it(fmap):
+    issued = (ArmIssued(70, "pick", 2, 200),)
+    # running: nothing yet
+    out, mem = perceive(fmap, t=1.0, feedback=feedback(arm=ActionFeedback("pick", 70, RUNNING), issued=issued))
+    assert out["percept"].value.cargo == (0, 0, 0, 0)
+    out, mem = perceive(fmap, mem, t=1.1, feedback=feedback(arm=ActionFeedback("pick", 70, SUCCEEDED),
+                                                            slots=(False, False, True, False), issued=issued))
+    assert out["percept"].value.cargo == (0, 0, 200, 0)
+    assert out["percept"].value.free_slots() == (0, 1, 3)
+    # a success for an arm request the motor never issued changes nothing
+    out, mem = perceive(fmap, mem, t=1.2, feedback=feedback(arm=ActionFeedback("pick", 71, SUCCEEDED),
+                                                            slots=(False, False, True, False), issued=issued))
+    assert out["percept"].value.cargo == (0, 0, 200, 0)
+    # the place of that package succeeds (the slot sensor still reads occupied this cycle)
+    issued += (ArmIssued(72, "place", 2, 200),)
+    out, mem = perceive(fmap, mem, t=1.3, feedback=feedback(arm=ActionFeedback("place", 72, SUCCEEDED),
+                                                            slots=(False, False, True, False), issued=issued))
+    assert out["percept"].value.cargo == (0, 0, 0, 0)
+
+
+def test_a_slot_that_reads_empty_clears_the_cargo(fmap):
+    issued = (ArmIssued(70, "pick", 1, 201),)
+    done = ActionFeedback("pick", 70, SUCCEEDED)
+    _, mem = perceive(fmap, t=1.0, feedback=feedback(arm=done, slots=(False, True, False, False), issued=issued))
+    assert mem.cargo == (0, 201, 0, 0)
+    out, _ = perceive(fmap, mem, t=1.1, feedback=feedback(arm=done, slots=(False,) * 4, issued=issued))
+    assert out["percept"].value.cargo == (0, 0, 0, 0)
+
+
+# ---- obstacles and humans --------------------------------------------------------------------
+
+
+def arc(cx, cy, r, a0, a1, n):
+    a = np.linspace(a0, a1, n)
+    return np.stack([cx + r * np.cos(a), cy + r * np.sin(a)], axis=1)
+
+
+def test_an_unmapped_cluster_near_the_robot_is_an_obstacle_and_mapped_structure_is_not(fmap):
+    pose = (10.0, 5.0, 0.0)
+    small = arc(-1.2, -1.0, 0.05, -math.pi / 2, math.pi / 2, 8)      # a small static thing on open floor
+    shelf = np.stack([np.linspace(-3.0, -1.0, 40), np.full(40, 9.48 - 5.0)], axis=1)   # the shelf's face
+    far = np.array([[-9.0, 3.0]] * 8) + np.arange(8)[:, None] * [0.0, 0.02]   # open floor 9.5 m away
+    assert fmap.grid.occupied_at(np.array([[1.0, 8.0], [8.8, 4.0]])).tolist() == [False, False]
+    out, _ = perceive(fmap, t=0.0, pose=pose, laser=laser(np.vstack([small, shelf, far])))
+    p = out["percept"].value
+    assert len(p.obstacles) == 1
+    (o,) = p.obstacles
+    centroid = small.mean(axis=0) + np.array(pose[:2])
+    assert (o.x, o.y) == pytest.approx(tuple(centroid), abs=1e-9)
+    assert o.kind == "object"
+    assert p.closest_human_distance == math.inf and out["humans"].closest_human_distance == math.inf
+
+
+def test_a_quarter_metre_cluster_is_a_human_at_the_right_distance(fmap):
+    pose = (6.0, 5.0, 0.5)
+    centre_b = np.array([1.5, 0.4])
+    d = float(np.hypot(*centre_b))
+    facing = math.atan2(-centre_b[1], -centre_b[0])           # the side facing the robot
+    pts = arc(centre_b[0], centre_b[1], 0.25, facing - math.pi / 2, facing + math.pi / 2, 40)
+    out, _ = perceive(fmap, t=0.0, pose=pose, laser=laser(pts))
+    p = out["percept"].value
+    (o,) = p.obstacles
+    assert o.kind == "human"
+    assert o.radius == pytest.approx(0.25, abs=0.01)
+    # Percept.closest_human_distance is "body edge to base centre": the person's edge is d - 0.25 away.
+    # The lasers see only the half of the person facing the robot (as here), so the cluster's
+    # centroid lies 2r/pi in front of the person's centre.
+    assert p.closest_human_distance == pytest.approx(d - 0.25, abs=0.05)
+    assert out["humans"] == HumanCareInput(p.closest_human_distance)
+
+
+# ---- exploration --------------------------------------------------------------------------------
+
+
+def ring(r, n=180):
+    return arc(0.0, 0.0, r, 0.0, 2 * math.pi * (1 - 1 / n), n)
+
+
+def test_unknown_fraction_decreases_as_the_laser_sweeps(fmap):
+    out, mem = perceive(fmap, t=0.0)                               # no laser at the first sweep
+    u0 = out["percept"].value.unknown_fraction
+    assert u0 == 1.0
+    assert out["percept"].value.frontiers                          # unseen floor is offered
+    for k in range(1, 5):                                          # cycles between sweeps: no change
+        out, mem = perceive(fmap, mem, t=0.1 * k, laser=laser(ring(3.0)))
+        assert out["percept"].value.unknown_fraction == u0
+    out, mem = perceive(fmap, mem, t=0.5, laser=laser(ring(3.0)))  # cycle 5 sweeps
+    u1 = out["percept"].value.unknown_fraction
+    assert u1 < u0
+    assert out["exploration"].unknown_fraction == u1
+    for k in range(6, 11):
+        out, mem = perceive(fmap, mem, t=0.1 * k, pose=(3.0, 6.0, 0.0), laser=laser(ring(3.0)))
+    u2 = out["percept"].value.unknown_fraction
+    assert u2 < u1
+    f = out["percept"].value.frontiers
+    dists = [math.hypot(x - 3.0, y - 6.0) for x, y in f]
+    assert dists == sorted(dists)
+
+
+# ---- pose, battery and the LeafSystem ---------------------------------------------------------------
+
+
+def test_pose_velocity_and_battery(fmap):
+    out, mem = perceive(fmap, t=0.0, pose=(6.0, 5.0, 0.0), battery_level=MemoryObject("Battery", BatterySensation(0.4)))
+    assert out["battery"] == EnergyInput(0.4)
+    out, mem = perceive(fmap, mem, t=0.5, pose=(6.5, 5.25, 0.1))
+    p = out["percept"].value
+    assert (p.x, p.y, p.theta) == (6.5, 5.25, 0.1)
+    assert (p.vx, p.vy) == pytest.approx((1.0, 0.5))
+    assert p.battery == 1.0                      # no battery reading: the default
+
+
+def test_perception_proc_waits_for_slam(fmap):
+    memory = pc.initial_memory(fmap)
+    assert pc.perception_proc({"time": 0.0, "slam": None}, memory, fmap) == ({}, memory)
+
+
+def test_perception_codelet_as_a_leaf_system(fmap):
+    c = pc.PerceptionCodelet(ROBOT, fmap)
+    ctx = c.CreateDefaultContext()
+    c.GetInputPort("slam").FixValue(ctx, slam(6.0, 5.0, 0.2))
+    c.GetInputPort("battery_level").FixValue(ctx, MemoryObject("Battery", BatterySensation(0.55)))
+    c.GetInputPort("camera").FixValue(ctx, camera(left=[TagDetection(30, (0.0, 0.0, 2.0, 0.0, 0.0, 0.0, 1.0))]))
+    ctx.SetTime(0.3)
+    c.ExecuteForcedEvents(ctx, publish=False)
+    percept = c.GetOutputPort("percept").Eval(ctx)
+    assert percept.name == "Percept" and percept.timestamp == pytest.approx(0.3)
+    p = percept.value
+    assert (p.time, p.x, p.y, p.theta, p.battery) == (pytest.approx(0.3), 6.0, 5.0, 0.2, 0.55)
+    assert [t.kind for t in p.visible_tags] == ["charger"]
+    assert c.GetOutputPort("battery").Eval(ctx) == EnergyInput(0.55)
