@@ -44,6 +44,7 @@ from collections.abc import Sequence
 from pydrake.systems.framework import LeafSystem
 
 from troca_drake.interfaces import abstract_value, value_type
+from troca_drake.messages import Window
 
 DEFAULT_PERIOD = 0.3   # s, CST's Codelet.timeStep (300 ms)
 
@@ -109,7 +110,7 @@ class MemoryContainer(LeafSystem):
         self.slot_names = slot_names
         self.period = float(period)
         self._inputs = tuple(self.DeclareAbstractInputPort(s, abstract_value(None)) for s in slot_names)
-        self._slots = self.DeclareAbstractState(abstract_value((None,) * len(slot_names)))
+        self._slots = self.DeclareAbstractState(abstract_value(Window((None,) * len(slot_names))))
         self._winner = self.DeclareAbstractState(abstract_value(None))
         self.DeclareStateOutputPort("winner", self._winner)
         self.DeclareStateOutputPort("slots", self._slots)
@@ -125,7 +126,7 @@ class MemoryContainer(LeafSystem):
                 raise TypeError(f"{self.get_name()}: slot {name!r} holds {type(value).__name__}, "
                                 f"not a MemoryObject or None")
             values.append(value)
-        return tuple(values)
+        return Window(values)    # shared, not deep-copied, by Drake's per-update state copy
 
     def _update(self, context, state):
         slots = self.read_slots(context)
