@@ -188,6 +188,7 @@ class DriveConfig:
 class Mind:
     period: float = 0.1            # s, System 1 codelets (sensory to motor)
     security_distance: float = 1.0 # m, HumanCare: the robot stops while a person is this close
+    system2: bool = True           # System 2 (Soar planning) makes the multistep codelets' plans
     drives: dict[str, DriveConfig] = dc.field(default_factory=dict)  # by drive name, e.g. Energy
 
 

@@ -107,7 +107,7 @@ def collect_metrics(factory: Factory, context) -> dict:
         flat["packages.departures"] = custody.departures
     if factory.humans is not None:
         truth = factory.humans.GetOutputPort("humans").Eval(factory.humans.GetMyContextFromRoot(context))
-        flat["inventory.perturbations"] = len(truth.perturbations)
+        flat.update(inventory_metrics(truth.perturbations, registry.discrepancies, context.get_time()))
     if factory.tag_metrics is not None:
         flat.update(factory.tag_metrics.summary(factory.tag_metrics.GetMyContextFromRoot(context)))
     flat.update(slam_metrics(factory, context))
@@ -157,6 +157,34 @@ def slam_metrics(factory: Factory, context) -> dict:
     if n:
         out["slam.ate_rmse_m"] = math.sqrt(slam_err / n)
         out["slam.odometry_ate_rmse_m"] = math.sqrt(odo_err / n)
+    return out
+
+
+REPORT_WITHIN = 600.0   # s, a perturbation counts as reported when a robot reports it this soon
+
+
+def inventory_metrics(perturbations, discrepancies, t_end: float) -> dict:
+    """How many of the people's perturbations the robots reported to the GM, and how fast.
+
+    A perturbation of package P at time t is reported by the first robot
+    discrepancy about P (missing where it was, misplaced where it went) at or
+    after t; within REPORT_WITHIN it counts as reported.  Perturbations younger
+    than REPORT_WITHIN at the end of the run and not yet reported are left out
+    of `inventory.due` (they still had time)."""
+    delays, due = [], 0
+    for p in perturbations:
+        first = min((d.time for d in discrepancies if d.tag == p.package and d.time >= p.time), default=None)
+        delay = None if first is None else first - p.time
+        if delay is not None and delay <= REPORT_WITHIN:
+            delays.append(delay)
+            due += 1
+        elif t_end - p.time >= REPORT_WITHIN:
+            due += 1
+    out = {"inventory.perturbations": len(perturbations), "inventory.due": due,
+           "inventory.reported": len(delays)}
+    if delays:
+        out.update({"inventory.report_delay_s.mean": sum(delays) / len(delays),
+                    "inventory.report_delay_s.max": max(delays)})
     return out
 
 

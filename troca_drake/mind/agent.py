@@ -91,6 +91,30 @@ def drive_params(mind, cls) -> MotivationalParams:
     return MotivationalParams(drive, shape)
 
 
+def add_system2(b: DiagramBuilder, robot: str, scenario, index: int, fmap: FactoryMap, grid: OccupancyGrid,
+                percept, plan_request, global_inputs) -> None:
+    """System 2 (paper 4.2, Fig. 14) at 1 Hz: attention, map, Soar planning, consciousness."""
+    from troca_drake.mind.system2 import codelets as s2
+    battery = scenario.robots[index].battery
+    per_m = s2.energy_per_metre(battery.idle_power_w, s2.DRIVE_POWER_W, battery.capacity_wh)
+    step = min(scenario.time_step, scenario.mind.period / 10)
+    # Offsets inside the second, after System 1's Plan and PlanRequest containers have run.
+    request = b.AddSystem(s2.PlanRequestAttentionCodelet(robot, offset=5 * step))
+    saliency = b.AddSystem(s2.SaliencyAttentionCodelet(robot, offset=5 * step))
+    mapper = b.AddSystem(s2.MapUpdaterCodelet(robot, grid, fmap.grid, offset=5 * step))
+    planning = b.AddSystem(s2.PlanningCodelet(robot, fmap, grid, per_m, offset=6 * step))
+    consciousness = b.AddSystem(s2.ConsciousnessCodelet(robot, offset=7 * step))
+    b.Connect(plan_request, request.GetInputPort("plan_request"))
+    b.Connect(percept, saliency.GetInputPort("percept"))
+    b.Connect(percept, mapper.GetInputPort("percept"))
+    b.Connect(request.GetOutputPort("goal"), planning.GetInputPort("goal"))
+    b.Connect(saliency.GetOutputPort("current_perception"), planning.GetInputPort("current_perception"))
+    b.Connect(mapper.GetOutputPort("visuo_spatial"), planning.GetInputPort("visuo_spatial"))
+    b.Connect(planning.GetOutputPort("plan"), consciousness.GetInputPort("plan"))
+    for port in global_inputs:
+        b.Connect(consciousness.GetOutputPort("broadcast"), port)
+
+
 def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: OccupancyGrid | None = None) -> Diagram:
     """The TROCA mind of robot `index` (see module doc).  `grid` is the inflated route map,
     `static_grid` the uninflated map of static structure (laser points on it are explained)."""
@@ -144,12 +168,19 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
     request_memory = add(MemoryContainer("PlanRequest", tuple(f"R_{s}" for s in PLAN_SLOTS), period=period,
                                          robot=robot, offset=stage(4)))
     tracking = add(ActivityTrackingCodelet(robot, period=period, offset=stage(5)))
+    s2 = scenario.mind.system2
+
+    def with_system2(cls):
+        return replace(cls.memory, system2=s2)
     multistep = {
         "AvoidCollision": add(AvoidCollisionCodelet(robot, params=scenario.mind.security_distance,
                                                     period=period, offset=stage(3))),
-        "GoToEnergySpot": add(GoToEnergySpotCodelet(robot, fmap, grid, period=period, offset=stage(3))),
-        "ProvideTransportation": add(ProvideTransportationCodelet(robot, fmap, grid, period=period, offset=stage(3))),
-        "Exploration": add(ExplorationCodelet(robot, fmap, grid, period=period, offset=stage(3))),
+        "GoToEnergySpot": add(GoToEnergySpotCodelet(robot, fmap, grid, memory=with_system2(GoToEnergySpotCodelet),
+                                                    period=period, offset=stage(3))),
+        "ProvideTransportation": add(ProvideTransportationCodelet(
+            robot, fmap, grid, memory=with_system2(ProvideTransportationCodelet), period=period, offset=stage(3))),
+        "Exploration": add(ExplorationCodelet(robot, fmap, grid, memory=with_system2(ExplorationCodelet),
+                                              period=period, offset=stage(3))),
     }
     for name, codelet in multistep.items():
         for k in range(codelet.num_input_ports()):
@@ -160,7 +191,7 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
                 b.Connect(tracking.GetOutputPort("plan_progress"), port)
             elif port.get_name() in drives:
                 b.Connect(drives[port.get_name()], port)
-            # global_input stays open until System 2 broadcasts (the mind's part 2)
+            # global_input: System 2's broadcast, connected below
         b.Connect(codelet.GetOutputPort("plan"), plan_memory.GetInputPort(name))
         b.Connect(codelet.GetOutputPort("plan_request"), request_memory.GetInputPort(f"R_{name}"))
     b.Connect(plan_memory.GetOutputPort("winner"), tracking.GetInputPort("plan"))
@@ -203,6 +234,10 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
     # The Feedback codelet ties feedback to commands through the motors' records.
     b.Connect(ur5.GetOutputPort("arm_issued"), feedback.GetInputPort("arm_issued"))
     b.Connect(socket_motor.GetOutputPort("sent"), feedback.GetInputPort("sent"))
+
+    if s2:
+        add_system2(b, robot, scenario, index, fmap, grid, percept, request_memory.GetOutputPort("winner"),
+                    [c.GetInputPort("global_input") for c in multistep.values() if c.HasInputPort("global_input")])
 
     monitor = add(MindMonitor(robot))
     b.Connect(drives_memory.GetOutputPort("slots"), monitor.GetInputPort("drive_slots"))

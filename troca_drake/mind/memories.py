@@ -242,6 +242,7 @@ class Plan:
     current_step: int = 0
     activation: float = 0.0
     purpose: str = ""             # for the display and logs, e.g. "deliver 200 to shelf_1.L1S1"
+    request_serial: int = -1      # the PlanRequest serial a System 2 plan answers (-1: a static plan)
 
     @property
     def step(self) -> PlanStep | None:
@@ -250,12 +251,16 @@ class Plan:
 
 @value_type
 class PlanRequest:
-    """A multistep codelet's request to System 2 for a plan (paper 4.1.6)."""
+    """A multistep codelet's request to System 2 for a plan (paper 4.1.6).
+
+    `serial` grows each time the codelet wants a new plan (its plan became
+    invalid or outdated), so System 2 answers each request once."""
 
     requester: str
-    goal: str                     # the goal kind, e.g. "transport", "charge", "explore"
+    goal: str                     # the goal kind: "transport", "charge", "explore" or "avoid"
     params: tuple = ()
     activation: float = 0.0
+    serial: int = 0
 
 
 RUNNING_PLAN, DONE, FAILED_PLAN = "running", "done", "failed"
@@ -284,3 +289,48 @@ class OutgoingMessage:
     kind: str
     recipient: str
     fields: tuple = ()            # ((name, value), ...)
+
+
+# ---- System 2 memories (paper 4.2, Figs. 14-18) ----------------------------------------------
+
+
+@value_type
+class Goal:
+    """Goal Memory: the plan request System 2 works on (PlanRequestAttention, Fig. 16)."""
+
+    requester: str
+    kind: str
+    params: tuple = ()
+    activation: float = 0.0
+    serial: int = 0
+
+
+@value_type
+class CurrentPerception:
+    """Current Perception Memory: what the Planning codelet needs of the Percept (SaliencyAttention, Fig. 15)."""
+
+    time: float = 0.0
+    x: float = 0.0
+    y: float = 0.0
+    theta: float = 0.0
+    battery: float = 1.0
+    cargo: tuple[int, ...] = ()
+    free_slots: tuple[int, ...] = ()
+    grants: tuple[Grant, ...] = ()
+    frontiers: tuple[tuple[float, float], ...] = ()
+    stale_region: tuple[float, float] | None = None
+    oldest_visit_age: float = 0.0
+    unknown_fraction: float = 1.0
+
+
+@value_type(eq=False)
+class VisuoSpatialMemory:
+    """Visuo-Spatial Memory (MapUpdater, Fig. 17): known objects and an occupancy map for routes.
+
+    `objects` are (kind, name, x, y) of what the robot knows to be where;
+    `grid` is the route map (inflated for the footprint) with the static
+    obstacles the robot has perceived added; `version` counts its changes."""
+
+    objects: tuple = ()
+    grid: object = None
+    version: int = 0

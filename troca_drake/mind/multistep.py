@@ -103,17 +103,31 @@ class MultistepMemory:
     note: str = ""                # what the codelet is after (e.g. a request id, a target)
     avoid: tuple = ()             # (thing, until): targets not to try again for a while
     extra: tuple = ()             # codelet-specific small state
+    request: PlanRequest | None = None   # the open request to System 2
+    requested_at: float = 0.0
+    request_serial: int = 0
+    system2: bool = False         # System 2 is wired to the global input (the agent sets it)
+
+
+def number_plan(plan_id: int, requester: str, steps: list[PlanStep], activation: float, purpose: str) -> Plan:
+    """A Plan whose steps carry command ids plan_id * STEPS_PER_PLAN + index + 1, bound into their
+    own feedback conditions and message keys."""
+    if len(steps) >= STEPS_PER_PLAN:
+        raise ValueError(f"{requester}: a plan of {len(steps)} steps exceeds {STEPS_PER_PLAN - 1}")
+    numbered = []
+    for i, s in enumerate(steps):
+        cid = plan_id * STEPS_PER_PLAN + i + 1
+        s = replace(s, command_id=cid, termination=_bind(s.termination, cid))
+        if s.behavior == "Communication" and s.termination == ("message_sent", "?"):
+            s = replace(s, termination=("message_sent", message_key(s.param("kind"), s.param("request_id", 0), cid)))
+        numbered.append(s)
+    return Plan(plan_id, requester, tuple(numbered), 0, activation, purpose)
 
 
 def new_plan(memory: MultistepMemory, requester: str, steps: list[PlanStep], activation: float,
              purpose: str) -> tuple[Plan, MultistepMemory]:
-    if len(steps) >= STEPS_PER_PLAN:
-        raise ValueError(f"{requester}: a plan of {len(steps)} steps exceeds {STEPS_PER_PLAN - 1}")
-    plan_id = memory.serial * 8 + CODELET_INDEX[requester]
-    numbered = tuple(replace(s, command_id=plan_id * STEPS_PER_PLAN + i + 1,
-                             termination=_bind(s.termination, plan_id * STEPS_PER_PLAN + i + 1))
-                     for i, s in enumerate(steps))
-    plan = Plan(plan_id, requester, numbered, 0, activation, purpose)
+    """A System 1 (static) plan: plan_id = serial * 8 + the codelet's index (System 2 uses 4 + index)."""
+    plan = number_plan(memory.serial * 8 + CODELET_INDEX[requester], requester, steps, activation, purpose)
     return plan, replace(memory, serial=memory.serial + 1, plan=plan)
 
 
@@ -170,10 +184,35 @@ def route_length(grid: OccupancyGrid, start_xy, goal_xy) -> float:
 
 
 def _global_plan(inputs: dict, requester: str) -> Plan | None:
-    """A System 2 plan broadcast to this codelet (part 2), or None."""
+    """A System 2 plan broadcast to this codelet, or None: the broadcast reaches every
+    multistep codelet's global input, and only the requester takes it."""
     mo = inputs.get("global_input")
     plan = mo.value if isinstance(mo, MemoryObject) else mo
     return plan if isinstance(plan, Plan) and plan.requester == requester else None
+
+
+SYSTEM2_TIMEOUT = 5.0     # s, without an answer the codelet falls back on its static plan
+WAITING = "waiting"
+
+
+def ask_system2(inputs: dict, memory: MultistepMemory, requester: str, goal: str, params: tuple,
+                activation: float, t: float):
+    """(System 2's plan | WAITING | None on timeout or without System 2, memory).
+
+    A new request (goal or params changed) gets a new serial; the broadcast plan
+    is taken only when it answers that serial."""
+    if not memory.system2:
+        return None, memory
+    request = memory.request
+    if request is None or request.goal != goal or request.params != params:
+        request = PlanRequest(requester, goal, params, activation, memory.request_serial + 1)
+        memory = replace(memory, request=request, requested_at=t, request_serial=request.serial)
+    plan = _global_plan(inputs, requester)
+    if plan is not None and plan.request_serial == request.serial:
+        return plan, replace(memory, request=None)
+    if t - memory.requested_at > SYSTEM2_TIMEOUT:
+        return None, replace(memory, request=None)
+    return WAITING, memory
 
 
 def _status(inputs: dict, memory: MultistepMemory) -> str:
@@ -194,6 +233,7 @@ def _percept(inputs: dict) -> Percept | None:
 
 
 def _write(requester: str, plan: Plan | None, activation: float, request: PlanRequest | None = None) -> dict:
+    """The codelet's two outputs: its Plan slot and its PlanRequest slot (System 2)."""
     out = {"plan": None if plan is None else MemoryObject(requester, replace(plan, activation=activation),
                                                           activation),
            "plan_request": None if request is None else MemoryObject(f"R_{requester}", request,
@@ -223,9 +263,12 @@ def go_to_energy_spot_proc(inputs: dict, memory: MultistepMemory, params):
     elif not drive_urgent(energy):
         return _write(me, None, activation), replace(memory, plan=None)
     activation = max(activation, CHARGING_ACTIVATION)
-    plan = _global_plan(inputs, me)
-    if plan is not None and (memory.plan is None or plan.plan_id != memory.plan.plan_id):
-        memory = replace(memory, plan=plan, serial=memory.serial + 1)
+    if memory.plan is None:
+        plan, memory = ask_system2(inputs, memory, me, "charge", (), activation, p.time)
+        if plan is WAITING:
+            return _write(me, None, activation, memory.request), replace(memory, extra=(True,))
+        if plan is not None:
+            return _write(me, plan, activation), replace(memory, plan=plan, extra=(True,), note="system 2")
     if memory.plan is None:
         best = None
         for name, tag, dock in fmap.chargers:
@@ -322,6 +365,22 @@ def reachable_locations(fmap: FactoryMap) -> frozenset:
     return frozenset(name for name, loc in fmap.locations.items() if arm_reaches(loc))
 
 
+def pick_steps(grant, slot: int, location) -> list[PlanStep]:
+    """Pick the granted package into `slot` at `location` (the robot at its approach), then say so."""
+    return [PlanStep("Pick", (("tag", grant.tag), ("slot", slot), ("location", location.name)),
+                     precondition=("slot_empty", slot), termination=("arm_succeeded", "?")),
+            PlanStep("Communication", (("kind", "picked"), ("request_id", grant.request_id), ("tag", grant.tag)),
+                     termination=("message_sent", "?"))]
+
+
+def place_steps(grant, slot: int, location) -> list[PlanStep]:
+    """Place the package in `slot` at `location`, then report the delivery."""
+    return [PlanStep("Place", (("tag", grant.tag), ("slot", slot), ("location", location.name)),
+                     precondition=("slot_holds", slot, grant.tag), termination=("arm_succeeded", "?")),
+            PlanStep("Communication", (("kind", "delivered"), ("request_id", grant.request_id),
+                                       ("location", location.name)), termination=("message_sent", "?"))]
+
+
 def transport_steps(grid: OccupancyGrid, p: Percept, fmap: FactoryMap, grant, slot: int,
                     carrying: bool) -> list[PlanStep] | None:
     pickup, dest = fmap.locations.get(grant.pickup), fmap.locations.get(grant.destination)
@@ -333,32 +392,12 @@ def transport_steps(grid: OccupancyGrid, p: Percept, fmap: FactoryMap, grant, sl
         to_pickup = route_steps(grid, here, pickup.approach, f"pickup {pickup.name}")
         if to_pickup is None:
             return None
-        steps += to_pickup
-        steps.append(PlanStep("Pick", (("tag", grant.tag), ("slot", slot), ("location", pickup.name)),
-                              precondition=("slot_empty", slot), termination=("arm_succeeded", "?")))
-        steps.append(PlanStep("Communication", (("kind", "picked"), ("request_id", grant.request_id),
-                                                ("tag", grant.tag)), termination=("message_sent", "?")))
+        steps += to_pickup + pick_steps(grant, slot, pickup)
         here = pickup.approach[:2]
     to_dest = route_steps(grid, here, dest.approach, f"deliver {dest.name}")
     if to_dest is None:
         return None
-    steps += to_dest
-    steps.append(PlanStep("Place", (("tag", grant.tag), ("slot", slot), ("location", dest.name)),
-                          precondition=("slot_holds", slot, grant.tag), termination=("arm_succeeded", "?")))
-    steps.append(PlanStep("Communication", (("kind", "delivered"), ("request_id", grant.request_id),
-                                            ("location", dest.name)), termination=("message_sent", "?")))
-    return steps
-
-
-def _bind_messages(plan: Plan) -> Plan:
-    """Message steps terminate when their key was sent (key from the step's own command id)."""
-    steps = []
-    for s in plan.steps:
-        if s.behavior == "Communication" and s.termination == ("message_sent", "?"):
-            s = replace(s, termination=("message_sent", message_key(s.param("kind"), s.param("request_id", 0),
-                                                                    s.command_id)))
-        steps.append(s)
-    return replace(plan, steps=tuple(steps))
+    return steps + to_dest + place_steps(grant, slot, dest)
 
 
 def failure_step(request_id: int, reason: str) -> PlanStep:
@@ -398,7 +437,7 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
         if memory.retries >= limit:
             plan, memory = new_plan(memory, me, [failure_step(grant.request_id, why)], COMMITTED_ACTIVATION,
                                     f"give up request {grant.request_id}")
-            memory = replace(memory, plan=_bind_messages(plan), extra=("fail", grant.request_id),
+            memory = replace(memory, plan=plan, extra=("fail", grant.request_id),
                              avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0)
             return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
         memory = replace(memory, retries=memory.retries + 1, plan=None)
@@ -411,7 +450,11 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
 
     # A granted request: serve it (the package may already be on board).
     if grant is not None and not any(a[0] == grant.request_id for a in memory.avoid):
-        plan = _global_plan(inputs, me)
+        act = max(activation, COMMITTED_ACTIVATION)
+        requests = tuple(sorted(g.request_id for g in p.grants))
+        plan, memory = ask_system2(inputs, memory, me, "transport", (("requests", requests),), act, t)
+        if plan is WAITING:
+            return _write(me, None, act, memory.request), memory
         carrying = grant.tag in p.cargo
         slot = p.cargo.index(grant.tag) if carrying else (p.free_slots()[0] if p.free_slots() else -1)
         if plan is None:
@@ -421,14 +464,13 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
             if steps is None:
                 plan, memory = new_plan(memory, me, [failure_step(grant.request_id, "no route")],
                                         COMMITTED_ACTIVATION, f"give up request {grant.request_id}")
-                memory = replace(memory, plan=_bind_messages(plan), extra=("fail", grant.request_id))
+                memory = replace(memory, plan=plan, extra=("fail", grant.request_id))
                 return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
             plan, memory = new_plan(memory, me, steps, activation,
                                     f"deliver {grant.tag} from {grant.pickup} to {grant.destination}")
         else:
-            memory = replace(memory, plan=plan, serial=memory.serial + 1)
-        memory = replace(memory, plan=_bind_messages(memory.plan), extra=("serve", grant.request_id))
-        act = max(activation, COMMITTED_ACTIVATION)
+            memory = replace(memory, plan=plan)
+        memory = replace(memory, extra=("serve", grant.request_id))
         return _write(me, memory.plan, act), memory
 
     # Otherwise claim the cheapest open request the arm can serve.
@@ -515,19 +557,28 @@ def exploration_proc(inputs: dict, memory: MultistepMemory, params):
     if activation <= 0.0:
         return _write(me, None, activation), memory
     avoided = {a[0] for a in memory.avoid if a[1] > t}
-    plan = _global_plan(inputs, me)
-    if plan is not None:
-        memory = replace(memory, plan=plan, serial=memory.serial + 1, note="system 2")
-        return _write(me, plan, activation), memory
-    # 1. unseen floor; 2. the shelf pass done longest ago; 3. the stalest region.
+    # Unseen floor first, then whichever shelf pass or region was visited longest ago.
+    # Ages in whole minutes, so a request to System 2 does not change every cycle.
     targets = []
     if p.unknown_fraction > 0.05:
-        targets += [(f"frontier {f[0]:.1f},{f[1]:.1f}", f, None) for f in p.frontiers]
-    for name, start, end in sorted(passes, key=lambda s: (last_pass.get(s[0], -math.inf), s[0])):
-        targets.append((f"pass {name}", start, end))
+        targets += [(f"frontier {f[0]:.1f},{f[1]:.1f}", f, None, 1.0, 0.0) for f in p.frontiers]
+    for name, start, end in passes:
+        targets.append((f"pass {name}", start, end, 0.0, min(t - last_pass.get(name, 0.0), t)))
     if p.stale_region is not None:
-        targets.append((f"region {p.stale_region[0]:.1f},{p.stale_region[1]:.1f}", p.stale_region, None))
-    for note, goal, end in targets:
+        targets.append((f"region {p.stale_region[0]:.1f},{p.stale_region[1]:.1f}", p.stale_region, None, 0.0,
+                        p.oldest_visit_age))
+    targets = [(note, goal, end, unknown, 60.0 * math.floor(age / 60.0)) for note, goal, end, unknown, age in targets]
+    targets.sort(key=lambda c: (-c[3], -c[4]))     # stable: frontiers stay nearest first
+    candidates = tuple((note, round(goal[0], 2), round(goal[1], 2), unknown, age, end)
+                       for note, goal, end, unknown, age in targets if note not in avoided)
+    if candidates:
+        plan, memory = ask_system2(inputs, memory, me, "explore", (("targets", candidates),), activation, t)
+        if plan is WAITING:
+            return _write(me, None, activation, memory.request), memory
+        if plan is not None:
+            label = plan.steps[0].param("label", "") if plan.steps else ""
+            return _write(me, plan, activation), replace(memory, plan=plan, note=label)
+    for note, goal, end, _, _ in targets:
         if note in avoided:
             continue
         if end is None:

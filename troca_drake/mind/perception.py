@@ -62,7 +62,9 @@ COVERAGE_EVERY = 5         # cycles between coverage updates (2 Hz at 10 Hz)
 REGION = 3.0               # m, side of a visiting region
 VISIT_RADIUS = 1.5         # m, the robot visits the regions within this distance
 AT_LOCATION = 0.12         # m, a package tag this close to a location's grasp point stands there
-CHECK_DISTANCE = 2.5       # m, a location tag seen this close counts as the location checked
+CHECK_DISTANCE = 1.8       # m, a location tag seen this close counts as the location checked (a
+                           # package standing there would be seen too: the GM takes "checked and
+                           # not seen" as missing)
 MISSING_AFTER = 2.0        # s, a checked location whose expected package has not been seen for this long
 RECENT = 24                # answers / rejections / sightings kept
 TAG_FRESH = 0.5            # s, a tag seen this recently is "visible"

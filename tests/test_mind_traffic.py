@@ -1,0 +1,399 @@
+"""Robots among robots (troca_drake/mind/traffic.py): messages, conflicts, priority, negotiation.
+
+The scenarios run both robots' state machines in a small pure loop: kinematic
+points at 0.5 m/s along their waypoints, messages through a list with a
+one-step delay (and optionally lost), 0.1 s per step as the mind's cycle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from troca_drake import messages as msgs
+from troca_drake.mind import traffic as tr
+from troca_drake.messages import Message
+from troca_drake.navigation import OccupancyGrid, inflate
+from troca_drake.robot_geometry import FOOTPRINT_RADIUS
+
+R = FOOTPRINT_RADIUS
+SPEED, DT = 0.5, 0.1
+
+
+# ---- the pure loop ---------------------------------------------------------------------------
+
+@dataclass
+class Bot:
+    name: str
+    x: float
+    y: float
+    path: list
+    created_at: float = 0.0
+    request_id: int = 0
+    theta: float = 0.0
+    state: tr.TrafficState = field(default_factory=tr.TrafficState)
+    peers: tuple = ()
+    moving: bool = False
+    msg_id: int = 0
+    aside_target: tuple | None = None
+    actions: list = field(default_factory=list)
+    replans: int = 0
+
+    def intent(self, t):
+        return tr.make_intent(self.name, (self.x, self.y, self.theta), self.path[:4], self.created_at,
+                              self.request_id, self.moving, t)
+
+
+def _drive(bot: Bot) -> bool:
+    """Move SPEED * DT towards the next waypoint, stopping at it. Whether the bot moved."""
+    while bot.path and math.hypot(bot.path[0][0] - bot.x, bot.path[0][1] - bot.y) < 1e-9:
+        bot.path.pop(0)
+    if not bot.path:
+        return False
+    tx, ty = bot.path[0]
+    d = math.hypot(tx - bot.x, ty - bot.y)
+    bot.theta = math.atan2(ty - bot.y, tx - bot.x)
+    if d <= SPEED * DT:
+        bot.x, bot.y = tx, ty
+        bot.path.pop(0)
+    else:
+        bot.x += (tx - bot.x) * SPEED * DT / d
+        bot.y += (ty - bot.y) * SPEED * DT / d
+    return True
+
+
+def _apply(bot: Bot, d: tr.Decision) -> None:
+    bot.actions.append(d.action)
+    if d.action == tr.STEP_ASIDE:
+        if bot.aside_target != d.target:
+            bot.path = list(d.via) + [d.target[:2], d.rejoin] + bot.path[d.rejoin_index:]
+            bot.aside_target = d.target
+        bot.moving = _drive(bot)
+    elif d.action == tr.GO:
+        bot.moving = _drive(bot)
+    else:
+        if d.action == tr.REPLAN:
+            bot.replans += 1
+        bot.moving = False
+
+
+def run(bots, params=tr.TrafficParams(), grid=None, t_max=120.0, lose_every=0, until=None):
+    """Step every bot until all have arrived (or `until(bots, t)`); the trace and the closest approach."""
+    flying: list[Message] = []
+    trace, closest, t, sent = [], math.inf, 0.0, 0
+    while t <= t_max:
+        delivered, flying = flying, []
+        for bot in bots:
+            inbox = [m for m in delivered if m.sender != bot.name and m.recipient in (bot.name, msgs.BROADCAST)]
+            bot.peers = tr.peers_from_messages(bot.peers, inbox, t, params.peer_timeout, me=bot.name)
+            bot.state, decision, out = tr.step(bot.state, bot.intent(t), bot.peers, inbox, t, params, grid)
+            for o in out:
+                bot.msg_id += 1
+                sent += 1
+                m = tr.to_message(o, bot.name, bot.msg_id, t)
+                assert msgs.validate(m) is None, msgs.validate(m)
+                if lose_every and sent % lose_every == 0:
+                    continue                       # lost on the way
+                flying.append(m)
+            _apply(bot, decision)
+        trace.append((round(t, 3),) + tuple((b.name, round(b.x, 9), round(b.y, 9), b.actions[-1]) for b in bots))
+        for i, a in enumerate(bots):
+            for b in bots[i + 1:]:
+                closest = min(closest, math.hypot(a.x - b.x, a.y - b.y))
+        if until is not None and until(bots, t):
+            break
+        if all(not b.path for b in bots):
+            break
+        t = round(t + DT, 9)
+    return trace, closest, t
+
+
+def corridor_grid() -> OccupancyGrid:
+    """A 14 m corridor, 2 m wide (y in [0, 2]), with a 2 m x 1.5 m passing bay below it at x in [6, 8]; inflated."""
+    res, origin = 0.1, (-0.5, -2.0)
+    cols, rows = 150, 45
+    cx = origin[0] + (np.arange(cols) + 0.5) * res
+    cy = origin[1] + (np.arange(rows) + 0.5) * res
+    X, Y = np.meshgrid(cx, cy)
+    corridor = (X > 0) & (X < 14) & (Y > 0) & (Y < 2)
+    bay = (X > 6) & (X < 8) & (Y > -1.5) & (Y <= 0)
+    return inflate(OccupancyGrid(origin, res, ~(corridor | bay)), R)
+
+
+def corridor_bots(a_created=10.0, b_created=20.0):
+    a = Bot("robot_a", 1.0, 1.0, [(13.0, 1.0)], created_at=a_created, request_id=1)
+    b = Bot("robot_b", 13.0, 1.0, [(1.0, 1.0)], created_at=b_created, request_id=2, theta=math.pi)
+    return a, b
+
+
+# ---- head-on in a corridor -----------------------------------------------------------------
+
+def test_head_on_corridor_meeting_is_resolved():
+    grid = corridor_grid()
+    a, b = corridor_bots()
+    trace, closest, t = run([a, b], grid=grid, t_max=90.0)
+    assert not a.path and not b.path, f"not arrived by {t}: a {a.x, a.y} b {b.x, b.y}"
+    assert (a.x, a.y) == (13.0, 1.0) and (b.x, b.y) == (1.0, 1.0)
+    assert closest >= 2 * R, closest
+    # The younger request (b) stepped aside into the bay; the older one never did.
+    assert tr.STEP_ASIDE in b.actions and tr.STEP_ASIDE not in a.actions
+    assert b.aside_target is not None and b.aside_target[1] < 0.0        # in the bay
+    # Both stayed in free space the whole time.
+    for row in trace:
+        for _, x, y, _ in row[1:]:
+            assert grid.is_free(grid.cell_of(x, y)), (row, x, y)
+    assert a.state.deadlocks == 0 and b.state.deadlocks == 0
+    assert a.state.forfeits == 0 and b.state.forfeits == 0
+    assert b.state.yields >= 1 and a.state.proposals >= 1
+
+
+def test_head_on_priority_follows_request_age_then_name():
+    grid = corridor_grid()
+    a, b = corridor_bots(a_created=30.0, b_created=20.0)        # b's request is older: a gives way
+    _, closest, _ = run([a, b], grid=grid, t_max=90.0)
+    assert not a.path and not b.path and closest >= 2 * R
+    assert tr.STEP_ASIDE in a.actions and tr.STEP_ASIDE not in b.actions
+    # Neither has a request: the smaller name (robot_a) goes first.
+    a, b = corridor_bots()
+    a.request_id = b.request_id = 0
+    _, closest, _ = run([a, b], grid=grid, t_max=90.0)
+    assert not a.path and not b.path and closest >= 2 * R
+    assert tr.STEP_ASIDE in b.actions and tr.STEP_ASIDE not in a.actions
+
+
+def test_head_on_survives_message_loss():
+    grid = corridor_grid()
+    a, b = corridor_bots()
+    _, closest, t = run([a, b], grid=grid, t_max=120.0, lose_every=3)
+    assert not a.path and not b.path, t
+    assert closest >= 2 * R
+
+
+def test_determinism():
+    grid = corridor_grid()
+    first = run(list(corridor_bots()), grid=grid, t_max=90.0, lose_every=4)
+    second = run(list(corridor_bots()), grid=grid, t_max=90.0, lose_every=4)
+    assert first == second
+
+
+# ---- crossing, forfeit, deadlock --------------------------------------------------------------
+
+def test_crossing_lower_priority_waits():
+    a = Bot("a", 0.0, 5.0, [(10.0, 5.0)], created_at=1.0, request_id=7)
+    b = Bot("b", 5.0, 0.0, [(5.0, 10.0)], created_at=2.0, request_id=8, theta=math.pi / 2)
+    _, closest, t = run([a, b], t_max=60.0)
+    assert not a.path and not b.path, t
+    assert closest >= 2 * R, closest
+    assert tr.WAIT in b.actions and tr.STEP_ASIDE not in b.actions
+    assert a.actions.count(tr.WAIT) <= 3                       # at most the answer's round trip
+    start_a = tr.make_intent("a", (0, 5, 0), [(10, 5)], 1.0, 7, True)
+    start_b = tr.make_intent("b", (5, 0, math.pi / 2), [(5, 10)], 2.0, 8, True)
+    assert tr.conflict(start_a, start_b, horizon=6.0) == tr.CROSSING
+
+
+def test_blocked_robot_forfeits_after_forfeit_after():
+    params = tr.TrafficParams(forfeit_after=5.0)
+    a = Bot("a", 0.0, 0.0, [(8.0, 0.0)], created_at=9.0, request_id=3)
+    parked = Bot("b", 4.0, 0.0, [], created_at=1.0, request_id=2)      # older request, standing still
+    _, closest, t = run([a, parked], params=params, t_max=30.0, until=lambda bots, t: bots[0].replans > 0)
+    assert a.replans == 1 and a.state.forfeits == 1
+    first_wait = a.actions.index(tr.WAIT) * DT
+    assert 5.0 <= t - first_wait <= 5.0 + 2 * DT, (first_wait, t)
+    assert closest >= 2 * R
+    assert a.state.deadlocks == 0                                # a parked robot is an obstacle, not a deadlock
+    # The forfeit reaches the parked robot one step later.
+    inbox = [tr.to_message(tr._negotiate(a.intent(t), "b", tr.FORFEIT), "a", 999, t + DT)]
+    state, _, _ = tr.step(parked.state, parked.intent(t + DT), parked.peers, inbox, t + DT, params)
+    assert state.forfeits_heard >= 1
+
+
+def test_deadlock_is_detected_counted_and_broken():
+    params = tr.TrafficParams(deadlock_timeout=4.0, forfeit_after=30.0)
+    a = Bot("a", 0.0, 0.0, [(6.0, 0.0)], created_at=1.0, request_id=1)
+    # b stands in a's way at the crossing and, being younger, waits for a; a holds because b is on its path.
+    b = Bot("b", 3.0, 0.2, [(3.0, 6.0)], created_at=2.0, request_id=2, theta=math.pi / 2)
+    trace, closest, t = run([a, b], params=params, t_max=60.0)
+    assert not a.path and not b.path, t
+    assert closest >= 2 * R
+    assert a.state.deadlocks == 1 and b.state.deadlocks == 1
+    assert tr.STEP_ASIDE in b.actions and tr.STEP_ASIDE not in a.actions
+    assert a.state.forfeits == 0 and b.state.forfeits == 0
+    # The side step came once both had stood still for deadlock_timeout.
+    first_aside = b.actions.index(tr.STEP_ASIDE) * DT
+    still = [row[0] for row in trace if row[1][3] == tr.WAIT and row[2][3] == tr.WAIT]
+    assert still and first_aside - still[0] >= params.deadlock_timeout - DT
+
+
+# ---- geometry and priority --------------------------------------------------------------------
+
+def _i(name, pose, waypoints=(), moving=True, created_at=0.0, request_id=0):
+    return tr.make_intent(name, pose, waypoints, created_at, request_id, moving)
+
+
+def test_conflict_kinds():
+    east = _i("a", (0, 0, 0), [(6, 0)])
+    assert tr.conflict(east, _i("b", (5, 0.3, math.pi), [(0, 0.3)])) == tr.HEAD_ON
+    assert tr.conflict(east, _i("b", (3, 0.5, 0), (), moving=False)) == tr.BLOCKING
+    assert tr.conflict(east, _i("b", (3, -3, math.pi / 2), [(3, 3)])) == tr.CROSSING
+    # Behind me, driving away: nothing.
+    assert tr.conflict(east, _i("b", (-1.2, 0, math.pi), [(-6, 0)])) is None
+    # Ahead, driving my way (followed), and beside me driving off at right angles: nothing.
+    assert tr.conflict(east, _i("b", (2.0, 0, 0), [(9, 0)])) is None
+    assert tr.conflict(east, _i("b", (0, 1.2, math.pi / 2), [(0, 6)])) is None
+    # Far off my path, or beyond the horizon: nothing; a robot going nowhere sees no conflict.
+    assert tr.conflict(east, _i("b", (3, 3, 0), (), moving=False)) is None
+    assert tr.conflict(east, _i("b", (5.5, 0, math.pi), [(5.0, 0)]), horizon=2.0) is None
+    assert tr.conflict(_i("a", (0, 0, 0)), east) is None
+    # The clearance is the gap between footprints: centres 2 R + clearance apart.
+    assert tr.conflict(east, _i("b", (3, 2 * R + 0.25, 0), (), moving=False), clearance=0.3) == tr.BLOCKING
+    assert tr.conflict(east, _i("b", (3, 2 * R + 0.35, 0), (), moving=False), clearance=0.3) is None
+
+
+def test_priority_wins():
+    old = _i("zeta", (0, 0), created_at=5.0, request_id=9)
+    young = _i("alpha", (0, 0), created_at=6.0, request_id=1)
+    idle_a, idle_b = _i("alpha", (0, 0)), _i("beta", (0, 0))
+    assert tr.priority_wins(old, young) and not tr.priority_wins(young, old)
+    assert tr.priority_wins(young, idle_a)                     # no request: created_at = +inf
+    assert tr.priority_wins(idle_a, idle_b) and not tr.priority_wins(idle_b, idle_a)
+    same = _i("beta", (0, 0), created_at=5.0, request_id=10)
+    assert tr.priority_wins(same, old)                          # same age: smaller name
+    assert tr.priority_wins((1.0, 4, "b"), (2.0, 3, "a"))
+    assert not tr.priority_wins(idle_a, idle_a)
+
+
+def test_side_step_without_and_with_grid():
+    me = _i("b", (11, 1, math.pi), [(1, 1)])
+    peer = _i("a", (3, 1, 0), [(13, 1)])
+    d = tr.side_step_target(me, peer)
+    assert d.action == tr.STEP_ASIDE and d.via == () and d.rejoin == (11.0, 1.0)
+    assert abs(d.target[1] - 1.0) >= tr.threshold(0.3) and abs(d.target[0] - 11.0) < 1e-9
+    grid = corridor_grid()
+    d = tr.side_step_target(me, peer, grid=grid)
+    assert 6.0 < d.target[0] < 8.0 and d.target[1] < 1.0 - tr.threshold(0.3)
+    assert grid.is_free(grid.cell_of(*d.target[:2])) and d.rejoin[1] == 1.0 and d.via[-1] == d.rejoin
+    # A corridor with no room: none.
+    closed = corridor_grid()
+    occ = np.array(closed.occupied)
+    occ[:19, :] = True                                          # the bay walled off
+    assert tr.side_step_target(me, peer, grid=OccupancyGrid(closed.origin_xy, closed.resolution, occ)) is None
+
+
+# ---- messages --------------------------------------------------------------------------------
+
+def _intent(**over):
+    body = dict(x=1.0, y=2.0, theta=0.5, waypoints=((3.0, 2.0), (5.0, 2.0)), created_at=12.5, request_id=4,
+                moving=True)
+    body.update(over)
+    return Message(1, "r1", "*", "intent", tuple(body.items()), 3.0)
+
+
+def _negotiate(**over):
+    body = dict(action="propose", conflict="r1|r2", created_at=12.5, request_id=4)
+    body.update(over)
+    return Message(2, "r1", "r2", "negotiate", tuple(body.items()), 3.0)
+
+
+def test_messages_are_registered_and_valid():
+    for kind in ("intent", "negotiate"):
+        spec = msgs.SCHEMAS[kind]
+        assert spec.senders == (msgs.ROBOT,) and spec.to == (msgs.ROBOT,)
+    assert msgs.validate(_intent()) is None
+    assert msgs.validate(_intent(waypoints=())) is None
+    assert msgs.validate(_negotiate()) is None
+    for action in tr.ACTIONS:
+        assert msgs.validate(_negotiate(action=action)) is None
+    m = tr.intent_message("r1", "*", 5, 1.0, 0, 0, 0, [(1, 2), (3, 4), (5, 6), (7, 8), (9, 9)], 2.0, 3, False)
+    assert msgs.validate(m) is None and len(m.get("waypoints")) == 4
+    assert msgs.validate(tr.negotiate_message("r1", "r2", 6, 1.0, "yield", "r1|r2", 2.0, 3)) is None
+
+
+@pytest.mark.parametrize("over, key", [
+    (dict(waypoints=((0.0, 0.0),) * 5), "waypoints"),
+    (dict(waypoints=((0.0, float("nan")),)), "waypoints"),
+    (dict(waypoints=((0.0, 1.0, 2.0),)), "waypoints"),
+    (dict(waypoints=[(0.0, 1.0)]), "waypoints"),
+    (dict(waypoints=(("a", 1.0),)), "waypoints"),
+    (dict(x=float("inf")), "x"),
+    (dict(theta="north"), "theta"),
+    (dict(created_at=None), "created_at"),
+    (dict(request_id=-1), "request_id"),
+    (dict(request_id=True), "request_id"),
+    (dict(moving=1), "moving"),
+    (dict(extra=1), "extra"),
+])
+def test_malformed_intent_rejected(over, key):
+    problem = msgs.validate(_intent(**over))
+    assert problem is not None and key in problem, problem
+
+
+@pytest.mark.parametrize("over, key", [
+    (dict(action="shove"), "action"),
+    (dict(action=None), "action"),
+    (dict(conflict=""), "conflict"),
+    (dict(conflict="x" * 200), "conflict"),
+    (dict(conflict=3), "conflict"),
+    (dict(created_at=float("inf")), "created_at"),
+    (dict(request_id=2.5), "request_id"),
+])
+def test_malformed_negotiate_rejected(over, key):
+    problem = msgs.validate(_negotiate(**over))
+    assert problem is not None and key in problem, problem
+
+
+def test_missing_fields_and_junk_never_raise():
+    body = tuple((k, v) for k, v in _intent().body if k != "moving")
+    assert "moving" in msgs.validate(Message(1, "r1", "*", "intent", body, 0.0))
+    body = tuple((k, v) for k, v in _negotiate().body if k != "action")
+    assert "action" in msgs.validate(Message(1, "r1", "r2", "negotiate", body, 0.0))
+
+    class Nasty:
+        def __repr__(self):
+            raise RuntimeError("no")
+
+        def __eq__(self, other):
+            raise RuntimeError("no")
+
+    for junk in (_intent(waypoints=(Nasty(),)), _intent(waypoints=((Nasty(), 1.0),)), _negotiate(action=Nasty()),
+                 _negotiate(conflict=Nasty()), Nasty()):
+        assert isinstance(msgs.validate(junk), str)
+
+
+def test_peers_from_messages():
+    def intent(sender, t, x, moving=True, request_id=1):
+        return tr.intent_message(sender, "*", int(t * 10) + 1, t, x, 0, 0, [(x + 1, 0)], 4.0, request_id, moving)
+
+    window = [(1, intent("r2", 1.0, 1.0)), (2, intent("r3", 1.0, 5.0, request_id=0)),
+              (3, intent("r2", 2.0, 2.0)), (4, intent("me", 2.0, 9.0)),
+              (5, _intent(moving=3)), (6, _negotiate())]
+    peers = tr.peers_from_messages((), window, 2.5, 3.0, me="me")
+    assert [p.name for p in peers] == ["r2", "r3"]
+    r2, r3 = peers
+    assert r2.x == 2.0 and r2.heard_at == 2.0 and r2.waypoints == ((3.0, 0.0),)
+    assert r2.priority == (4.0, 1, "r2") and r3.priority == (math.inf, 0, "r3")
+    # The same window again does not refresh them; an older message does not win over a newer one.
+    again = tr.peers_from_messages(peers, [window[0]], 4.5, 3.0, me="me")
+    assert [p.name for p in again] == ["r2"] and again[0].x == 2.0
+    assert tr.peers_from_messages(again, [], 5.5, 3.0) == ()
+    # Plain Messages work as well as (seq, Message) pairs.
+    assert tr.peers_from_messages((), [intent("r4", 1.0, 0.0)], 1.0, 3.0)[0].name == "r4"
+
+
+def test_negotiations_are_handled_once_and_step_is_pure():
+    params = tr.TrafficParams()
+    me = _i("b", (8, 1, math.pi), [(1, 1)], created_at=2.0, request_id=2)
+    peer = tr.make_intent("a", (3, 1, 0), [(13, 1)], 1.0, 1, True, heard_at=0.0)
+    propose = tr.to_message(tr._negotiate(peer, "b", tr.PROPOSE), "a", 1, 0.0)
+    state, d1, out1 = tr.step(tr.TrafficState(), me, (peer,), [propose], 0.1, params)
+    assert d1.action == tr.STEP_ASIDE and d1.peer == "a" and d1.conflict == tr.HEAD_ON
+    kinds = [(k, r, dict(f).get("action")) for k, r, f in out1]
+    assert ("intent", "*", None) in kinds and ("negotiate", "a", "propose") in kinds
+    assert ("negotiate", "a", "yield") in kinds
+    # The same propose seen again in the socket window is not answered twice.
+    state2, _, out2 = tr.step(state, me, (peer,), [propose], 0.2, params)
+    assert not any(dict(f).get("action") == "yield" for _, _, f in out2)
+    # Pure: same inputs, same outputs.
+    assert tr.step(tr.TrafficState(), me, (peer,), [propose], 0.1, params) == (state, d1, out1)

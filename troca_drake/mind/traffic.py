@@ -1,0 +1,679 @@
+"""Robots among robots: intents, conflicts and a negotiation protocol (paper 3, "Dealing with other robots").
+
+"Robots should be able to communicate with each other in order to solve
+deadlocks, e.g. dispute for passageway, and perform local coordination of
+activities."  This module is the pure logic for that, with no Drake and no
+clock of its own (every function takes the simulation time ``t``), so the
+same inputs always give the same outputs.
+
+Messages (registered at import, robot -> robot; recipient ``"*"`` is a
+broadcast the network hands to every other robot)
+
+  ``intent``     x, y, theta, waypoints (up to 4 (x, y) pairs: the robot's next
+                 path), created_at + request_id (its request's priority key;
+                 request_id 0 = no request, created_at then ignored), moving.
+                 Broadcast every ``intent_period`` and when ``moving`` changes.
+  ``negotiate``  to one robot: action "propose" | "yield" | "forfeit", conflict
+                 (the pair's id, ``"a|b"`` with the names sorted), and the
+                 sender's created_at + request_id.
+
+Geometry (``conflict``)
+  Robots are discs of radius ``robot_geometry.FOOTPRINT_RADIUS`` (R); two
+  robots conflict when their centres would come closer than
+  ``threshold(clearance) = 2 R + clearance`` (``clearance`` is the free gap
+  kept between the two footprints).  Each robot's path is its position then its
+  intent waypoints, cut at ``horizon`` m.  "head_on": segments in opposite
+  directions (cos < -0.7) within the threshold whose projections overlap;
+  "blocking": the peer's position is within the threshold of my path ahead of
+  me (not a peer driving away in my direction); "crossing": segments at an
+  angle (|cos| <= 0.9) within the threshold.  ``pair_conflict`` looks from
+  both robots (head_on first) so both see the same conflict.
+
+Priority (``priority_wins``)
+  The older request first (smaller created_at; no request = +inf), then the
+  smaller robot name.  Both robots compute it from the same keys, so they agree
+  without a round of messages; the messages confirm it and carry the yield.
+
+Protocol (``step``, one robot, one call per mind cycle)
+  * a new conflict: send ``propose`` (my key); the higher-priority robot repeats
+    it every ``repeat_s`` while the conflict lasts (message loss);
+  * the lower-priority robot answers every ``propose`` with ``yield`` and waits
+    (blocking, crossing) or steps aside (head_on: a pose ~``side_step`` m off
+    its path, clear of the peer's path, in free space of the grid if given,
+    then waits there);
+  * the higher-priority robot goes once it has the yield (or a forfeit), or when
+    the other is not moving; it still holds while the other's body stands on its
+    path within ``threshold + hold_margin`` (it is still getting out of the way);
+  * waiting longer than ``forfeit_after`` s: send ``forfeit``, decision "replan";
+  * both robots stopped with a path for ``deadlock_timeout`` s while one waits for
+    the other: a deadlock, counted once per conflict in ``TrafficState.deadlocks``;
+    the lower-priority robot breaks it by stepping aside.
+
+The decision for the mind is one of "go", "wait", "step_aside" (with the
+target pose, the points to drive through, and where to rejoin the path) and
+"replan".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import Iterable
+
+from troca_drake import messages as msgs
+from troca_drake import robot_geometry as geo
+from troca_drake.interfaces import value_type
+from troca_drake.messages import (BOOL, COUNT, FLOAT, MAX_NAME, ROBOT, Field, FieldType, KindSpec, Message)
+from troca_drake.navigation import OccupancyGrid, line_of_sight
+
+INTENT, NEGOTIATE = "intent", "negotiate"
+PROPOSE, YIELD, FORFEIT = "propose", "yield", "forfeit"
+ACTIONS = (PROPOSE, YIELD, FORFEIT)
+BLOCKING, HEAD_ON, CROSSING = "blocking", "head_on", "crossing"
+GO, WAIT, STEP_ASIDE, REPLAN = "go", "wait", "step_aside", "replan"
+SEVERITY = {GO: 0, WAIT: 1, STEP_ASIDE: 2, REPLAN: 3}
+MAX_WAYPOINTS = 4
+R = geo.FOOTPRINT_RADIUS
+NO_REQUEST = math.inf            # created_at of a robot without a request
+
+HEAD_ON_COS = -0.7               # segments at least this opposed run against each other
+CROSSING_COS = 0.9               # |cos| up to this: an angle, not a lane shared
+FOLLOW_COS = 0.7                 # a peer moving this much along my direction is followed, not blocking
+_EPS = 1e-6
+
+
+def _short(value) -> str:
+    try:
+        text = repr(value)
+    except Exception:  # a value whose repr raises is still reported
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+# ---- message kinds -------------------------------------------------------------------------
+
+def _waypoints_problem(v) -> str | None:
+    if not isinstance(v, tuple):
+        return f"must be a tuple of (x, y) pairs, got {type(v).__name__}"
+    if len(v) > MAX_WAYPOINTS:
+        return f"too many waypoints ({len(v)} > {MAX_WAYPOINTS})"
+    for i, item in enumerate(v):
+        if not isinstance(item, tuple) or len(item) != 2:
+            return f"[{i}] must be an (x, y) pair, got {_short(item)}"
+        for axis, value in zip("xy", item):
+            problem = FLOAT.check(value)
+            if problem:
+                return f"[{i}] {axis} {problem}"
+    return None
+
+
+def _action_problem(v) -> str | None:
+    if not isinstance(v, str) or v not in ACTIONS:
+        return f"must be one of {', '.join(ACTIONS)}, got {_short(v)}"
+    return None
+
+
+def _conflict_id_problem(v) -> str | None:
+    if not isinstance(v, str):
+        return f"must be a string, got {type(v).__name__} {_short(v)}"
+    if not v:
+        return "must not be empty"
+    if len(v) > 2 * MAX_NAME + 1:
+        return f"conflict id too long ({len(v)} > {2 * MAX_NAME + 1} characters)"
+    return None
+
+
+WAYPOINTS = FieldType(f"tuple[(x, y)] (at most {MAX_WAYPOINTS})", _waypoints_problem)
+ACTION = FieldType("propose | yield | forfeit", _action_problem)
+CONFLICT_ID = FieldType("conflict id", _conflict_id_problem)
+
+if INTENT not in msgs.SCHEMAS:
+    msgs.register_kind(KindSpec(
+        INTENT, (ROBOT,), (ROBOT,),
+        (Field("x", FLOAT, doc="m, map frame"), Field("y", FLOAT, doc="m"), Field("theta", FLOAT, doc="rad"),
+         Field("waypoints", WAYPOINTS, doc="the next (x, y) of the robot's path, at most 4"),
+         Field("created_at", FLOAT, doc="s, creation time of the request it serves (ignored if request_id 0)"),
+         Field("request_id", COUNT, doc="the request it serves, 0 for none"),
+         Field("moving", BOOL)),
+        "TROCA traffic: a robot's position, next path and priority key, broadcast to the other robots."))
+if NEGOTIATE not in msgs.SCHEMAS:
+    msgs.register_kind(KindSpec(
+        NEGOTIATE, (ROBOT,), (ROBOT,),
+        (Field("action", ACTION), Field("conflict", CONFLICT_ID, doc="'a|b', the two names sorted"),
+         Field("created_at", FLOAT, doc="the sender's priority key"), Field("request_id", COUNT)),
+        "TROCA traffic: propose / yield / forfeit about a conflict between two robots."))
+
+
+def conflict_id(a: str, b: str) -> str:
+    """The id both robots give the conflict between `a` and `b`."""
+    return "|".join(sorted((a, b)))
+
+
+def intent_message(sender, recipient, msg_id, sent_at, x, y, theta, waypoints, created_at, request_id, moving):
+    return msgs.make(INTENT, sender, recipient, msg_id, sent_at, x=float(x), y=float(y), theta=float(theta),
+                     waypoints=tuple((float(a), float(b)) for a, b in waypoints)[:MAX_WAYPOINTS],
+                     created_at=float(created_at), request_id=int(request_id), moving=bool(moving))
+
+
+def negotiate_message(sender, recipient, msg_id, sent_at, action, conflict, created_at, request_id):
+    return msgs.make(NEGOTIATE, sender, recipient, msg_id, sent_at, action=action, conflict=conflict,
+                     created_at=float(created_at), request_id=int(request_id))
+
+
+def to_message(outgoing: tuple, sender: str, msg_id: int, sent_at: float) -> Message:
+    """One (kind, recipient, fields) of `step`'s outgoing as a Message."""
+    kind, recipient, fields = outgoing
+    return msgs.make(kind, sender, recipient, msg_id, sent_at, **dict(fields))
+
+
+# ---- peers ------------------------------------------------------------------------------------
+
+@value_type
+class PeerIntent:
+    """What a robot announced: pose, next waypoints, priority key (created_at, request_id, name)."""
+
+    name: str
+    x: float
+    y: float
+    theta: float = 0.0
+    waypoints: tuple = ()         # ((x, y), ...), at most MAX_WAYPOINTS
+    priority: tuple = (NO_REQUEST, 0, "")
+    moving: bool = False
+    heard_at: float = 0.0
+
+    @property
+    def xy(self) -> tuple[float, float]:
+        return (self.x, self.y)
+
+
+def priority_key(created_at: float, request_id: int, name: str) -> tuple:
+    """(created_at, request_id, name); no request (id 0) counts as created at +inf."""
+    return (float(created_at) if int(request_id) > 0 else NO_REQUEST, int(request_id), name)
+
+
+def make_intent(name: str, pose, waypoints=(), created_at: float = 0.0, request_id: int = 0,
+                moving: bool = False, heard_at: float = 0.0) -> PeerIntent:
+    """A robot's own intent (what the mind builds from its Percept and plan)."""
+    return PeerIntent(name, float(pose[0]), float(pose[1]), float(pose[2]) if len(pose) > 2 else 0.0,
+                      tuple((float(a), float(b)) for a, b in waypoints)[:MAX_WAYPOINTS],
+                      priority_key(created_at, request_id, name), bool(moving), float(heard_at))
+
+
+def intent_fields(me: PeerIntent) -> tuple:
+    """The body of my `intent` broadcast, as ((name, value), ...)."""
+    created_at, request_id, _ = me.priority
+    return (("x", float(me.x)), ("y", float(me.y)), ("theta", float(me.theta)),
+            ("waypoints", tuple((float(a), float(b)) for a, b in me.waypoints)[:MAX_WAYPOINTS]),
+            ("created_at", float(created_at) if math.isfinite(created_at) else 0.0),
+            ("request_id", int(request_id)), ("moving", bool(me.moving)))
+
+
+def _message_of(entry) -> Message | None:
+    if isinstance(entry, Message):
+        return entry
+    if isinstance(entry, tuple) and len(entry) == 2 and isinstance(entry[1], Message):
+        return entry[1]        # (seq, Message) as the socket delivers them
+    return None
+
+
+def intent_from_message(m: Message) -> PeerIntent | None:
+    """The PeerIntent a valid `intent` message announces (heard at its sent_at), or None."""
+    if not isinstance(m, Message) or m.kind != INTENT or msgs.validate(m) is not None:
+        return None
+    body = m.as_dict()
+    return PeerIntent(m.sender, float(body["x"]), float(body["y"]), float(body["theta"]),
+                      tuple((float(a), float(b)) for a, b in body["waypoints"]),
+                      priority_key(body["created_at"], body["request_id"], m.sender),
+                      bool(body["moving"]), float(m.sent_at))
+
+
+def peers_from_messages(previous: tuple, messages: Iterable, t: float, timeout: float,
+                        me: str = "") -> tuple:
+    """The latest intent per robot (sorted by name), dropping robots silent for more than `timeout` s.
+
+    `messages` may hold Messages or (seq, Message) pairs, of any kind (only valid
+    `intent`s count, `me`'s own excluded).  A robot is heard at its message's
+    sent_at, so a window of messages read again does not refresh it.
+    """
+    latest: dict[str, PeerIntent] = {p.name: p for p in previous if isinstance(p, PeerIntent)}
+    for entry in messages:
+        intent = intent_from_message(_message_of(entry))
+        if intent is None or intent.name == me:
+            continue
+        old = latest.get(intent.name)
+        if old is None or intent.heard_at >= old.heard_at:
+            latest[intent.name] = intent
+    return tuple(p for _, p in sorted(latest.items()) if t - p.heard_at <= timeout and p.name != me)
+
+
+def priority_wins(a, b) -> bool:
+    """Whether `a` goes before `b` (PeerIntents or priority keys): older request, then smaller name."""
+    ka = a.priority if isinstance(a, PeerIntent) else tuple(a)
+    kb = b.priority if isinstance(b, PeerIntent) else tuple(b)
+    return (ka[0], ka[-1]) < (kb[0], kb[-1])
+
+
+# ---- geometry -------------------------------------------------------------------------------------
+
+def threshold(clearance: float) -> float:
+    """Centre distance below which two footprints come closer than `clearance`."""
+    return 2.0 * R + float(clearance)
+
+
+def _path(p: PeerIntent, horizon: float = math.inf) -> list[tuple[float, float]]:
+    """The robot's position then its waypoints, cut at `horizon` m of travel (repeated points dropped)."""
+    points = [p.xy]
+    left = horizon
+    for w in p.waypoints:
+        a = points[-1]
+        d = math.hypot(w[0] - a[0], w[1] - a[1])
+        if d < _EPS:
+            continue
+        if d >= left:
+            points.append((a[0] + (w[0] - a[0]) * left / d, a[1] + (w[1] - a[1]) * left / d))
+            break
+        points.append((float(w[0]), float(w[1])))
+        left -= d
+    return points
+
+
+def _point_seg(p, a, b) -> tuple[float, float]:
+    """Distance from p to segment a-b and the parameter u in [0, 1] of the closest point."""
+    ax, ay = b[0] - a[0], b[1] - a[1]
+    n2 = ax * ax + ay * ay
+    u = 0.0 if n2 < _EPS * _EPS else max(0.0, min(1.0, ((p[0] - a[0]) * ax + (p[1] - a[1]) * ay) / n2))
+    return math.hypot(a[0] + u * ax - p[0], a[1] + u * ay - p[1]), u
+
+
+def _cross(u, v) -> float:
+    return u[0] * v[1] - u[1] * v[0]
+
+
+def _seg_seg(a0, a1, b0, b1) -> tuple[float, float, float]:
+    """Distance between segments a0-a1 and b0-b1 and the parameters (ua, ub) of the closest points."""
+    d1 = (a1[0] - a0[0], a1[1] - a0[1])
+    d2 = (b1[0] - b0[0], b1[1] - b0[1])
+    den = _cross(d1, d2)
+    if abs(den) > 1e-12:
+        w = (b0[0] - a0[0], b0[1] - a0[1])
+        ua, ub = _cross(w, d2) / den, _cross(w, d1) / den
+        if 0.0 <= ua <= 1.0 and 0.0 <= ub <= 1.0:
+            return 0.0, ua, ub
+    options = []
+    d, u = _point_seg(a0, b0, b1)
+    options.append((d, 0.0, u))
+    d, u = _point_seg(a1, b0, b1)
+    options.append((d, 1.0, u))
+    d, u = _point_seg(b0, a0, a1)
+    options.append((d, u, 0.0))
+    d, u = _point_seg(b1, a0, a1)
+    options.append((d, u, 1.0))
+    return min(options)
+
+
+def _polyline_distance(p, points) -> tuple[float, float, int]:
+    """Distance from p to the polyline, the arc length of the closest point, and its segment index."""
+    best = (math.hypot(p[0] - points[0][0], p[1] - points[0][1]), 0.0, 0)
+    s = 0.0
+    for i, (a, b) in enumerate(zip(points[:-1], points[1:])):
+        length = math.hypot(b[0] - a[0], b[1] - a[1])
+        d, u = _point_seg(p, a, b)
+        if d < best[0] - 1e-12:
+            best = (d, s + u * length, i)
+        s += length
+    return best
+
+
+def _unit(a, b) -> tuple[float, float, float]:
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    n = math.hypot(dx, dy)
+    return (dx / n, dy / n, n) if n > _EPS else (0.0, 0.0, 0.0)
+
+
+def conflict(me: PeerIntent, peer: PeerIntent, clearance: float = 0.3, horizon: float = 4.0) -> str | None:
+    """How `peer` is in the way of my next path: "head_on", "blocking", "crossing" or None.
+
+    `clearance` is the free gap kept between the two footprints (radius
+    FOOTPRINT_RADIUS each); only the first `horizon` m of each path count.
+    """
+    thr = threshold(clearance)
+    mine = _path(me, horizon)
+    if len(mine) < 2:
+        return None                         # I am going nowhere: nothing of mine is in the way
+    theirs = _path(peer, horizon)
+    pairs = []
+    for i, (a0, a1) in enumerate(zip(mine[:-1], mine[1:])):
+        ux, uy, la = _unit(a0, a1)
+        for j, (b0, b1) in enumerate(zip(theirs[:-1], theirs[1:])):
+            vx, vy, lb = _unit(b0, b1)
+            if la < 0.05 or lb < 0.05:
+                continue
+            d, ua, ub = _seg_seg(a0, a1, b0, b1)
+            if d >= thr:
+                continue
+            cos = ux * vx + uy * vy
+            pairs.append((i, j, cos, ua, ub))
+            if cos < HEAD_ON_COS:
+                p0 = (b0[0] - a0[0]) * ux + (b0[1] - a0[1]) * uy
+                p1 = (b1[0] - a0[0]) * ux + (b1[1] - a0[1]) * uy
+                if min(max(p0, p1), la) - max(min(p0, p1), 0.0) > _EPS:
+                    return HEAD_ON
+    d, s, i = _polyline_distance(peer.xy, mine)
+    if d < thr and s > _EPS:
+        ux, uy, _ = _unit(mine[i], mine[i + 1])
+        vx, vy, lb = _unit(theirs[0], theirs[1]) if len(theirs) > 1 else (0.0, 0.0, 0.0)
+        if not (peer.moving and lb > 0.0 and ux * vx + uy * vy > FOLLOW_COS):
+            return BLOCKING
+    for i, j, cos, ua, ub in pairs:
+        if abs(cos) <= CROSSING_COS and not (i == 0 and j == 0 and ua < _EPS and ub < _EPS):
+            return CROSSING
+    return None
+
+
+def pair_conflict(me: PeerIntent, peer: PeerIntent, clearance: float = 0.3, horizon: float = 4.0) -> str | None:
+    """The conflict between two robots as both see it: head_on if either sees one, else mine, else theirs."""
+    a = conflict(me, peer, clearance, horizon)
+    b = conflict(peer, me, clearance, horizon)
+    if HEAD_ON in (a, b):
+        return HEAD_ON
+    return a or b
+
+
+def on_my_path(me: PeerIntent, peer: PeerIntent, clearance: float, horizon: float, near: float) -> bool:
+    """The peer's body stands on my path ahead (within the threshold) and within `near` m of me."""
+    mine = _path(me, horizon)
+    if len(mine) < 2:
+        return False
+    d, s, _ = _polyline_distance(peer.xy, mine)
+    return d < threshold(clearance) and s > _EPS and math.hypot(peer.x - me.x, peer.y - me.y) < near
+
+
+# ---- parameters, state, decision ------------------------------------------------------------------
+
+@value_type
+class TrafficParams:
+    clearance: float = 0.3         # m, free gap kept between two footprints (centres 2 R + clearance)
+    horizon: float = 4.0           # m of each path checked for conflicts
+    peer_timeout: float = 3.0      # s, an intent older than this is forgotten
+    intent_period: float = 0.5     # s between intent broadcasts (and at every change of `moving`)
+    repeat_s: float = 1.0          # s between repeated proposes while a conflict lasts
+    forfeit_after: float = 20.0    # s of waiting before forfeiting and replanning
+    deadlock_timeout: float = 6.0  # s both robots stopped, one waiting for the other: a deadlock
+    side_step: float = 1.0         # m, smallest lateral offset of a side step
+    side_step_max: float = 2.0     # m, largest lateral offset tried
+    side_step_increment: float = 0.25   # m between offsets and between stations along the path
+    back_max: float = 3.0          # m, how far back along my heading a side step may start
+    hold_margin: float = 1.5       # m beyond the threshold: a winner holds for a peer on its path this near
+    aside_tolerance: float = 0.1   # m, a side-step target counts as reached (targets keep this much extra room)
+
+
+@value_type
+class Negotiation:
+    """One conflict with one peer, as this robot tracks it."""
+
+    peer: str
+    conflict_id: str
+    kind: str                      # blocking, head_on, crossing
+    wins: bool                     # my priority wins
+    since: float
+    last_propose: float = -math.inf
+    yielded: bool = False          # the peer yielded (or forfeited) to me
+    peer_forfeit: bool = False
+    wait_since: float = -1.0       # my current wait started, -1 when not waiting
+    stopped_since: float = -1.0    # both stopped since, -1 when one moves
+    deadlock: bool = False         # a deadlock was detected (and counted) in this conflict
+    aside: tuple = ()              # (x, y, theta) I step aside to, () for none
+    aside_reached: bool = False
+
+
+@value_type
+class Decision:
+    """What the robot should do now."""
+
+    action: str = GO               # go, wait, step_aside, replan
+    target: tuple | None = None    # step_aside: the (x, y, theta) to stand at
+    via: tuple = ()                # step_aside: (x, y) points to drive through before the target
+    rejoin: tuple | None = None    # step_aside: (x, y) where to come back onto the path
+    rejoin_index: int = 0          # step_aside: index in my waypoints of the first point after `rejoin`
+    peer: str = ""                 # the robot it concerns
+    conflict: str = ""
+    note: str = ""
+
+
+@value_type
+class TrafficState:
+    negotiations: tuple = ()       # Negotiation, by peer name
+    heard: tuple = ()              # (sender, sent_at, msg_id) of the last negotiate handled from each
+    last_intent: float = -math.inf
+    last_moving: bool = False
+    aside: Decision | None = None  # the side step under way (its Decision), kept until the conflict ends
+    deadlocks: int = 0             # deadlocks detected
+    forfeits: int = 0              # forfeits sent
+    forfeits_heard: int = 0
+    proposals: int = 0             # proposes sent
+    yields: int = 0                # yields sent
+    decision: str = GO
+
+
+# ---- side step ---------------------------------------------------------------------------------------
+
+def _free(grid: OccupancyGrid | None, xy) -> bool:
+    return grid is None or grid.is_free(grid.cell_of(xy[0], xy[1]))
+
+
+def _sight(grid: OccupancyGrid | None, a, b) -> bool:
+    return grid is None or line_of_sight(grid, (float(a[0]), float(a[1])), (float(b[0]), float(b[1])))
+
+
+def side_step_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = TrafficParams(),
+                     grid: OccupancyGrid | None = None) -> Decision | None:
+    """A pose off my path, ~side_step m to one side, clear of the peer and its path: the cheapest found.
+
+    Stations: along my path ahead (every side_step_increment m, up to the
+    horizon, staying the threshold away from the peer) and straight back along
+    my heading (up to back_max m, costing half a metre more).  From each, lateral
+    offsets from side_step to side_step_max, right side first.  A target must be
+    threshold + aside_tolerance away from the peer's path and position (so a
+    robot stopped just short of it is clear too); with a grid (the
+    inflated planning grid, a free cell fits the robot's centre) the station and
+    target must be free and in line of sight.  None when nothing fits.
+    """
+    thr = threshold(params.clearance)
+    room = thr + params.aside_tolerance          # the target keeps clear even if stopped short of it
+    inc = max(0.05, params.side_step_increment)
+    mine = _path(me, params.horizon)
+    theirs = _path(peer)
+    heading0 = _unit(mine[0], mine[1])[:2] if len(mine) > 1 else (math.cos(me.theta), math.sin(me.theta))
+    stations = []                  # (cost, backward, s, station, heading, via, rejoin_index)
+    stations.append((0.0, False, 0.0, mine[0], heading0, (), 0))
+    s0 = 0.0
+    for i, (a, b) in enumerate(zip(mine[:-1], mine[1:])):
+        ux, uy, length = _unit(a, b)
+        k = 1
+        while True:
+            s = k * inc
+            if s - s0 > length + _EPS:
+                break
+            if s > s0 + _EPS:
+                u = min(s - s0, length)
+                st = (a[0] + ux * u, a[1] + uy * u)
+                stations.append((s, False, s, st, (ux, uy), tuple(mine[1:i + 1]) + (st,), i))
+            k += 1
+        s0 += length
+    k = 1
+    while k * inc <= params.back_max + _EPS:
+        s = k * inc
+        st = (mine[0][0] - heading0[0] * s, mine[0][1] - heading0[1] * s)
+        stations.append((s + 0.5, True, -s, st, heading0, (st,), 0))
+        k += 1
+    offsets = []
+    o = params.side_step
+    while o <= params.side_step_max + _EPS:
+        offsets.append(o)
+        o += inc
+    candidates = []
+    for cost, backward, s, st, (hx, hy), via, idx in stations:
+        for o in offsets:
+            for side, (nx, ny) in enumerate(((hy, -hx), (-hy, hx))):      # right, then left
+                candidates.append((cost + o, backward, side, abs(s), o, st, (hx, hy), via, idx, nx, ny))
+    candidates.sort(key=lambda c: c[:5])
+    checked_station: dict = {}
+    for total, backward, side, _, o, st, (hx, hy), via, idx, nx, ny in candidates:
+        key = (round(st[0], 9), round(st[1], 9))
+        if key not in checked_station:
+            ok = math.hypot(st[0] - peer.x, st[1] - peer.y) >= thr and _free(grid, st)
+            if ok and backward:
+                ok = _sight(grid, mine[0], st)
+            checked_station[key] = ok
+        if not checked_station[key]:
+            continue
+        target = (st[0] + nx * o, st[1] + ny * o)
+        if math.hypot(target[0] - peer.x, target[1] - peer.y) < room:
+            continue
+        if len(theirs) > 1 and _polyline_distance(target, theirs)[0] < room:
+            continue
+        if not _free(grid, target) or not _sight(grid, st, target):
+            continue
+        via_points = tuple(v for v in via if math.hypot(v[0] - me.x, v[1] - me.y) > _EPS)
+        return Decision(STEP_ASIDE, (float(target[0]), float(target[1]), math.atan2(hy, hx)),
+                        tuple((float(a), float(b)) for a, b in via_points), (float(st[0]), float(st[1])),
+                        int(idx), peer.name, "", f"stepping aside for {peer.name}")
+    return None
+
+
+# ---- the state machine ------------------------------------------------------------------------------
+
+def _negotiations_in(messages: Iterable, me: str, heard: dict) -> tuple[dict, dict]:
+    """New valid `negotiate` messages to `me`: {sender: [(action, conflict id), ...]} and the updated marks."""
+    fresh = []
+    for entry in messages:
+        m = _message_of(entry)
+        if m is None or m.kind != NEGOTIATE or m.recipient != me or m.sender == me or msgs.validate(m):
+            continue
+        fresh.append(m)
+    fresh.sort(key=lambda m: (m.sent_at, m.sender, m.msg_id))
+    events: dict[str, list] = {}
+    heard = dict(heard)
+    for m in fresh:
+        mark = (m.sent_at, m.msg_id)
+        if m.sender in heard and mark <= heard[m.sender]:
+            continue
+        heard[m.sender] = mark
+        events.setdefault(m.sender, []).append((m.get("action"), m.get("conflict")))
+    return events, heard
+
+
+def _negotiate(me: PeerIntent, peer: str, action: str) -> tuple:
+    created_at, request_id, _ = me.priority
+    return (NEGOTIATE, peer, (("action", action), ("conflict", conflict_id(me.name, peer)),
+                              ("created_at", float(created_at) if math.isfinite(created_at) else 0.0),
+                              ("request_id", int(request_id))))
+
+
+def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: Iterable, t: float,
+         params: TrafficParams = TrafficParams(), grid: OccupancyGrid | None = None):
+    """One cycle of the negotiation for robot `me`: (TrafficState, Decision, outgoing).
+
+    `peers` are the PeerIntents heard (``peers_from_messages``); `inbox_negotiations`
+    the messages (or (seq, Message) pairs) received, of which the valid `negotiate`s
+    to `me` count, each once.  `outgoing` is a tuple of (kind, recipient, fields).
+    `grid` is the inflated planning grid side steps must land in (optional).
+    """
+    t = float(t)
+    out: list[tuple] = []
+    if me.moving != state.last_moving or t - state.last_intent >= params.intent_period:
+        out.append((INTENT, msgs.BROADCAST, intent_fields(me)))
+        state = replace(state, last_intent=t, last_moving=me.moving)
+    events, heard = _negotiations_in(inbox_negotiations, me.name, {s: (a, b) for s, a, b in state.heard})
+    state = replace(state, heard=tuple(sorted((s, a, b) for s, (a, b) in heard.items())))
+    previous = {n.peer: n for n in state.negotiations}
+    fresh = sorted((p for p in peers if isinstance(p, PeerIntent) and p.name != me.name
+                    and t - p.heard_at <= params.peer_timeout), key=lambda p: p.name)
+    negotiations = []
+    decisions: list[Decision] = []
+    deadlocks, forfeits, heard_forfeits = state.deadlocks, state.forfeits, state.forfeits_heard
+    proposals, yields = state.proposals, state.yields
+    aside = state.aside
+    for p in fresh:
+        cid = conflict_id(me.name, p.name)
+        got = [a for a, c in events.get(p.name, ()) if c == cid]
+        heard_forfeits += got.count(FORFEIT)
+        kind = pair_conflict(me, p, params.clearance, params.horizon)
+        if kind is None:
+            continue                                   # no conflict (any more): the negotiation ends
+        wins = priority_wins(me, p)
+        n = previous.get(p.name)
+        if n is None:
+            n = Negotiation(p.name, cid, kind, wins, since=t)
+        n = replace(n, kind=kind, wins=wins)
+        if YIELD in got or FORFEIT in got:
+            n = replace(n, yielded=True, peer_forfeit=n.peer_forfeit or FORFEIT in got)
+        # Messages: propose on a new conflict, the winner again every repeat_s; the loser yields to each propose.
+        if n.last_propose == -math.inf or (wins and t - n.last_propose >= params.repeat_s):
+            out.append(_negotiate(me, p.name, PROPOSE))
+            proposals += 1
+            n = replace(n, last_propose=t)
+        if not wins and PROPOSE in got:
+            out.append(_negotiate(me, p.name, YIELD))
+            yields += 1
+        # Decision for this peer.
+        note = ""
+        if wins:
+            act = GO if (n.yielded or not p.moving) else WAIT
+            note = "has right of way" if act == GO else f"awaiting {p.name}'s answer"
+            if act == GO and on_my_path(me, p, params.clearance, params.horizon,
+                                        threshold(params.clearance) + params.hold_margin):
+                act, note = WAIT, f"{p.name} still on my path"
+        elif n.aside:
+            if n.aside_reached or math.hypot(me.x - n.aside[0], me.y - n.aside[1]) <= params.aside_tolerance:
+                n = replace(n, aside_reached=True)
+                act, note = WAIT, f"aside for {p.name}"
+            else:
+                act, note = STEP_ASIDE, f"stepping aside for {p.name}"
+        elif kind == HEAD_ON:
+            target = side_step_target(me, p, params, grid)
+            if target is not None:
+                n = replace(n, aside=target.target, aside_reached=False)
+                aside = replace(target, conflict=kind)
+                act, note = STEP_ASIDE, target.note
+            else:
+                act, note = WAIT, f"yielding to {p.name}, no room to step aside"
+        else:
+            act, note = WAIT, f"yielding to {p.name}"
+        n = replace(n, wait_since=(n.wait_since if n.wait_since >= 0 else t) if act == WAIT else -1.0)
+        # Deadlock: both stopped with somewhere to go, one waiting for the other.
+        stopped = act == WAIT and not me.moving and not p.moving and bool(me.waypoints) and bool(p.waypoints)
+        n = replace(n, stopped_since=(n.stopped_since if n.stopped_since >= 0 else t) if stopped else -1.0)
+        if stopped and not n.deadlock and t - n.stopped_since >= params.deadlock_timeout:
+            n = replace(n, deadlock=True)
+            deadlocks += 1
+            note = f"deadlock with {p.name}"
+            if not wins:
+                target = side_step_target(me, p, params, grid)
+                if target is not None:
+                    n = replace(n, aside=target.target, aside_reached=False, wait_since=-1.0)
+                    aside = replace(target, conflict=kind, note=f"deadlock with {p.name}: stepping aside")
+                    act, note = STEP_ASIDE, aside.note
+        # Forfeit: waited too long.
+        if act == WAIT and t - n.wait_since >= params.forfeit_after:
+            out.append(_negotiate(me, p.name, FORFEIT))
+            forfeits += 1
+            n = replace(n, wait_since=-1.0, stopped_since=-1.0, aside=(), aside_reached=False)
+            act, note = REPLAN, f"forfeit to {p.name}: replan"
+        negotiations.append(n)
+        if act == STEP_ASIDE and aside is not None and aside.peer == p.name:
+            decisions.append(replace(aside, note=note))
+        else:
+            decisions.append(Decision(act, peer=p.name, conflict=kind, note=note))
+    # The side step under way lasts as long as its negotiation does.
+    live = {n.peer for n in negotiations if n.aside}
+    if aside is not None and aside.peer not in live:
+        aside = None
+    decision = Decision(GO, note="clear")
+    for d in decisions:
+        if SEVERITY[d.action] > SEVERITY[decision.action]:
+            decision = d
+    state = replace(state, negotiations=tuple(negotiations), deadlocks=deadlocks, forfeits=forfeits,
+                    forfeits_heard=heard_forfeits, proposals=proposals, yields=yields, aside=aside,
+                    decision=decision.action)
+    return state, decision, tuple(out)
