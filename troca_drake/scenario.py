@@ -187,6 +187,7 @@ class DriveConfig:
 @dc.dataclass
 class Mind:
     period: float = 0.1            # s, System 1 codelets (sensory to motor)
+    slow_period: float = 0.5       # s, the slowly changing needs (energy, curiosity...) and errands (charge, explore)
     security_distance: float = 1.0 # m, HumanCare: the robot stops while a person is this close
     system2: bool = True           # System 2 (Soar planning) makes the multistep codelets' plans
     drives: dict[str, DriveConfig] = dc.field(default_factory=dict)  # by drive name, e.g. Energy
@@ -820,6 +821,7 @@ DRIVE_NAMES = ("HumanCare", "DangerAvoidance", "Energy", "Transportation", "Comm
 
 def _check_mind(s: Scenario) -> None:
     _check_positive(s.mind.period, "mind.period", " (s)")
+    _check_positive(s.mind.slow_period, "mind.slow_period", " (s)")
     _check_positive(s.mind.security_distance, "mind.security_distance", " (m)")
     for name, drive in s.mind.drives.items():
         path = f"mind.drives.{name}"

@@ -44,6 +44,7 @@ from troca_drake.mind.plans import ActivityTrackingCodelet
 from troca_drake.navigation import OccupancyGrid
 
 MONITOR_PORTS = ("mind.drives", "mind.plan")
+FAST_DRIVES = ("HumanCare", "DangerAvoidance", "Transportation")   # at the full System 1 rate
 # Plan container slots: AvoidCollision first, so it wins an evaluation tie.
 PLAN_SLOTS = ("AvoidCollision", "GoToEnergySpot", "ProvideTransportation", "Exploration")
 MOTOR_MEMORY = {"MIR100": ("MoveToLocation",), "UR5": ("Pick", "Place"), "Socket": ("Communication",),
@@ -125,6 +126,10 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
     fmap = FactoryMap.from_scenario(scenario, robot, static_grid)
     b = DiagramBuilder()
     period = scenario.mind.period
+    # Needs that change slowly are judged, and errands planned, at a lower rate; the
+    # safety path (lasers -> Perception -> HumanCare / DangerAvoidance -> AvoidCollision ->
+    # ActivityTracking -> actions -> motors) keeps the full rate.
+    slow = max(period, scenario.mind.slow_period)
     step = min(scenario.time_step, period / 10)
 
     def stage(k: int) -> float:
@@ -134,10 +139,11 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
         return b.AddSystem(system)
 
     # Sensory codelets (stage 0) on the robot interface.
-    camera = add(sensory.CameraCodelet(robot, period=period, offset=stage(0)))
+    camera = add(sensory.CameraCodelet(robot, period=max(period, 1.0 / scenario.sensing.camera_rate_hz),
+                                       offset=stage(0)))
     laser = add(sensory.LaserRangeFinderCodelet(robot, period=period, offset=stage(0)))
     socket = add(sensory.SocketCodelet(robot, period=period, offset=stage(0)))
-    battery = add(sensory.BatteryCodelet(robot, period=period, offset=stage(0)))
+    battery = add(sensory.BatteryCodelet(robot, period=slow, offset=stage(0)))
     slam = add(sensory.SlamCodelet(robot, period=period, offset=stage(0)))
     feedback = add(sensory.FeedbackCodelet(robot, slots=scenario.robots[index].slots, period=period, offset=stage(0)))
     for system, ports in ((camera, ("aruco_json",)), (laser, ("scan_front", "scan_back")), (socket, ("inbox",)),
@@ -157,7 +163,8 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
     drives = {}
     drives_memory = add(MemoryContainer("Drives", DRIVE_SLOTS, period=period, robot=robot, offset=stage(3)))
     for cls in MOTIVATIONAL_CODELETS:
-        codelet = add(cls(robot, params=drive_params(scenario.mind, cls), period=period, offset=stage(2)))
+        rate = period if cls.drive_name in FAST_DRIVES else slow
+        codelet = add(cls(robot, params=drive_params(scenario.mind, cls), period=rate, offset=stage(2)))
         b.Connect(perception.GetOutputPort(cls.input_port), codelet.GetInputPort(cls.input_port))
         drives[cls.output_port] = codelet.GetOutputPort(cls.output_port)
         b.Connect(drives[cls.output_port], drives_memory.GetInputPort(f"{cls.drive_name}Drive"))
@@ -176,11 +183,11 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
         "AvoidCollision": add(AvoidCollisionCodelet(robot, params=scenario.mind.security_distance,
                                                     period=period, offset=stage(3))),
         "GoToEnergySpot": add(GoToEnergySpotCodelet(robot, fmap, grid, memory=with_system2(GoToEnergySpotCodelet),
-                                                    period=period, offset=stage(3))),
+                                                    period=slow, offset=stage(3))),
         "ProvideTransportation": add(ProvideTransportationCodelet(
             robot, fmap, grid, memory=with_system2(ProvideTransportationCodelet), period=period, offset=stage(3))),
         "Exploration": add(ExplorationCodelet(robot, fmap, grid, memory=with_system2(ExplorationCodelet),
-                                              period=period, offset=stage(3))),
+                                              period=slow, offset=stage(3))),
     }
     for name, codelet in multistep.items():
         for k in range(codelet.num_input_ports()):

@@ -59,6 +59,7 @@ MAX_OBSTACLE_RANGE = 5.0   # m, farther clusters are not tracked
 COVERAGE_CELL = 0.5        # m, cells of the exploration coverage grid
 COVERAGE_RANGE = 6.0       # m, a beam sweeps the floor up to this range
 COVERAGE_EVERY = 5         # cycles between coverage updates (2 Hz at 10 Hz)
+SWEEP_STRIDE = 4           # beams used by the coverage sweep
 REGION = 3.0               # m, side of a visiting region
 VISIT_RADIUS = 1.5         # m, the robot visits the regions within this distance
 AT_LOCATION = 0.12         # m, a package tag this close to a location's grasp point stands there
@@ -367,7 +368,8 @@ def _sweep(mem: PerceptionMemory, laser, pose, fmap: FactoryMap, t: float) -> Pe
     coverage, visits = mem.coverage.copy(), mem.visits.copy()
     rows, cols = coverage.shape
     if laser is not None and laser.points is not None and len(laser.points):
-        pts = mg.to_world(laser.points, pose)
+        # Every 4th beam (2 degrees apart) sweeps the 0.5 m cells as well out to COVERAGE_RANGE.
+        pts = mg.to_world(laser.points[::SWEEP_STRIDE], pose)
         d = pts - np.array(pose[:2])
         r = np.hypot(d[:, 0], d[:, 1])
         scale = np.minimum(1.0, COVERAGE_RANGE / np.maximum(r, 1e-9))

@@ -45,6 +45,7 @@ from dataclasses import replace
 from troca_drake.interfaces import FAILED, SUCCEEDED
 from troca_drake.mind.codelet import Codelet
 from troca_drake.mind.memories import (DONE, FAILED_PLAN, RUNNING_PLAN, Percept, Plan, PlanProgress)
+from troca_drake.messages import Window
 from troca_drake.mind.memory import MemoryObject
 
 HOLDS, PENDING, BROKEN = "holds", "pending", "broken"
@@ -110,7 +111,7 @@ def find_progress(progress: tuple[PlanProgress, ...], plan_id: int) -> PlanProgr
 
 def _store(progress: tuple[PlanProgress, ...], record: PlanProgress) -> tuple[PlanProgress, ...]:
     kept = tuple(p for p in progress if p.plan_id != record.plan_id)
-    return (kept + (record,))[-PROGRESS_MEMORY:]
+    return Window((kept + (record,))[-PROGRESS_MEMORY:])   # shared, not deep-copied, by Drake
 
 
 def track(plan: Plan | None, percept: Percept | None,

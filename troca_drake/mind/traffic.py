@@ -563,7 +563,8 @@ def _negotiations_in(messages: Iterable, me: str, heard: dict) -> tuple[dict, di
     return events, heard
 
 
-def _negotiate(me: PeerIntent, peer: str, action: str) -> tuple:
+def negotiation(me: PeerIntent, peer: str, action: str) -> tuple:
+    """The outgoing (kind, recipient, fields) of my `negotiate` `action` to `peer`."""
     created_at, request_id, _ = me.priority
     return (NEGOTIATE, peer, (("action", action), ("conflict", conflict_id(me.name, peer)),
                               ("created_at", float(created_at) if math.isfinite(created_at) else 0.0),
@@ -610,11 +611,11 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
             n = replace(n, yielded=True, peer_forfeit=n.peer_forfeit or FORFEIT in got)
         # Messages: propose on a new conflict, the winner again every repeat_s; the loser yields to each propose.
         if n.last_propose == -math.inf or (wins and t - n.last_propose >= params.repeat_s):
-            out.append(_negotiate(me, p.name, PROPOSE))
+            out.append(negotiation(me, p.name, PROPOSE))
             proposals += 1
             n = replace(n, last_propose=t)
         if not wins and PROPOSE in got:
-            out.append(_negotiate(me, p.name, YIELD))
+            out.append(negotiation(me, p.name, YIELD))
             yields += 1
         # Decision for this peer.
         note = ""
@@ -656,7 +657,7 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
                     act, note = STEP_ASIDE, aside.note
         # Forfeit: waited too long.
         if act == WAIT and t - n.wait_since >= params.forfeit_after:
-            out.append(_negotiate(me, p.name, FORFEIT))
+            out.append(negotiation(me, p.name, FORFEIT))
             forfeits += 1
             n = replace(n, wait_since=-1.0, stopped_since=-1.0, aside=(), aside_reached=False)
             act, note = REPLAN, f"forfeit to {p.name}: replan"
