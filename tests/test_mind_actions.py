@@ -250,8 +250,15 @@ def test_display_lists_destination_schedule_cargo_motivation_and_name(fmap):
 
 def test_display_writing_codelet_as_a_leaf_system():
     c = ac.DisplayWritingCodelet(ROBOT)
-    ctx = run_once(c, {"percept": pmo(attended=3, mean_attend_time=95.0),
-                       "self_criticism_drive": drive_memory("SelfCriticism", 0.2)}, t=0.0)
+    from troca_drake.mind.memories import SelfStats
+    stats = SelfStats(deliveries=3, attend_min=60.0, attend_mean=95.0, attend_max=130.0, distance_m=412.0,
+                      energy_used=0.034, tags_identified=12, identification_min=0.9, identification_mean=2.1,
+                      identification_max=3.4)
+    ctx = run_once(c, {"percept": pmo(attended=3, mean_attend_time=95.0, self_stats=stats),
+                       "self_criticism_drive": drive_memory("SelfCriticism", 0.3)}, t=0.0)
     mo = c.GetOutputPort("display").Eval(ctx)
     assert isinstance(mo.value, DisplayText)
-    assert mo.value.lines[0] == f"robot {ROBOT}" and "delivered 3, mean attend 95 s" in mo.value.lines
+    lines = mo.value.lines
+    assert lines[0] == f"robot {ROBOT}" and "delivered 3; attend min/mean/max 60/95/130 s" in lines
+    assert "driven 412 m; energy 3.4 %; tags 12 first seen at 0.9/2.1/3.4 m" in lines
+    assert "self-criticism: slower than my target" in lines

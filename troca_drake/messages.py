@@ -186,6 +186,28 @@ def _record(*checks: tuple[str, Callable[[Any], str | None]]) -> Callable[[Any],
     return check
 
 
+# What a robot asking for help (help_request) may be stuck on.
+HELP_SITUATIONS = ("pick_failed", "package_missing", "passage_blocked")
+MIN_OPTIONS, MAX_OPTIONS = 2, 4
+
+
+def _situation_problem(v) -> str | None:
+    if not isinstance(v, str) or v not in HELP_SITUATIONS:
+        return f"must be one of {', '.join(HELP_SITUATIONS)}, got {_short(v)}"
+    return None
+
+
+def _options_problem(v) -> str | None:
+    problem = _tuple_of(_name_problem, "names")(v)
+    if problem:
+        return problem
+    if not MIN_OPTIONS <= len(v) <= MAX_OPTIONS:
+        return f"must hold {MIN_OPTIONS} to {MAX_OPTIONS} options, got {len(v)}"
+    if len(set(v)) != len(v):
+        return f"must hold distinct names, got {_short(v)}"
+    return None
+
+
 INT = FieldType("int", _int_problem)
 COUNT = FieldType("int >= 0", _nonneg_int_problem)
 FLOAT = FieldType("float", _float_problem)
@@ -195,6 +217,8 @@ NAME = FieldType("name", _name_problem)
 OPT_NAME = FieldType("name or ''", _opt_name_problem)
 BOOL = FieldType("bool", _bool_problem)
 NAMES = FieldType("tuple[name]", _tuple_of(_name_problem, "names"))
+SITUATION = FieldType("situation", _situation_problem)
+OPTIONS = FieldType("tuple[name], 2..4 distinct", _options_problem)
 TEXTS = FieldType("tuple[str]", _tuple_of(_text_problem, "strings"))
 SIGHTINGS = FieldType("tuple[(location, tag)]",
                       _tuple_of(_record(("location", _name_problem), ("tag", _nonneg_int_problem)),
@@ -300,8 +324,30 @@ _kind("listing", G, P, "The rows asked for, as text, at most max_listing of them
 _kind("notification", G, P, "A delivery is coming to, or has arrived at, the operator's cell.",
       Field("text", TEXT), Field("request_id", COUNT), Field("tag", COUNT))
 _kind("advice_request", G, P, "The GM asks a person to decide what it cannot decide itself.",
-      Field("advice_id", COUNT), Field("request_id", COUNT), Field("question", TEXT), Field("options", NAMES))
+      Field("advice_id", COUNT), Field("request_id", COUNT), Field("question", TEXT), Field("options", NAMES),
+      Field("robot", NAME, required=False, doc="the robot asking, when this relays its help_request"))
 _kind("advice", P, G, "The answer to an advice_request.", Field("advice_id", COUNT), Field("choice", NAME))
+
+# ---- robot <-> operator, through the GM (paper 3: "communication with human operators in order to
+# solve problems") ----
+_kind("help_request", R, G, "The robot asks a person to choose what it should do; the GM relays it as advice.",
+      Field("request_id", COUNT, doc="the request it concerns, 0 for none"),
+      Field("situation", SITUATION, doc="pick_failed, package_missing or passage_blocked"),
+      Field("question", TEXT), Field("options", OPTIONS, doc="2 to 4 distinct choices, the first the default"))
+_kind("help_answer", G, R, "The choice made on a help_request, by an operator or by the GM on timeout.",
+      Field("request_id", COUNT), Field("situation", SITUATION), Field("choice", NAME),
+      Field("answered_by", NAME, doc="the operator's user name, or 'gm' when nobody answered in time"),
+      Field("ref_msg_id", COUNT, doc="the msg_id of the help_request answered"))
+_kind("operator_message", (PHONE, GM_ROLE), (GM_ROLE, ROBOT),
+      "An operator writes to a robot: phone -> gm carries robot and text; gm -> robot carries user, text, ref.",
+      Field("robot", NAME, required=False, doc="phone -> gm: the robot written to"),
+      Field("text", TEXT),
+      Field("user", NAME, required=False, doc="gm -> robot: the operator who wrote"),
+      Field("ref", COUNT, required=False, doc="gm -> robot: the id the robot quotes in its operator_reply"))
+_kind("operator_reply", (ROBOT, GM_ROLE), (GM_ROLE, PHONE),
+      "A robot answers an operator_message: robot -> gm carries ref and text; gm -> phone adds robot.",
+      Field("ref", COUNT, doc="the ref of the operator_message answered"), Field("text", TEXT),
+      Field("robot", NAME, required=False, doc="gm -> phone: the robot that answers"))
 
 # ---- GM -> anyone ----
 _kind("accepted", G, RP, "The message ref_msg_id was applied.",
@@ -482,13 +528,38 @@ def notification(sender, recipient, msg_id, sent_at, text, request_id, tag):
                 tag=int(tag))
 
 
-def advice_request(sender, recipient, msg_id, sent_at, advice_id, request_id, question, options):
+def advice_request(sender, recipient, msg_id, sent_at, advice_id, request_id, question, options, robot=None):
+    extra = {} if robot is None else {"robot": robot}
     return make("advice_request", sender, recipient, msg_id, sent_at, advice_id=int(advice_id),
-                request_id=int(request_id), question=question, options=tuple(options))
+                request_id=int(request_id), question=question, options=tuple(options), **extra)
 
 
 def advice(sender, recipient, msg_id, sent_at, advice_id, choice):
     return make("advice", sender, recipient, msg_id, sent_at, advice_id=int(advice_id), choice=choice)
+
+
+def help_request(sender, recipient, msg_id, sent_at, request_id, situation, question, options):
+    return make("help_request", sender, recipient, msg_id, sent_at, request_id=int(request_id), situation=situation,
+                question=question, options=tuple(options))
+
+
+def help_answer(sender, recipient, msg_id, sent_at, request_id, situation, choice, answered_by, ref_msg_id):
+    return make("help_answer", sender, recipient, msg_id, sent_at, request_id=int(request_id), situation=situation,
+                choice=choice, answered_by=answered_by, ref_msg_id=int(ref_msg_id))
+
+
+def operator_message(sender, recipient, msg_id, sent_at, robot=None, text="", user=None, ref=None):
+    """phone -> gm: operator_message(phone, "gm", id, t, robot, text); gm -> robot: text, user and ref."""
+    extra = {k: v for k, v in (("robot", robot), ("user", user)) if v is not None}
+    if ref is not None:
+        extra["ref"] = int(ref)
+    return make("operator_message", sender, recipient, msg_id, sent_at, text=text, **extra)
+
+
+def operator_reply(sender, recipient, msg_id, sent_at, ref, text, robot=None):
+    """robot -> gm: operator_reply(robot, "gm", id, t, ref, text); gm -> phone adds robot."""
+    extra = {} if robot is None else {"robot": robot}
+    return make("operator_reply", sender, recipient, msg_id, sent_at, ref=int(ref), text=text, **extra)
 
 
 def accepted(sender, recipient, msg_id, sent_at, ref_msg_id, about):

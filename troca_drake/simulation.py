@@ -10,6 +10,7 @@ The command line (`troca run`) is a thin layer over `run`.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -200,6 +201,16 @@ def mind_metrics(factory: Factory, context) -> dict:
         for k, slot in enumerate(PLAN_SLOTS):
             out[f"mind.{name}.plan_time_s.{slot}"] = float(np.sum(plan == k) * TRACE_PERIOD)
         out[f"mind.{name}.plan_time_s.none"] = float(np.sum(plan < 0) * TRACE_PERIOD)
+        agent = factory.controllers[name]
+        perception = agent.GetSubsystemByName(f"{name}.PerceptionCodelet")
+        stats = perception.GetOutputPort("percept").Eval(perception.GetMyContextFromRoot(context))
+        if stats is not None:
+            for key, value in dataclasses.asdict(stats.value.self_stats).items():
+                out[f"mind.{name}.self.{key}"] = value
+        avoid = agent.GetSubsystemByName(f"{name}.AvoidCollisionCodelet")
+        traffic = avoid.memory_value(avoid.GetMyContextFromRoot(context)).traffic
+        for key in ("deadlocks", "forfeits", "proposals", "yields"):
+            out[f"mind.{name}.traffic.{key}"] = int(getattr(traffic, key, 0)) if traffic is not None else 0
         drives = factory.traces[f"{name}.mind.drives"].FindLog(context).data()
         for k, cls in enumerate(MOTIVATIONAL_CODELETS):
             row = drives[k] if drives.shape[1] else np.zeros(1)

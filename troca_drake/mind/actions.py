@@ -179,6 +179,7 @@ class CommunicationMemory:
     last_inventory: float = -math.inf
     asked: tuple = ()             # tags already asked about
     reported: tuple = ()          # the (checked, sightings) of the last inventory report
+    traffic_sent: int = 0         # the last AvoidCollision traffic serial queued
 
 
 def _queue(memory: CommunicationMemory, message: OutgoingMessage) -> CommunicationMemory:
@@ -218,6 +219,11 @@ def communication_proc(inputs: dict, memory: CommunicationMemory, params):
             key, memory = _next_key(memory, "tag_query")
             memory = replace(_queue(memory, OutgoingMessage(key, "tag_query", GM, (("tag", tag),))),
                              asked=memory.asked + (tag,))
+    # Negotiation with the other robots (AvoidCollision's intents, proposals, yields).
+    for serial, kind, recipient, fields in inputs.get("traffic") or ():
+        if serial > memory.traffic_sent:
+            memory = replace(_queue(memory, OutgoingMessage(f"traffic..{serial}", kind, recipient, fields)),
+                             traffic_sent=serial)
     # Inventory (Consistency drive): what was checked and seen, when it changed.
     report = (tuple(sorted(set(p.checked))), tuple(sorted(set(p.sightings))))
     consistency = inputs.get("consistency_drive")
@@ -241,7 +247,7 @@ class CommunicationCodelet(Codelet):
     """Paper 4.1.7: messages to the GM: plan steps (claim, picked, delivered, failed), status, inventory."""
 
     inputs = {"executive_plan": MemoryObject, "percept": MemoryObject, "consistency_drive": MemoryObject,
-              "communication_drive": MemoryObject}
+              "communication_drive": MemoryObject, "traffic": tuple}
     outputs = {"socket": None}
     memory = CommunicationMemory()
     period = SYSTEM1_PERIOD
@@ -272,8 +278,15 @@ def display_lines(robot: str, plan: Plan | None, p: Percept | None, motivation: 
         lines.append(f"motivation: {motivation.value.name} {motivation.evaluation:.2f}")
     if p is not None:
         lines.append(f"battery: {100 * p.battery:.0f} %")
-        if isinstance(self_criticism, MemoryObject) and (self_criticism.evaluation > 0 or p.attended):
-            lines.append(f"delivered {p.attended}, mean attend {p.mean_attend_time:.0f} s")
+        s = p.self_stats
+        # The Self-Criticism drive's benchmark (paper: Self-Monitoring and Benchmarking).
+        lines.append(f"delivered {s.deliveries}; attend min/mean/max {s.attend_min:.0f}/{s.attend_mean:.0f}/"
+                     f"{s.attend_max:.0f} s")
+        lines.append(f"driven {s.distance_m:.0f} m; energy {100 * s.energy_used:.1f} %; tags {s.tags_identified} "
+                     f"first seen at {s.identification_min:.1f}/{s.identification_mean:.1f}/"
+                     f"{s.identification_max:.1f} m")
+        if isinstance(self_criticism, MemoryObject) and self_criticism.evaluation > 0.25:
+            lines.append("self-criticism: slower than my target")
     return tuple(lines)
 
 

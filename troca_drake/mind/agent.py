@@ -37,8 +37,9 @@ from troca_drake.mind import actions, motor, sensory
 from troca_drake.mind.memory import MemoryContainer, MemoryObject
 from troca_drake.mind.motivation import (DRIVE_SLOTS, MOTIVATIONAL_CODELETS, DriveParams, HumanCareShape,
                                          MotivationalParams)
-from troca_drake.mind.multistep import (AvoidCollisionCodelet, ExplorationCodelet, GoToEnergySpotCodelet,
-                                        ProvideTransportationCodelet)
+from troca_drake.mind.multistep import (AvoidCollisionCodelet, AvoidParams, ExplorationCodelet,
+                                        GoToEnergySpotCodelet, ProvideTransportationCodelet)
+from troca_drake.mind.traffic import TrafficParams
 from troca_drake.mind.perception import FactoryMap, PerceptionCodelet
 from troca_drake.mind.plans import ActivityTrackingCodelet
 from troca_drake.navigation import OccupancyGrid
@@ -180,8 +181,9 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
     def with_system2(cls):
         return replace(cls.memory, system2=s2)
     multistep = {
-        "AvoidCollision": add(AvoidCollisionCodelet(robot, params=scenario.mind.security_distance,
-                                                    period=period, offset=stage(3))),
+        "AvoidCollision": add(AvoidCollisionCodelet(
+            robot, params=AvoidParams(scenario.mind.security_distance, grid, TrafficParams(), robot),
+            period=period, offset=stage(3))),
         "GoToEnergySpot": add(GoToEnergySpotCodelet(robot, fmap, grid, memory=with_system2(GoToEnergySpotCodelet),
                                                     period=slow, offset=stage(3))),
         "ProvideTransportation": add(ProvideTransportationCodelet(
@@ -222,6 +224,8 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
             b.Connect(percept, codelet.GetInputPort("percept"))
         b.Connect(codelet.GetOutputPort(out), containers[container].GetInputPort(slot))
     b.Connect(drives["consistency_drive"], communication.GetInputPort("consistency_drive"))
+    b.Connect(multistep["AvoidCollision"].GetOutputPort("traffic"), communication.GetInputPort("traffic"))
+    b.Connect(executive, multistep["AvoidCollision"].GetInputPort("executive_plan"))
     b.Connect(drives["communication_drive"], communication.GetInputPort("communication_drive"))
     b.Connect(drives["self_criticism_drive"], display.GetInputPort("self_criticism_drive"))
     b.Connect(drives_memory.GetOutputPort("winner"), display.GetInputPort("motivation"))

@@ -151,6 +151,22 @@ class Discrepancy:
 
 
 @value_type
+class SelfStats:
+    """The robot's own benchmark (paper: Self-Monitoring and Benchmarking), as it perceives it."""
+
+    deliveries: int = 0
+    attend_min: float = 0.0       # s, claim to delivery
+    attend_mean: float = 0.0
+    attend_max: float = 0.0
+    distance_m: float = 0.0       # driven, from the SLAM pose
+    energy_used: float = 0.0      # state of charge spent (charging not counted)
+    tags_identified: int = 0
+    identification_min: float = 0.0   # m, distance at which each tag was first identified
+    identification_mean: float = 0.0
+    identification_max: float = 0.0
+
+
+@value_type
 class Percept:
     """Everything System 1 knows about the situation now (paper 4.1.2)."""
 
@@ -182,12 +198,15 @@ class Percept:
     checked: tuple[str, ...] = ()             # locations looked at closely and not yet reported
     sightings: tuple[tuple[str, int], ...] = ()   # (location, package tag) seen there, not yet reported
     unresolved_tags: tuple[int, ...] = ()     # tags seen that neither the map nor the GM explained yet
+    peers: tuple = ()                         # traffic.PeerIntent of the robots heard recently
+    negotiations: tuple = ()                  # ((seq, Message), ...) `negotiate` messages received
     unknown_fraction: float = 1.0             # of the open floor not yet seen by the lasers
     oldest_visit_age: float = 0.0             # s since the least recently visited region was visited
     stale_region: tuple[float, float] | None = None   # centre of that region
     frontiers: tuple[tuple[float, float], ...] = ()   # nearest unswept open cells, nearest first
     attended: int = 0                         # requests this robot delivered
     mean_attend_time: float = 0.0             # s from claim to delivery
+    self_stats: SelfStats = SelfStats()
 
     @property
     def pose(self) -> tuple[float, float, float]:

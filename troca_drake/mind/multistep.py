@@ -48,6 +48,7 @@ import numpy as np
 
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import value_type
+from troca_drake.messages import Window
 from troca_drake.mind import geometry as mg
 from troca_drake.mind.codelet import Codelet
 from troca_drake.mind.memories import (DONE, FAILED_PLAN, RUNNING_PLAN, Percept, Plan, PlanRequest, PlanStep)
@@ -60,6 +61,7 @@ from troca_drake.systems.robot import wrap_angle
 CHARGING_ACTIVATION = 0.9     # while GoToEnergySpot's plan runs after an urgent start
 CHARGED_LEVEL = 0.9           # state of charge at which charging ends
 COMMITTED_ACTIVATION = 0.7    # a granted transport, whatever the Transportation drive says
+TRAFFIC_ACTIVATION = 0.95     # giving way to a robot subsumes every errand, below the safety stops
 SECURITY_DISTANCE = 1.0       # m, HumanCare: stop while a human is this close (scenario mind.security_distance)
 CLEAR_MARGIN = 0.3            # m, resume only once the human is this much farther
 CLEARANCE = geo.FOOTPRINT_RADIUS + 0.15   # m, AvoidCollision keeps obstacle points this far from the centre
@@ -107,6 +109,8 @@ class MultistepMemory:
     requested_at: float = 0.0
     request_serial: int = 0
     system2: bool = False         # System 2 is wired to the global input (the agent sets it)
+    traffic: object = None        # AvoidCollision: the negotiation with other robots (traffic.TrafficState)
+    outgoing: tuple = ()          # AvoidCollision: recent (serial, kind, recipient, fields) to send
 
 
 def number_plan(plan_id: int, requester: str, steps: list[PlanStep], activation: float, purpose: str) -> Plan:
@@ -311,8 +315,55 @@ def obstacle_points(p: Percept, samples: int = 8) -> np.ndarray:
     return np.concatenate(rims)
 
 
-def avoid_collision_proc(inputs: dict, memory: MultistepMemory, security_distance: float):
+@value_type
+class AvoidParams:
+    """AvoidCollision's params: the HumanCare security distance, the route grid for side steps,
+    the traffic negotiation's parameters, and the robot's name."""
+
+    security_distance: float = 1.0
+    grid: object = None
+    traffic: object = None
+    robot: str = ""
+
+
+def my_intent(p: Percept, plan: Plan | None, robot: str):
+    """What this robot tells the others: pose, its next waypoints, its request's priority."""
+    from troca_drake.mind import traffic
+    waypoints = []
+    if plan is not None:
+        for s in plan.steps[plan.current_step:]:
+            if s.behavior == "MoveToLocation" and not s.param("hold"):
+                waypoints.append((s.param("x"), s.param("y")))
+            if len(waypoints) == traffic.MAX_WAYPOINTS:
+                break
+    # The older request first: GM request ids grow with creation time.
+    rid = min((g.request_id for g in p.grants), default=0)
+    created_at = float(rid) if rid else math.inf
+    moving = math.hypot(p.vx, p.vy) > 0.05
+    return traffic.make_intent(robot, p.pose, waypoints, created_at, rid, moving, p.time)
+
+
+def negotiate_with_robots(inputs: dict, memory: MultistepMemory, p: Percept, params: AvoidParams):
+    """One traffic cycle: (decision, memory); the messages to send go to `memory.outgoing`."""
+    from troca_drake.mind import traffic
+    mo = inputs.get("executive_plan")
+    plan = mo.value if isinstance(mo, MemoryObject) and isinstance(mo.value, Plan) else None
+    if plan is not None and plan.requester == "AvoidCollision":
+        plan = memory.extra[1] if len(memory.extra) > 1 else None    # the errand we interrupted
+    errand = plan if isinstance(plan, Plan) else None
+    me = my_intent(p, errand, params.robot)
+    state = memory.traffic if memory.traffic is not None else traffic.TrafficState()
+    state, decision, out = traffic.step(state, me, p.peers, p.negotiations, p.time,
+                                        params.traffic or traffic.TrafficParams(), params.grid)
+    serial = memory.outgoing[-1][0] if memory.outgoing else 0
+    fresh = tuple((serial + i + 1, kind, recipient, fields) for i, (kind, recipient, fields) in enumerate(out))
+    return decision, replace(memory, traffic=state, outgoing=Window((memory.outgoing + fresh)[-16:]))
+
+
+def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
     me = "AvoidCollision"
+    params = params if isinstance(params, AvoidParams) else AvoidParams(float(params))
+    security_distance = params.security_distance
     p = _percept(inputs)
     danger, human = inputs.get("danger_avoidance_drive"), inputs.get("human_care_drive")
     if p is None:
@@ -320,6 +371,20 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, security_distanc
     activation = mean_activation(danger, human)
     mode = memory.extra[0] if memory.extra else ""
     status = _status(inputs, memory)
+    decision = None
+    if params.robot:
+        # The errand being driven (for the intent) is the executive plan unless it is our own.
+        mo = inputs.get("executive_plan")
+        if isinstance(mo, MemoryObject) and isinstance(mo.value, Plan) and mo.value.requester != me:
+            memory = replace(memory, extra=(mode, mo.value))
+        decision, memory = negotiate_with_robots(inputs, memory, p, params)
+        out_traffic = {"traffic": memory.outgoing}
+    else:
+        out_traffic = {}
+    errand = memory.extra[1] if len(memory.extra) > 1 else None
+
+    def write(plan, act):
+        return {**_write(me, plan, act), **out_traffic}
     # Human care (its drive is urgent within the security distance): stop and wait
     # until the closest human is beyond the security limit.
     if drive_urgent(human) or p.closest_human_distance <= security_distance \
@@ -329,28 +394,44 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, security_distanc
                             termination=("all", ("move_succeeded", "?"),
                                          ("human_clear", security_distance + CLEAR_MARGIN)))
             plan, memory = new_plan(memory, me, [step], 1.0, "waiting for a human to pass")
-            memory = replace(memory, extra=("hold",), note="human")
-        return _write(me, memory.plan, 1.0), memory
+            memory = replace(memory, extra=("hold", errand), note="human")
+        return write(memory.plan, 1.0), memory
     # Danger: a small correction of the pose keeping clearance from the obstacle points.
     if mode == "correct" and status == RUNNING_PLAN:
-        return _write(me, memory.plan, 1.0), memory
+        return write(memory.plan, 1.0), memory
     if drive_urgent(danger):
         target = mg.clearance_correction(obstacle_points(p), p.pose[:2], CLEARANCE)
         if target is not None:
             step = move_step(target[0], target[1], p.theta, "clearance")
             plan, memory = new_plan(memory, me, [step], 1.0, "keeping clear of an obstacle")
-            return _write(me, plan, 1.0), replace(memory, extra=("correct",), note="obstacle")
-    return _write(me, None, activation), replace(memory, plan=None, extra=("",))
+            return write(plan, 1.0), replace(memory, extra=("correct", errand), note="obstacle")
+    # Other robots: wait, or step aside, as the negotiation decided (below the safety stops).
+    if decision is not None and decision.action in ("wait", "step_aside"):
+        key = ("traffic", decision.action, decision.peer, decision.target)
+        if memory.note != repr(key) or memory.plan is None:
+            hold = PlanStep("MoveToLocation", (("hold", True), ("label", f"giving way to {decision.peer}")),
+                            termination=("never",))
+            steps = [hold]
+            if decision.action == "step_aside" and decision.target is not None:
+                tx, ty, tt = decision.target
+                steps = [move_step(x, y, math.atan2(y - p.y, x - p.x), "stepping aside") for x, y in decision.via]
+                steps += [move_step(tx, ty, tt, "stepping aside"), hold]
+            plan, memory = new_plan(memory, me, steps, TRAFFIC_ACTIVATION,
+                                    f"{decision.action.replace('_', ' ')} for {decision.peer}")
+            memory = replace(memory, extra=("traffic", errand), note=repr(key))
+        return write(memory.plan, TRAFFIC_ACTIVATION), memory
+    return write(None, activation), replace(memory, plan=None, extra=("", errand), note="")
 
 
 class AvoidCollisionCodelet(Codelet):
     """Paper 4.1.6: one-step corrections that subsume the other plans near obstacles and humans."""
 
     inputs = {"percept": MemoryObject, "danger_avoidance_drive": MemoryObject,
-              "human_care_drive": MemoryObject, "plan_progress": tuple, "global_input": MemoryObject}
-    outputs = {"plan": None, "plan_request": None}
+              "human_care_drive": MemoryObject, "plan_progress": tuple, "global_input": MemoryObject,
+              "executive_plan": MemoryObject}
+    outputs = {"plan": None, "plan_request": None, "traffic": Window()}
     memory = MultistepMemory(extra=("",))
-    params = SECURITY_DISTANCE
+    params = AvoidParams(SECURITY_DISTANCE)
     period = SYSTEM1_PERIOD
     activation = staticmethod(drives_activation("danger_avoidance_drive", "human_care_drive"))
     proc = staticmethod(avoid_collision_proc)

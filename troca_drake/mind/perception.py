@@ -42,7 +42,7 @@ from troca_drake.messages import Message
 from troca_drake.mind import geometry as mg
 from troca_drake.mind.codelet import Codelet
 from troca_drake.mind.memories import (Discrepancy, Grant, OpenRequest, Percept, PerceivedObstacle,
-                                       PerceivedTag)
+                                       PerceivedTag, SelfStats)
 from troca_drake.mind.memory import MemoryObject
 from troca_drake.mind.motivation import (CommunicationInput, ConsistencyInput, CuriosityInput, DangerInput,
                                          EnergyInput, HumanCareInput, SelfCriticismInput,
@@ -70,6 +70,8 @@ MISSING_AFTER = 2.0        # s, a checked location whose expected package has no
 RECENT = 24                # answers / rejections / sightings kept
 TAG_FRESH = 0.5            # s, a tag seen this recently is "visible"
 FRONTIERS = 6              # unswept cells offered to Exploration
+PEER_TIMEOUT = 3.0         # s, a robot not heard from this long is forgotten
+PEER_MATCH = 0.9           # m, a laser cluster this close to a robot's announced position is that robot
 
 
 # ---- what the robot knows a priori ---------------------------------------------------
@@ -143,12 +145,19 @@ class PerceptionMemory:
     acked: tuple = ()
     attended: int = 0
     attend_total: float = 0.0
+    attend_min: float = math.inf
+    attend_max: float = 0.0
+    distance: float = 0.0
+    energy_used: float = 0.0
+    last_battery: float = -1.0
+    identified: tuple = (0, 0.0, math.inf, 0.0)   # tags first identified: count, sum, min, max of distance
     coverage: np.ndarray = None           # bool, swept cells of the coverage grid
     visits: np.ndarray = None             # float, last visit time per region (-inf never)
     sightings: tuple = ()                 # (location, tag, time) recent, unreported
     checked: tuple = ()                   # (location, time) unreported
     reported: tuple = ()                  # keys of inventory reports already accepted
     frontiers: tuple = ()                 # as of the last coverage update
+    peers: tuple = ()                     # traffic.PeerIntent by name
 
 
 def initial_memory(fmap: FactoryMap) -> PerceptionMemory:
@@ -332,7 +341,9 @@ def _apply_message(mem: PerceptionMemory, m: Message, sent: dict, t: float) -> P
             if kind == "delivered":
                 since = dict(mem.grant_times).get(rid)
                 if since is not None:
-                    mem = replace(mem, attended=mem.attended + 1, attend_total=mem.attend_total + (t - since))
+                    took = t - since
+                    mem = replace(mem, attended=mem.attended + 1, attend_total=mem.attend_total + took,
+                                  attend_min=min(mem.attend_min, took), attend_max=max(mem.attend_max, took))
             mem = replace(mem, grants=grants, grant_times=tuple(x for x in mem.grant_times if x[0] != rid))
         if kind == "inventory":
             mem = replace(mem, reported=(mem.reported + (key,))[-RECENT:])
@@ -462,6 +473,14 @@ def _nearest_location(fmap: FactoryMap, tag: PerceivedTag) -> str | None:
     return best
 
 
+def self_stats(mem: PerceptionMemory) -> SelfStats:
+    n, total, low, high = mem.identified
+    return SelfStats(mem.attended, mem.attend_min if mem.attended else 0.0,
+                     mem.attend_total / mem.attended if mem.attended else 0.0, mem.attend_max,
+                     round(mem.distance, 3), round(mem.energy_used, 5), n,
+                     low if n else 0.0, total / n if n else 0.0, high)
+
+
 # ---- the proc ---------------------------------------------------------------------------
 
 
@@ -485,7 +504,26 @@ def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
     mem = _apply_messages(memory, socket, sent, t)
     mem = _apply_feedback(mem, feedback)
     tracked, obstacle_points = perceive_obstacles(laser, pose, memory.obstacles, dt, fmap)
+    peers, negotiations = (), ()
+    if socket is not None:
+        from troca_drake.mind import traffic
+        peers = traffic.peers_from_messages(mem.peers, socket.messages, t, PEER_TIMEOUT, me=fmap.robot)
+        negotiations = tuple(e for e in socket.messages if e[1].kind == traffic.NEGOTIATE)
+        mem = replace(mem, peers=peers)
+        # A robot that says where it is is a robot, whatever its outline looks like edge-on.
+        tracked = tuple(replace(o, kind="robot") if any(math.hypot(o.x - q.x, o.y - q.y) <= PEER_MATCH
+                                                        for q in peers) else o for o in tracked)
+    before = {k.id for k in mem.known_tags}
     visible, known = perceive_tags(camera, pose, t, fmap, mem.tag_info, mem.known_tags)
+    n, total, low, high = mem.identified
+    for tag in visible:
+        if tag.id not in before:      # first identified now: the paper's distance-to-identification
+            n, total, low, high = n + 1, total + tag.distance, min(low, tag.distance), max(high, tag.distance)
+    level = battery.level if battery else 1.0
+    spent = max(0.0, mem.last_battery - level) if mem.last_battery >= 0 else 0.0
+    step = math.hypot(pose[0] - memory.last_pose[0], pose[1] - memory.last_pose[1]) if memory.last_pose else 0.0
+    mem = replace(mem, identified=(n, total, low, high), energy_used=mem.energy_used + spent, last_battery=level,
+                  distance=mem.distance + step)
     visible = tuple(v for v in visible if t - v.seen_at <= TAG_FRESH)
     if mem.cycle % COVERAGE_EVERY == 0:
         mem = _sweep(mem, laser, pose, fmap, t)
@@ -519,9 +557,10 @@ def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
         arm_feedback=feedback.arm if feedback else ActionFeedback("pick"),
         discrepancies=discrepancies,
         checked=tuple(c[0] for c in mem.checked), sightings=tuple((s[0], s[1]) for s in mem.sightings),
-        unresolved_tags=unresolved,
+        unresolved_tags=unresolved, peers=peers, negotiations=negotiations,
         unknown_fraction=unknown, oldest_visit_age=age, stale_region=stale, frontiers=frontier, attended=mem.attended,
-        mean_attend_time=mem.attend_total / mem.attended if mem.attended else 0.0)
+        mean_attend_time=mem.attend_total / mem.attended if mem.attended else 0.0,
+        self_stats=self_stats(mem))
     mem = replace(mem, cycle=mem.cycle + 1, last_time=t, last_pose=pose, obstacles=tracked, known_tags=known)
     counts = {"missing": 0, "wrong": 0, "unexpected": 0}
     for d in discrepancies:

@@ -9,6 +9,7 @@ step can no longer succeed, e.g. its move failed).  Conditions:
 condition                              holds when
 =====================================  =================================================
 ("always",)                            always
+("never",)                             never (a hold that its codelet ends by withdrawing the plan)
 ("move_succeeded", command_id)         the move with that request id concluded, succeeded
 ("arm_succeeded", command_id)          the pick / place with that id concluded, succeeded
 ("message_sent", key)                  the socket motor sent the message `key`
@@ -60,6 +61,8 @@ def condition_status(condition: tuple, percept: Percept, step_since: float = 0.0
     kind, args = condition[0], condition[1:]
     if kind == "always":
         return HOLDS, ""
+    if kind == "never":
+        return PENDING, ""
     if kind in ("move_succeeded", "arm_succeeded"):
         fb = percept.move_feedback if kind == "move_succeeded" else percept.arm_feedback
         if fb.request_id != args[0] or not fb.concluded:

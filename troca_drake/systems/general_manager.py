@@ -30,6 +30,12 @@ Rules (docs/protocol.md has them all):
   granted to exactly one robot: among the claims on an open request in one
   step, the earliest sent_at wins, then the robot name, then msg_id.
 - No request is ever lost: `check_invariants(state)` lists violations.
+- A robot's `help_request` becomes advice for an available operator of the
+  request's pickup or destination cell, else anyone logged in (by user name);
+  the choice goes back to the robot as `help_answer`, or the GM picks the first
+  option after `help_timeout` s.  An operator's `operator_message` is forwarded
+  to the robot with a `ref`; the robot's `operator_reply` quoting it goes back
+  to the operator's phone.
 - Passwords: the simulation derives each operator's password with
   `operator_password(seed, user)`; the GM stores only its salted scrypt hash and
   never logs a password.
@@ -231,6 +237,38 @@ class AdviceRec:
 
 
 @dataclass(frozen=True)
+class HelpRec:
+    """A robot's help_request, relayed to an operator as the advice of the same id."""
+
+    advice_id: int
+    robot: str
+    ref_msg_id: int              # the help_request's msg_id
+    request_id: int              # 0 for none
+    situation: str
+    question: str                # as the robot asked it
+    options: tuple[str, ...]
+    created_at: float
+    choice: str = ""
+    answered_by: str = ""        # the operator, or the GM's name on timeout
+    answered_at: float | None = None
+    timed_out: bool = False      # answered by the GM with the first option
+
+
+@dataclass(frozen=True)
+class ChatRec:
+    """An operator_message forwarded to a robot, and the robot's replies."""
+
+    ref: int
+    user: str
+    robot: str
+    text: str
+    sent_at: float
+    replies: int = 0
+    replied_at: float | None = None   # the first reply
+    reply: str = ""                   # the last reply
+
+
+@dataclass(frozen=True)
 class Event:
     """One journal entry; the journal is append-only and numbered 1, 2, ..."""
 
@@ -244,7 +282,8 @@ class Event:
 
 COUNTER_NAMES = ("handled", "accepted", "rejected", "logins", "failed_logins", "created", "claims_granted",
                  "picked", "delivered", "failures", "reopened", "cancelled", "acknowledged", "notifications",
-                 "advice_asked", "advice_answered", "discrepancies", "missed", "outbox_overflow", "sent")
+                 "advice_asked", "advice_answered", "discrepancies", "missed", "outbox_overflow", "sent",
+                 "help_requested", "help_answered", "help_timed_out", "operator_messages", "operator_replies")
 
 
 @dataclass(frozen=True)
@@ -272,6 +311,9 @@ class GMState:
     inbox_junk: tuple = ()        # fingerprints of unidentifiable inbox entries last seen
     recent_rejections: tuple = ()  # (time, sender, msg_id, reason)
     listing: tuple = ()           # the open request list last broadcast
+    help: FrozenMap = FrozenMap()   # advice_id -> HelpRec, the robots' help requests
+    chats: FrozenMap = FrozenMap()  # ref -> ChatRec, operator messages to robots
+    next_ref: int = 1
 
     def __deepcopy__(self, memo):
         return self
@@ -294,6 +336,7 @@ class GMConfig:
     max_listing: int = 50
     lock_after: int = 5
     lock_s: float = 60.0
+    help_timeout: float = 120.0   # s a help_request waits for an operator before the GM picks its first option
 
 
 # ---- the initial registry ---------------------------------------------------------------
@@ -351,7 +394,7 @@ class _Reject(Exception):
 class _Work:
     """A mutable working copy of a GMState, local to one step (copy on write)."""
 
-    MAPS = ("packages", "persons", "requests", "robots", "advice", "unknown_tags")
+    MAPS = ("packages", "persons", "requests", "robots", "advice", "unknown_tags", "help", "chats")
 
     def __init__(self, config: GMConfig, state: GMState, t: float):
         self.cfg = config
@@ -368,6 +411,7 @@ class _Work:
         self.next_request = state.next_request
         self.next_advice = state.next_advice
         self.next_msg_id = state.next_msg_id
+        self.next_ref = state.next_ref
         self._sessions: dict[str, str] | None = None
         self.junk: tuple[str, ...] = state.inbox_junk
 
@@ -414,6 +458,7 @@ class _Work:
                        discrepancies=s.discrepancies + tuple(self.discrepancies) if self.discrepancies
                        else s.discrepancies, journal=journal, next_event=self.next_event,
                        next_request=self.next_request, next_advice=self.next_advice, next_msg_id=self.next_msg_id,
+                       next_ref=self.next_ref,
                        recent_rejections=(s.recent_rejections + tuple(self.rejections))[-RECENT_REJECTIONS:],
                        **updates)
 
@@ -480,7 +525,9 @@ def _notify(w: _Work, request: RequestRec, text: str) -> None:
 
 
 def _ask_advice(w: _Work, request: RequestRec, question: str, options: tuple[str, ...]) -> None:
-    pending = [a for a in w.get("advice").values() if a.request_id == request.request_id and not a.choice]
+    helps = w.get("help")
+    pending = [a for a in w.get("advice").values()
+               if a.request_id == request.request_id and not a.choice and a.advice_id not in helps]
     if pending:
         return
     aid = w.next_advice
@@ -490,25 +537,46 @@ def _ask_advice(w: _Work, request: RequestRec, question: str, options: tuple[str
     _route_advice(w, aid)
 
 
+def _help_cells(w: _Work, request_id: int) -> set[str]:
+    """The cells owning the pickup and destination of request `request_id` (none for 0 or unknown)."""
+    request = w.get("requests").get(request_id)
+    if request is None:
+        return set()
+    return {w.s.locations[n].owner for n in (request.pickup, request.destination)
+            if n in w.s.locations and w.s.locations[n].owner}
+
+
 def _route_advice(w: _Work, aid: int) -> None:
-    """Send a pending advice request to an available supervisor, else an available operator."""
+    """Send a pending advice request to an available person.
+
+    The GM's own questions go to a supervisor first, then an operator; a robot's
+    help question goes to an operator of the request's pickup or destination
+    cell first, then anyone logged in.  Ties by user name.
+    """
     a = w.get("advice")[aid]
     people = [p for p in w.get("persons").values() if p.session and p.presence == AVAILABLE]
-    people.sort(key=lambda p: (p.role != "supervisor", p.user))
+    help_rec = w.get("help").get(aid)
+    if help_rec is None:
+        people.sort(key=lambda p: (p.role != "supervisor", p.user))
+    else:
+        cells = _help_cells(w, help_rec.request_id)
+        people.sort(key=lambda p: (not (p.cell and p.cell in cells), p.user))
     if not people:
         return
     person = people[0]
     w.put("advice", aid, replace(a, asked_user=person.user, asked_at=w.t))
+    extra = {} if help_rec is None else {"robot": help_rec.robot}
     w.send("advice_request", person.session, advice_id=aid, request_id=a.request_id, question=a.question,
-           options=a.options)
+           options=a.options, **extra)
     w.count("advice_asked")
     w.event("advice_asked", w.cfg.name, f"advice {aid}", f"asked {person.user}")
 
 
 def _close_advice(w: _Work, request_id: int, why: str) -> None:
     """Pending advice on a request that settled by itself is closed by the GM."""
+    helps = w.get("help")
     for a in list(w.get("advice").values()):
-        if a.request_id == request_id and not a.choice:
+        if a.request_id == request_id and not a.choice and a.advice_id not in helps:   # a robot's question stays
             w.put("advice", a.advice_id, replace(a, choice="obsolete", answered_by=w.cfg.name, answered_at=w.t))
             w.event("advice_closed", w.cfg.name, f"advice {a.advice_id}", why)
 
@@ -892,6 +960,10 @@ def _on_advice(w: _Work, m: Message) -> None:
     w.put("advice", aid, replace(a, choice=choice, answered_by=user, answered_at=w.t))
     w.count("advice_answered")
     w.event("advice_answered", user, f"advice {aid}", choice)
+    if aid in w.get("help"):
+        _answer_help(w, aid, choice, user)     # the robot decides what its options mean
+        w.send("accepted", m.sender, ref_msg_id=m.msg_id, about="advice")
+        return
     request = w.get("requests")[a.request_id]
     if choice == "cancel" and request.status in ACTIVE:
         w.put("requests", request.request_id, replace(request, status=CANCELLED, robot="", on_hold=False,
@@ -904,12 +976,95 @@ def _on_advice(w: _Work, m: Message) -> None:
     w.send("accepted", m.sender, ref_msg_id=m.msg_id, about="advice")
 
 
+def _answer_help(w: _Work, aid: int, choice: str, by: str, timed_out: bool = False) -> None:
+    """Close help request `aid` with `choice` (by an operator, or by the GM on timeout) and tell the robot."""
+    h = w.get("help")[aid]
+    w.put("help", aid, replace(h, choice=choice, answered_by=by, answered_at=w.t, timed_out=timed_out))
+    if timed_out:
+        w.count("help_timed_out")
+        w.event("help_timed_out", w.cfg.name, f"help {aid}",
+                f"no answer in {w.t - h.created_at:.1f} s; chose {choice} for {h.robot}")
+    else:
+        w.count("help_answered")
+        w.event("help_answered", by, f"help {aid}", f"{choice} for {h.robot} after {w.t - h.created_at:.1f} s")
+    w.send("help_answer", h.robot, request_id=h.request_id, situation=h.situation, choice=choice, answered_by=by,
+           ref_msg_id=h.ref_msg_id)
+
+
+def _on_help_request(w: _Work, m: Message) -> None:
+    _need(w, m, "robot")
+    rid, situation = int(m.get("request_id")), m.get("situation")
+    question, options = m.get("question"), tuple(m.get("options"))
+    if rid and rid not in w.get("requests"):
+        raise _Reject("unknown request", f"help_request: unknown request {rid}")
+    for h in w.get("help").values():
+        if not h.choice and (h.robot, h.request_id, h.situation) == (m.sender, rid, situation):
+            w.send("accepted", m.sender, ref_msg_id=m.msg_id, about="help_request")   # a repeat: still pending
+            return
+    aid = w.next_advice
+    w.next_advice += 1
+    about = f"{situation}" + (f", request {rid}" if rid else "")
+    text = f"{m.sender} asks ({about}): {question}"[:msgs.MAX_TEXT]
+    w.put("advice", aid, AdviceRec(aid, rid, text, options, w.t))
+    w.put("help", aid, HelpRec(aid, m.sender, int(m.msg_id), rid, situation, question, options, w.t))
+    w.count("help_requested")
+    w.event("help_requested", m.sender, f"help {aid}", f"{about}: {question[:200]} [{', '.join(options)}]")
+    w.send("accepted", m.sender, ref_msg_id=m.msg_id, about="help_request")
+    _route_advice(w, aid)
+
+
+def _on_operator_message(w: _Work, m: Message) -> None:
+    if m.sender in w.cfg.robots:
+        raise _Reject("wrong direction", f"operator_message from robot '{m.sender}'; a robot answers with "
+                                         "operator_reply")
+    _need(w, m, "phone")
+    user = w.session_user(m.sender)
+    robot = m.get("robot")
+    if robot is None:
+        raise _Reject("invalid", "operator_message: a phone's message needs 'robot'")
+    if m.get("user") is not None or m.get("ref") is not None:
+        raise _Reject("invalid", "operator_message: a phone's message carries only 'robot' and 'text'")
+    if robot not in w.cfg.robots:
+        raise _Reject("unknown robot", f"operator_message: unknown robot '{robot}'")
+    ref = w.next_ref
+    w.next_ref += 1
+    text = m.get("text")
+    w.put("chats", ref, ChatRec(ref, user, robot, text, w.t))
+    w.count("operator_messages")
+    w.event("operator_message", user, robot, f"ref {ref}: {text[:200]}")
+    w.send("operator_message", robot, text=text, user=user, ref=ref)
+    w.send("accepted", m.sender, ref_msg_id=m.msg_id, about="operator_message")
+
+
+def _on_operator_reply(w: _Work, m: Message) -> None:
+    _need(w, m, "robot")
+    ref, text = int(m.get("ref")), m.get("text")
+    if m.get("robot") not in (None, m.sender):
+        raise _Reject("invalid", f"operator_reply: robot '{m.get('robot')}' is not the sender '{m.sender}'")
+    chat = w.get("chats").get(ref)
+    if chat is None:
+        raise _Reject("unknown ref", f"operator_reply: no operator_message with ref {ref}")
+    if chat.robot != m.sender:
+        raise _Reject("not yours", f"operator_reply: ref {ref} was sent to {chat.robot}, not {m.sender}")
+    person = w.get("persons").get(chat.user)
+    if person is None or not person.session:
+        raise _Reject("logged out", f"operator_reply: {chat.user} is logged out; the reply to ref {ref} "
+                                    "is not delivered")
+    w.put("chats", ref, replace(chat, replies=chat.replies + 1, reply=text,
+                                replied_at=chat.replied_at if chat.replied_at is not None else w.t))
+    w.count("operator_replies")
+    w.event("operator_reply", m.sender, chat.user, f"ref {ref}: {text[:200]}")
+    w.send("operator_reply", person.session, ref=ref, text=text, robot=m.sender)
+    w.send("accepted", m.sender, ref_msg_id=m.msg_id, about="operator_reply")
+
+
 HANDLERS = {
     "status": _on_status, "requests_query": _on_requests_query, "picked": _on_picked,
     "delivered": _on_delivered, "failed": _on_failed, "inventory_report": _on_inventory_report,
     "tag_query": _on_tag_query, "package_query": _on_package_query, "login": _on_login, "ping": _on_ping,
     "logout": _on_logout, "register_package": _on_register_package, "acknowledge": _on_acknowledge,
-    "list": _on_list, "advice": _on_advice,
+    "list": _on_list, "advice": _on_advice, "help_request": _on_help_request,
+    "operator_message": _on_operator_message, "operator_reply": _on_operator_reply,
 }   # "claim" is resolved after every other message of the step (see _resolve_claims)
 
 
@@ -1012,6 +1167,13 @@ def _timeouts(w: _Work) -> None:
                     if v is not None)
         if t - heard > cfg.robot_timeout + TIME_EPS:
             _reopen(w, request, request.robot, f"robot {request.robot} silent for {t - heard:.1f} s")
+    helps = w.get("help")
+    for aid in sorted(helps):
+        h = helps[aid]
+        if not h.choice and t - h.created_at >= cfg.help_timeout - TIME_EPS:
+            a = w.get("advice")[aid]
+            w.put("advice", aid, replace(a, choice=h.options[0], answered_by=cfg.name, answered_at=t))
+            _answer_help(w, aid, h.options[0], cfg.name, timed_out=True)
     for a in list(w.get("advice").values()):
         if a.choice:
             continue
@@ -1163,6 +1325,15 @@ def gm_metrics(state: GMState) -> dict:
     }
     out.update(_stats(attend, "requests.attend_time_s"))
     out.update(_stats(delivery, "requests.delivery_time_s"))
+    helps = list(state.help.values())
+    answered = [h for h in helps if h.choice and not h.timed_out]
+    out["help.requested"] = len(helps)
+    out["help.answered"] = len(answered)
+    out["help.timed_out"] = sum(1 for h in helps if h.timed_out)
+    out["help.pending"] = sum(1 for h in helps if not h.choice)
+    out.update(_stats([h.answered_at - h.created_at for h in answered], "help.answer_time_s"))
+    out["operator_messages.sent"] = len(state.chats)
+    out["operator_messages.answered"] = sum(1 for c in state.chats.values() if c.replies)
     return out
 
 
@@ -1173,14 +1344,14 @@ class GeneralManager(LeafSystem):
 
     def __init__(self, scenario, *, period: float = 1.0, db_path: str | None = None,
                  presence_timeout: float = 30.0, robot_timeout: float = 10.0, name: str = GM,
-                 peers: Iterable[str] | None = None, outbox_capacity: int = 256):
+                 peers: Iterable[str] | None = None, outbox_capacity: int = 256, help_timeout: float = 120.0):
         super().__init__()
         self.set_name(name)
         if peers is None:
             peers = [r.name for r in scenario.robots] + [phone_of(op.user) for op in scenario.operators]
         self.config = GMConfig(name=name, period=period, presence_timeout=presence_timeout,
                                robot_timeout=robot_timeout, robots=tuple(r.name for r in scenario.robots),
-                               peers=tuple(peers), outbox_capacity=outbox_capacity)
+                               peers=tuple(peers), outbox_capacity=outbox_capacity, help_timeout=help_timeout)
         self.initial = initial_state(scenario, self.config)
         self._inbox = self.DeclareAbstractInputPort("inbox", abstract_value(()))
         self._registry = self.DeclareAbstractState(abstract_value(self.initial))
