@@ -88,7 +88,8 @@ def d(config, s0, scenario):
 def _example(field_type):
     examples = {"int": 3, "int >= 0": 3, "float": 1.5, "float in [0, 1]": 0.5, "str": "text", "name": "a_in",
                 "name or ''": "a_out", "bool": True, "tuple[name]": ("a_in",), "tuple[str]": ("x",),
-                "tuple[(location, tag)]": (("a_in", 200),)}
+                "tuple[(location, tag)]": (("a_in", 200),), "situation": "pick_failed",
+                "tuple[name], 2..4 distinct": ("retry", "skip")}
     if field_type.name.startswith("tuple[(request_id"):
         return ((1, 200, "a_in", "a_out", 0.0),)
     return examples[field_type.name]
@@ -380,6 +381,9 @@ PLAUSIBLE = {
     "tuple[str]": st.just(("x",)),
     "tuple[(location, tag)]": st.lists(st.tuples(st.sampled_from(["a_in", "shelf_1.L0S0", "shelf_1.L2S0"]),
                                                  st.sampled_from([200, 201, 999, 10])), max_size=3).map(tuple),
+    "situation": st.sampled_from(M.HELP_SITUATIONS),
+    "tuple[name], 2..4 distinct": st.lists(st.sampled_from(["retry", "skip", "wait", "cancel", "reroute"]),
+                                           min_size=2, max_size=4, unique=True).map(tuple),
 }
 
 
@@ -556,3 +560,253 @@ def test_gm_system_ports(scenario):
     gm.get_input_port(0).FixValue(ctx, gmm.Window())
     assert gm.GetOutputPort("outbox").Eval(ctx) == ()
     assert gm.metrics(ctx)["requests.created"] == 2
+
+
+# ---- robots asking operators for help, operators writing to robots ------------------------------
+
+HELP_OPERATORS = """
+operators:
+  - {user: aaron, role: operator, cell: ""}
+  - {user: zoe, role: operator, cell: cell_a}
+  - {user: yan, role: supervisor, cell: ""}
+"""
+
+
+@pytest.fixture
+def hd(one_cell_text):
+    """A Driver over one_cell with aaron (no cell), zoe (cell_a) and yan (supervisor)."""
+    from troca_drake.scenario import load_scenario
+    s = load_scenario(data=one_cell_text + HELP_OPERATORS)
+    config = GMConfig(robots=ROBOTS, peers=ROBOTS + ("phone.aaron", "phone.zoe", "phone.yan"))
+    driver = Driver(config, initial_state(s, config))
+    driver.seed = s.seed
+    return driver
+
+
+def _help(d, request_id=2, situation="pick_failed", options=("retry", "skip"), sender="troca_1"):
+    m = d.msg(M.help_request, sender, request_id, situation, "the grasp slipped twice; what now?", options)
+    d.step(m)
+    return m
+
+
+def test_help_kinds_validate():
+    good = M.help_request("troca_1", "gm", 1, 0.0, 0, "passage_blocked", "a pallet blocks aisle 2",
+                          ("wait", "reroute", "give_up"))
+    assert validate(good) is None
+    for situation in M.HELP_SITUATIONS:
+        assert validate(M.help_request("troca_1", "gm", 1, 0.0, 3, situation, "?", ("a", "b"))) is None
+    for options, words in ((("retry",), "2 to 4 options"), (("a", "b", "c", "d", "e"), "2 to 4 options"),
+                           (("a", "a"), "distinct"), (("a", ""), "must not be empty"), ("ab", "tuple")):
+        bad = replace(good, body=tuple((k, options if k == "options" else v) for k, v in good.body))
+        assert "options" in validate(bad) and words in validate(bad)
+    bad = replace(good, body=tuple((k, "asleep" if k == "situation" else v) for k, v in good.body))
+    assert "situation must be one of pick_failed, package_missing, passage_blocked" in validate(bad)
+    answer = M.help_answer("gm", "troca_1", 1, 0.0, 0, "passage_blocked", "wait", "gm", 7)
+    assert validate(answer) is None and answer.get("ref_msg_id") == 7
+    assert "missing key 'answered_by'" in validate(replace(answer, body=answer.body[:3] + answer.body[4:]))
+    # operator_message and operator_reply: one schema each, both directions.
+    assert validate(M.operator_message("phone.alice", "gm", 1, 0.0, "troca_1", "status?")) is None
+    forwarded = M.operator_message("gm", "troca_1", 1, 0.0, text="status?", user="alice", ref=4)
+    assert validate(forwarded) is None and (forwarded.get("user"), forwarded.get("ref")) == ("alice", 4)
+    assert "ref must be >= 0" in validate(replace(forwarded, body=forwarded.body[:2] + (("ref", -1),)))
+    assert validate(M.operator_reply("troca_1", "gm", 1, 0.0, 4, "idle at the charger")) is None
+    assert validate(M.operator_reply("gm", "phone.alice", 1, 0.0, 4, "idle", robot="troca_1")) is None
+    assert "missing key 'ref'" in validate(Message(1, "troca_1", "gm", "operator_reply", (("text", "x"),)))
+    asked = M.advice_request("gm", "phone.alice", 1, 0.0, 1, 0, "?", ("a", "b"), robot="troca_1")
+    assert validate(asked) is None and asked.get("robot") == "troca_1"
+    assert validate(M.advice_request("gm", "phone.alice", 1, 0.0, 1, 0, "?", ("a", "b"))) is None
+
+
+def test_help_request_asks_the_cell_operator_and_answers_the_robot(hd):
+    hd.login("aaron")
+    hd.login("yan")
+    hd.login("zoe")
+    # Request 2 goes shelf_1.L0S0 -> a_out: zoe works at cell_a, which owns a_out.
+    m = _help(hd, 2)
+    assert hd.to("troca_1", "accepted")[0].get("ref_msg_id") == m.msg_id
+    ask = hd.to("phone.zoe", "advice_request")
+    assert len(ask) == 1 and not hd.to("phone.aaron") and not hd.to("phone.yan")
+    ask = ask[0]
+    assert (ask.get("robot"), ask.get("request_id"), ask.get("options")) == ("troca_1", 2, ("retry", "skip"))
+    assert ask.get("question").startswith("troca_1 asks (pick_failed, request 2): the grasp slipped")
+    assert [e.kind for e in hd.state.journal][-2:] == ["help_requested", "advice_asked"]
+    # No request: anyone logged in, by user name.
+    _help(hd, 0, "passage_blocked", ("wait", "reroute"), sender="troca_2")
+    other = hd.to("phone.aaron", "advice_request")[0]
+    assert other.get("robot") == "troca_2" and other.get("request_id") == 0
+    # Picking the request does not close the robot's question.
+    hd.step(hd.msg(M.claim, "troca_1", 2))
+    hd.step(hd.msg(M.picked, "troca_1", 2))
+    assert not hd.state.advice[ask.get("advice_id")].choice
+    # Only the person asked (or a supervisor) answers, with one of the options.
+    hd.step(hd.msg(M.advice, "phone.aaron", ask.get("advice_id"), "skip"))
+    assert "was not asked" in hd.to("phone.aaron", "rejected")[0].get("reason")
+    hd.step(hd.msg(M.advice, "phone.zoe", ask.get("advice_id"), "cancel"))
+    assert "not one of retry, skip" in hd.to("phone.zoe", "rejected")[0].get("reason")
+    hd.step(hd.msg(M.advice, "phone.zoe", ask.get("advice_id"), "skip"))
+    answer = hd.to("troca_1", "help_answer")
+    assert len(answer) == 1 and validate(answer[0]) is None
+    assert answer[0].as_dict() == {"request_id": 2, "situation": "pick_failed", "choice": "skip",
+                                   "answered_by": "zoe", "ref_msg_id": m.msg_id}
+    assert hd.to("phone.zoe", "accepted")[0].get("about") == "advice"
+    assert hd.state.requests[2].status == "picked"          # the GM leaves the choice to the robot
+    assert any(e.kind == "help_answered" and e.actor == "zoe" for e in hd.state.journal)
+    # The supervisor may answer the other one.
+    hd.step(hd.msg(M.advice, "phone.yan", other.get("advice_id"), "reroute"))
+    assert hd.to("troca_2", "help_answer")[0].get("answered_by") == "yan"
+    metrics = gm_metrics(hd.state)
+    assert (metrics["help.requested"], metrics["help.answered"], metrics["help.timed_out"],
+            metrics["help.pending"]) == (2, 2, 0, 0)
+    assert metrics["help.answer_time_s.max"] == 6.0 and metrics["help.answer_time_s.mean"] == 6.0
+
+
+def test_help_request_times_out_with_the_first_option(hd):
+    hd.login("zoe")
+    m = _help(hd, 1, "package_missing", ("wait", "cancel"))      # a_in (cell_a) -> shelf_1.L1S1
+    ask = hd.to("phone.zoe", "advice_request")[0]
+    asked_at = hd.t
+    while hd.t < asked_at + 119.0:
+        hd.step(hd.msg(M.ping, "phone.zoe"))
+        assert not hd.to("troca_1", "help_answer")
+    hd.step(hd.msg(M.ping, "phone.zoe"))
+    assert hd.t == asked_at + 120.0
+    answer = hd.to("troca_1", "help_answer")[0]
+    assert (answer.get("choice"), answer.get("answered_by"), answer.get("ref_msg_id")) == ("wait", "gm", m.msg_id)
+    assert hd.state.journal[-1].kind == "help_timed_out"
+    hd.step(hd.msg(M.advice, "phone.zoe", ask.get("advice_id"), "cancel"))
+    assert "was answered by gm" in hd.to("phone.zoe", "rejected")[0].get("reason")
+    assert not hd.to("troca_1")
+    metrics = gm_metrics(hd.state)
+    assert (metrics["help.requested"], metrics["help.answered"], metrics["help.timed_out"]) == (1, 0, 1)
+    assert metrics["help.answer_time_s.mean"] is None
+
+
+def test_help_timeout_is_a_config_setting(hd):
+    hd.config = replace(hd.config, help_timeout=5.0)
+    _help(hd, 0, "passage_blocked", ("wait", "reroute"))
+    for _ in range(4):
+        hd.step()
+    assert not hd.to("troca_1", "help_answer")
+    hd.step()
+    assert hd.to("troca_1", "help_answer")[0].get("choice") == "wait"
+    assert GMConfig().help_timeout == 120.0
+
+
+def test_help_waits_for_someone_to_log_in(hd):
+    _help(hd, 2)
+    assert hd.to("troca_1", "accepted") and not [m for m in hd.out if m.kind == "advice_request"]
+    hd.step()
+    hd.login("aaron")
+    ask = hd.to("phone.aaron", "advice_request")
+    assert len(ask) == 1 and ask[0].get("robot") == "troca_1"
+    assert gm_metrics(hd.state)["help.pending"] == 1
+    hd.step(hd.msg(M.advice, "phone.aaron", ask[0].get("advice_id"), "retry"))
+    assert hd.to("troca_1", "help_answer")[0].get("answered_by") == "aaron"
+
+
+def test_help_request_rejections_and_repeats(hd):
+    hd.login("zoe")
+    _help(hd, 99)
+    assert "unknown request 99" in hd.to("troca_1", "rejected")[0].get("reason")
+    hd.step(hd.msg(M.help_request, "phone.zoe", 0, "pick_failed", "?", ("a", "b")))
+    assert "not a registered robot" in hd.to("phone.zoe", "rejected")[0].get("reason")
+    hd.step(Message(9, "troca_1", "gm", "help_request", (("request_id", 0), ("situation", "pick_failed"),
+                                                         ("question", "?"), ("options", ("only",)))))
+    rejected = hd.to("troca_1", "rejected")[0]
+    assert rejected.get("ref_msg_id") == 9 and "malformed" in rejected.get("reason")
+    assert "2 to 4 options" in rejected.get("reason")
+    first = _help(hd, 2)
+    again = _help(hd, 2)                       # a repeat while pending asks nothing new
+    assert hd.to("troca_1", "accepted")[0].get("ref_msg_id") == again.msg_id
+    assert not [m for m in hd.out if m.kind == "advice_request"]
+    assert gm_metrics(hd.state)["help.requested"] == 1
+    ask = [a for a in hd.state.advice.values() if a.advice_id in hd.state.help][0]
+    hd.step(hd.msg(M.advice, "phone.zoe", ask.advice_id, "retry"))
+    assert hd.to("troca_1", "help_answer")[0].get("ref_msg_id") == first.msg_id
+    assert dict(hd.state.rejected_by_reason.items()) == {"unknown request": 1, "unknown robot": 1, "malformed": 1}
+
+
+def test_help_does_not_block_the_gms_own_advice(d):
+    d.login("bob")
+    d.step(d.msg(M.help_request, "troca_1", 1, "pick_failed", "?", ("retry", "skip")))
+    for k in range(3):
+        d.step(d.msg(M.claim, "troca_1", 1))
+        d.step(d.msg(M.failed, "troca_1", 1, f"grasp slipped {k}"))
+    asks = [m for m in d.out if m.kind == "advice_request"]
+    assert asks and asks[0].get("options") == ("retry", "cancel") and asks[0].get("robot") is None
+
+
+def test_operator_message_reaches_the_robot_and_the_reply_the_phone(d):
+    d.login("alice")
+    ask = d.msg(M.operator_message, "phone.alice", "troca_1", "where is package 200?")
+    d.step(ask)
+    fwd = d.to("troca_1", "operator_message")
+    assert len(fwd) == 1 and validate(fwd[0]) is None
+    assert fwd[0].as_dict() == {"text": "where is package 200?", "user": "alice", "ref": 1}
+    assert d.to("phone.alice", "accepted")[0].get("ref_msg_id") == ask.msg_id
+    d.step(d.msg(M.operator_message, "phone.alice", "troca_2", "status?"))
+    assert d.to("troca_2", "operator_message")[0].get("ref") == 2
+    reply = d.msg(M.operator_reply, "troca_1", 1, "package 200 is at a_in")
+    d.step(reply)
+    back = d.to("phone.alice", "operator_reply")
+    assert len(back) == 1 and validate(back[0]) is None
+    assert back[0].as_dict() == {"ref": 1, "text": "package 200 is at a_in", "robot": "troca_1"}
+    assert d.to("troca_1", "accepted")[0].get("ref_msg_id") == reply.msg_id
+    kinds = [e.kind for e in d.state.journal]
+    assert kinds.count("operator_message") == 2 and kinds.count("operator_reply") == 1
+    metrics = gm_metrics(d.state)
+    assert (metrics["operator_messages.sent"], metrics["operator_messages.answered"]) == (2, 1)
+
+
+def test_operator_message_rejections(d):
+    d.step(d.msg(M.operator_message, "phone.alice", "troca_1", "status?"))
+    assert "not logged in" in d.to("phone.alice", "rejected")[0].get("reason")
+    d.login("alice")
+    for body, words in (((("robot", "troca_9"), ("text", "hi")), "unknown robot 'troca_9'"),
+                        ((("text", "hi"),), "needs 'robot'"),
+                        ((("robot", "troca_1"), ("text", "hi"), ("ref", 3)), "only 'robot' and 'text'")):
+        d.step(Message(50 + len(body), "phone.alice", "gm", "operator_message", body, d.t))
+        assert words in d.to("phone.alice", "rejected")[0].get("reason")
+        assert not d.to("troca_1") and not d.to("troca_9")
+    d.step(d.msg(M.operator_message, "troca_1", "troca_2", "hello"))
+    assert "a robot answers with operator_reply" in d.to("troca_1", "rejected")[0].get("reason")
+    assert d.state.rejected_by_reason["wrong direction"] == 1
+    d.step(d.msg(M.operator_reply, "troca_1", 1, "nobody asked"))
+    assert "no operator_message with ref 1" in d.to("troca_1", "rejected")[0].get("reason")
+    d.step(d.msg(M.operator_message, "phone.alice", "troca_1", "status?"))
+    d.step(d.msg(M.operator_reply, "troca_2", 1, "me?"))
+    assert "was sent to troca_1, not troca_2" in d.to("troca_2", "rejected")[0].get("reason")
+    d.step(d.msg(M.operator_reply, "phone.alice", 1, "me!"))
+    assert "not a registered robot" in d.to("phone.alice", "rejected")[0].get("reason")
+    d.step(d.msg(M.logout, "phone.alice"))
+    d.step(d.msg(M.operator_reply, "troca_1", 1, "idle"))
+    assert "alice is logged out" in d.to("troca_1", "rejected")[0].get("reason")
+    assert not d.to("phone.alice")
+    assert gm_metrics(d.state)["operator_messages.answered"] == 0
+    reasons = dict(d.state.rejected_by_reason.items())
+    assert reasons["logged out"] == 1 and reasons["unknown ref"] == 1 and reasons["not yours"] == 1
+
+
+def _conversation(d):
+    d.login("alice")
+    d.login("bob")
+    d.step(d.msg(M.help_request, "troca_1", 2, "pick_failed", "?", ("retry", "skip")),
+           d.msg(M.help_request, "troca_2", 0, "passage_blocked", "?", ("wait", "reroute")),
+           d.msg(M.operator_message, "phone.bob", "troca_2", "status?"))
+    d.step(d.msg(M.operator_reply, "troca_2", 1, "waiting"), d.msg(M.advice, "phone.alice", 1, "skip"))
+    for _ in range(125):
+        d.step(d.msg(M.ping, "phone.alice"))
+    return d.state
+
+
+def test_help_and_operator_messages_are_deterministic(config, s0, scenario):
+    runs = []
+    for _ in range(2):
+        driver = Driver(config, s0)
+        driver.seed = scenario.seed
+        runs.append(_conversation(driver))
+    assert runs[0] == runs[1]
+    assert gm_metrics(runs[0]) == gm_metrics(runs[1])
+    m = gm_metrics(runs[0])
+    assert (m["help.requested"], m["help.answered"], m["help.timed_out"], m["operator_messages.answered"]) == \
+        (2, 1, 1, 1)

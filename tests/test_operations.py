@@ -157,3 +157,138 @@ def test_a_person_kept_waiting_counts_the_time():
         p = hu.walk(p, 1.2, 1.0, robot_ahead)
     assert p.blocked_for == 5.0 > hu.YIELD_PATIENCE and p.x == 0.0
     assert hu.walk(p, 1.2, 1.0, np.zeros((0, 2))).blocked_for == 0.0
+
+
+# ---- operators' phones: help questions and operator messages ---------------------------
+
+from troca_drake import messages as M  # noqa: E402
+from troca_drake.systems import phones as ph  # noqa: E402
+
+TWO_OPERATORS = ["operators=[{user: ana, cell: cell_a}, {user: bo, role: supervisor}]"]
+
+
+def _phones(one_cell_path, rate=0.0, extra=()):
+    scenario = load_scenario(str(one_cell_path), overrides=TWO_OPERATORS + list(extra))
+    return scenario, ph.OperatorPhones(scenario, operator_messages_per_hour=rate)
+
+
+def test_help_answers_are_seeded_delayed_and_mostly_the_first_option():
+    plans = [ph.help_answer_plan(1, "ana", aid, ("retry", "skip", "cancel")) for aid in range(1, 401)]
+    assert plans == [ph.help_answer_plan(1, "ana", aid, ("retry", "skip", "cancel")) for aid in range(1, 401)]
+    assert plans != [ph.help_answer_plan(2, "ana", aid, ("retry", "skip", "cancel")) for aid in range(1, 401)]
+    delays = [d for d, _ in plans]
+    assert all(10.0 <= d <= 40.0 for d in delays) and max(delays) - min(delays) > 20.0
+    choices = [c for _, c in plans]
+    assert 0.7 < choices.count("retry") / len(choices) < 0.9
+    assert choices.count("skip") > 10 and choices.count("cancel") > 10
+
+
+def test_a_phone_answers_a_help_question_after_its_delay(one_cell_path):
+    scenario, phones = _phones(one_cell_path)
+    k = 0
+    ana = ph.Phone("ana", logged_in=True, last_ping=6.0)
+    t = 6.0
+    assert phones.present(k, t)
+    ask = M.advice_request("gm", "phone.ana", 5, t, 3, 2, "troca_1 asks (pick_failed, request 2): ?",
+                           ("retry", "skip"), robot="troca_1")
+    own = M.advice_request("gm", "phone.ana", 6, t, 4, 1, "retry or cancel?", ("retry", "cancel"))
+    ana, out = phones.phone_step(k, ana, t, ((1, ask), (2, own)), ())
+    # The GM's own question is answered at once, the robot's later.
+    assert [(m.kind, m.get("advice_id"), m.get("choice")) for m in out] == [("advice", 4, "retry")]
+    delay, choice = ph.help_answer_plan(scenario.seed, "ana", 3, ("retry", "skip"))
+    assert ana.answers == ((t + delay, 3, choice),)
+    sent = []
+    while t < 6.0 + delay + 1.0:
+        t += 0.5
+        ana, out = phones.phone_step(k, ana, t, ((1, ask), (2, own)), ())
+        sent += [(t, m.get("advice_id"), m.get("choice")) for m in out if m.kind == "advice"]
+    assert sent == [(6.0 + math.ceil(delay / 0.5) * 0.5, 3, choice)]
+    assert all(validate_ok(m) for m in out) and ana.answers == ()
+
+
+def validate_ok(m):
+    return M.validate(m) is None
+
+
+def test_phones_write_to_robots_at_a_seeded_rate(one_cell_path):
+    scenario, phones = _phones(one_cell_path, rate=360.0, extra=["duration=600"])
+    schedule = ph.operator_message_schedule(scenario.seed, "ana", 360.0, 600.0, ("troca_1",), (200, 201))
+    assert schedule == ph.operator_message_schedule(scenario.seed, "ana", 360.0, 600.0, ("troca_1",), (200, 201))
+    assert 30 <= len(schedule) <= 95 and [s[0] for s in schedule] == sorted(s[0] for s in schedule)
+    texts = {text for _, _, text in schedule}
+    assert "status?" in texts and texts <= {"status?", "where is package 200?", "where is package 201?"}
+    assert ph.operator_message_schedule(scenario.seed, "ana", 0.0, 600.0, ("troca_1",), (200,)) == ()
+    # Defaults leave the phones silent.
+    assert all(not chats for chats in _phones(one_cell_path)[1]._chats)
+    # A logged-in phone sends them at their times; a reply is counted.
+    first = phones._chats[0][0]
+    ana = ph.Phone("ana", logged_in=True, last_ping=first[0])
+    ana, out = phones.phone_step(0, ana, first[0], (), ())
+    assert [(m.kind, m.get("robot"), m.get("text")) for m in out] == [("operator_message", first[1], first[2])]
+    assert ana.operator_messages == 1 and all(validate_ok(m) for m in out)
+    reply = M.operator_reply("gm", "phone.ana", 9, first[0] + 1, 1, "idle", robot="troca_1")
+    ana, _ = phones.phone_step(0, ana, first[0] + 1.0, ((1, reply),), ())
+    assert ana.operator_replies == 1
+
+
+def _help_run(one_cell_path):
+    """GM, network and phones, with a scripted robot that asks for help and answers operator messages."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from troca_drake.systems import general_manager as gmm
+    from troca_drake.systems.network import Network, ScriptedAgent, network_agents
+    scenario = load_scenario(str(one_cell_path), overrides=TWO_OPERATORS + ["duration=80"])
+    builder = DiagramBuilder()
+    net = builder.AddSystem(Network(network_agents(scenario), 0.05, 0.0, scenario.seed, broadcast=["troca_1"]))
+    gm = gmm.add_general_manager(builder, scenario, net)
+    phones = builder.AddSystem(ph.OperatorPhones(scenario, operator_messages_per_hour=240.0))
+    for agent in phones.agents:
+        builder.Connect(phones.GetOutputPort(f"{agent}.outbox"), net.GetInputPort(f"{agent}.outbox"))
+        builder.Connect(net.GetOutputPort(f"{agent}.inbox"), phones.GetInputPort(f"{agent}.inbox"))
+
+    def react(m, t):
+        if m.kind == "operator_message":
+            return [M.operator_reply("troca_1", "gm", 0, t, m.get("ref"), f"troca_1 idle, asked by {m.get('user')}")]
+        return []
+
+    script = [(float(t), M.status("troca_1", "gm", 0, 0.0, 6.0, 5.0, 0.0, 0.8, 0)) for t in range(80)]
+    script += [(12.0, M.help_request("troca_1", "gm", 0, 0.0, 2, "pick_failed", "grasp slipped; retry?",
+                                     ("retry", "skip")))]
+    robot = builder.AddSystem(ScriptedAgent("troca_1", script, react=react))
+    builder.Connect(robot.GetOutputPort("outbox"), net.GetInputPort("troca_1.outbox"))
+    builder.Connect(net.GetOutputPort("troca_1.inbox"), robot.GetInputPort("inbox"))
+    sim = Simulator(builder.Build())
+    sim.AdvanceTo(80.0)
+    ctx = sim.get_context()
+    state = gm.registry(gm.GetMyContextFromRoot(ctx))
+    received = robot.received(robot.GetMyContextFromRoot(ctx))
+    phone_state = phones.GetMyContextFromRoot(ctx).get_abstract_state(0).get_value()
+    return state, received, phone_state
+
+
+@pytest.fixture(scope="module")
+def help_run(one_cell_path):
+    return _help_run(one_cell_path)
+
+
+def test_a_robot_gets_an_operators_answer_and_operators_get_replies(help_run):
+    from troca_drake.systems.general_manager import check_invariants, gm_metrics
+    state, received, phone_state = help_run
+    answers = [m for m in received if m.kind == "help_answer"]
+    assert len(answers) == 1
+    # ana works at cell_a, which owns request 2's destination a_out.
+    assert (answers[0].get("answered_by"), answers[0].get("request_id")) == ("ana", 2)
+    assert answers[0].get("choice") in ("retry", "skip")
+    m = gm_metrics(state)
+    assert (m["help.requested"], m["help.answered"], m["help.timed_out"]) == (1, 1, 0)
+    assert 10.0 <= m["help.answer_time_s.max"] <= 42.0
+    forwarded = [x for x in received if x.kind == "operator_message"]
+    assert forwarded and m["operator_messages.sent"] == len(forwarded) == m["operator_messages.answered"]
+    assert sum(p.operator_replies for p in phone_state.phones) == len(forwarded)
+    assert check_invariants(state) == [] and state.counter("rejected") == 0
+
+
+def test_help_and_operator_messages_repeat_exactly(help_run, one_cell_path):
+    state, received, phone_state = help_run
+    again = _help_run(one_cell_path)
+    assert again[0] == state and again[1] == received and again[2] == phone_state

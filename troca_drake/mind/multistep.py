@@ -55,7 +55,7 @@ from troca_drake.mind.memories import (DONE, FAILED_PLAN, RUNNING_PLAN, Percept,
 from troca_drake.mind.memory import MemoryObject
 from troca_drake.mind.perception import FactoryMap
 from troca_drake.mind.plans import SYSTEM1_PERIOD, find_progress
-from troca_drake.navigation import OccupancyGrid, plan_route
+from troca_drake.navigation import OccupancyGrid, plan_route, snap_to_free
 from troca_drake.systems.robot import wrap_angle
 
 CHARGING_ACTIVATION = 0.9     # while GoToEnergySpot's plan runs after an urgent start
@@ -159,9 +159,26 @@ def move_step(x: float, y: float, theta: float, label: str = "", extra_terminati
                                        ("label", label)), termination=term)
 
 
+def free_goal(grid: OccupancyGrid, goal: tuple[float, float, float]) -> tuple[float, float, float] | None:
+    """`goal`, or the nearest free cell's centre when it lies in the inflated map (exploration
+    targets are floor cells, some of them too close to a wall for the base), or None."""
+    if grid.is_free(grid.cell_of(goal[0], goal[1])):
+        return goal
+    cell = snap_to_free(grid, goal[:2])
+    if cell is None:
+        return None
+    x, y = grid.center_of(cell)
+    return (x, y, goal[2])
+
+
 def route_steps(grid: OccupancyGrid, start_xy, goal: tuple[float, float, float], label: str = "",
-                final_termination: tuple = ()) -> list[PlanStep] | None:
-    """MoveToLocation steps along an A* route to a point behind `goal`, then straight in."""
+                final_termination: tuple = (), snap: bool = False) -> list[PlanStep] | None:
+    """MoveToLocation steps along an A* route to a point behind `goal`, then straight in.
+    With `snap`, a goal inside the inflated map moves to the nearest free cell."""
+    if snap:
+        goal = free_goal(grid, goal)
+        if goal is None:
+            return None
     gx, gy, gyaw = goal
     pre = (gx - FINAL_APPROACH * math.cos(gyaw), gy - FINAL_APPROACH * math.sin(gyaw))
     waypoints = plan_route(grid, tuple(start_xy), pre)
@@ -664,10 +681,11 @@ def exploration_proc(inputs: dict, memory: MultistepMemory, params):
             continue
         if end is None:
             heading = math.atan2(goal[1] - p.y, goal[0] - p.x)
-            steps = route_steps(grid, p.pose[:2], (goal[0], goal[1], heading), note)
+            steps = route_steps(grid, p.pose[:2], (goal[0], goal[1], heading), note, snap=True)
         else:
-            steps = route_steps(grid, p.pose[:2], goal, note)
-            if steps is not None:
+            steps = route_steps(grid, p.pose[:2], goal, note, snap=True)
+            end = free_goal(grid, end)
+            if steps is not None and end is not None:
                 steps.append(move_step(end[0], end[1], end[2], note))
         if steps is None:
             memory = replace(memory, avoid=(memory.avoid + ((note, t + 120.0),))[-16:])

@@ -6,7 +6,13 @@ operator mistypes it first), keeps pinging the General Manager while its owner
 is on the floor, and stops when they leave for a while.  When a new package
 appears at the operator's cell, its phone registers it with its destination;
 when the GM announces a delivery to the operator's cell, the phone
-acknowledges receipt; when the GM asks for advice, the operator answers.
+acknowledges receipt; when the GM asks for advice, the operator answers: at
+once on the GM's own questions, and after a human-like seeded delay
+(`HELP_DELAY`, 10-40 s) on a robot's help question (an advice_request naming
+the robot), mostly with its first option.  With `operator_messages_per_hour`
+above 0 an operator now and then writes to a robot (`operator_message`,
+"status?" or "where is package N?") at seeded Poisson times; the robot's
+`operator_reply` is counted.
 
 Ports (one system for every phone):
   inputs   arrivals (abstract tuple of demand.Arrival), <agent>.inbox per phone
@@ -36,6 +42,40 @@ OUTBOX_CAPACITY = 64
 # picked right now) is sent again this much later, up to REGISTER_TRIES times.
 REGISTER_RETRY = 10.0       # s
 REGISTER_TRIES = 12
+# A robot's help question is answered after a seeded delay, with the first option
+# this often (else one of the others, uniformly).
+HELP_DELAY = (10.0, 40.0)   # s
+HELP_FIRST_OPTION = 0.8
+MAX_OPERATOR_MESSAGES = 10000   # per operator and run
+
+
+def help_answer_plan(seed: int, user: str, advice_id: int, options: tuple) -> tuple[float, str]:
+    """(delay s, choice) of `user` answering the robot's help question `advice_id`: seeded, deterministic."""
+    u = rng_for(seed, f"phones.help.{user}.{int(advice_id)}").random(2)
+    delay = round(HELP_DELAY[0] + u[0] * (HELP_DELAY[1] - HELP_DELAY[0]), 1)
+    options = tuple(options) or ("wait",)
+    if len(options) == 1 or u[1] < HELP_FIRST_OPTION:
+        return delay, options[0]
+    others = options[1:]
+    k = min(int((u[1] - HELP_FIRST_OPTION) / (1.0 - HELP_FIRST_OPTION) * len(others)), len(others) - 1)
+    return delay, others[k]
+
+
+def operator_message_schedule(seed: int, user: str, rate_per_hour: float, duration: float, robots, tags):
+    """((time, robot, text), ...): when `user` writes to which robot, a seeded Poisson process."""
+    if rate_per_hour <= 0 or not robots or duration <= 0:
+        return ()
+    rng = rng_for(seed, f"phones.operator_messages.{user}")
+    out, t = [], 0.0
+    while len(out) < MAX_OPERATOR_MESSAGES:
+        t += float(rng.exponential(3600.0 / rate_per_hour))
+        if t >= duration:
+            break
+        robot = robots[int(rng.integers(len(robots)))]
+        ask_package = bool(rng.random() < 0.5) and bool(tags)
+        tag = tags[int(rng.integers(len(tags)))] if tags else 0
+        out.append((round(t, 1), robot, f"where is package {tag}?" if ask_package else "status?"))
+    return tuple(out)
 
 
 @value_type
@@ -50,6 +90,10 @@ class Phone:
     mistyped: bool = False
     # Registrations awaiting the GM's answer: (msg_id, arrival index, retry_at or -1, tries).
     pending: tuple = ()
+    # Help questions to answer: (answer_at, advice_id, choice), by time.
+    answers: tuple = ()
+    operator_messages: int = 0    # scheduled operator messages handled (sent, or skipped while away)
+    operator_replies: int = 0     # operator_reply messages received
 
 
 @value_type
@@ -61,7 +105,7 @@ class PhonesState:
 class OperatorPhones(LeafSystem):
     """All operators' phones (see module doc)."""
 
-    def __init__(self, scenario: Scenario, period: float = 0.5):
+    def __init__(self, scenario: Scenario, period: float = 0.5, operator_messages_per_hour: float = 0.0):
         super().__init__()
         self.set_name("operator_phones")
         self._seed = scenario.seed
@@ -76,6 +120,11 @@ class OperatorPhones(LeafSystem):
             (round(0.2 * scenario.duration + d[2] * 0.5 * scenario.duration, 1),
              round(ABSENCE[0] + d[3] * (ABSENCE[1] - ABSENCE[0]), 1)) if d[3] < LEAVE_PROBABILITY else None
             for d in draws)
+        robots = tuple(r.name for r in scenario.robots)
+        tags = tuple(int(p.tag) for p in scenario.packages)
+        self.operator_messages_per_hour = float(operator_messages_per_hour)
+        self._chats = tuple(operator_message_schedule(scenario.seed, op.user, self.operator_messages_per_hour,
+                                                      scenario.duration, robots, tags) for op in self._ops)
         self._arrivals = self.DeclareAbstractInputPort("arrivals", abstract_value(()))
         self._inboxes = [self.DeclareAbstractInputPort(f"{a}.inbox", abstract_value(())) for a in self._agents]
         self._state = self.DeclareAbstractState(abstract_value(PhonesState(tuple(Phone(op.user) for op in self._ops))))
@@ -104,6 +153,8 @@ class OperatorPhones(LeafSystem):
         last_seq = max([phone.last_seq] + [seq for seq, _ in inbox])
         logged_in, mistyped = phone.logged_in, phone.mistyped
         pending = {entry[0]: entry for entry in phone.pending}
+        answers = list(phone.answers)
+        replies = phone.operator_replies
         for m in fresh:
             if m.kind == "package_info":   # the GM's answer to a registration it applied
                 for key in [k for k, e in pending.items() if e[1] < len(arrivals) and arrivals[e[1]].tag == m.get("tag")]:
@@ -118,6 +169,14 @@ class OperatorPhones(LeafSystem):
                 logged_in = False
             elif m.kind == "notification" and logged_in:
                 send("acknowledge", tag=m.get("tag"))
+            elif m.kind == "advice_request" and logged_in and m.get("robot") is not None:
+                # A robot's help question: the operator reads it and answers a little later.
+                aid = m.get("advice_id")
+                if all(a[1] != aid for a in answers):
+                    delay, choice = help_answer_plan(self._seed, op.user, aid, m.get("options"))
+                    answers.append((t + delay, aid, choice))
+            elif m.kind == "operator_reply":
+                replies += 1
             elif m.kind == "advice_request" and logged_in:
                 options = m.get("options") or ("wait",)
                 send("advice", advice_id=m.get("advice_id"), choice=options[0])
@@ -133,6 +192,17 @@ class OperatorPhones(LeafSystem):
             send("ping")
             last_ping = t
         registered = phone.registered
+        if logged_in and here:
+            due = [a for a in answers if a[0] <= t]
+            for _, aid, choice in sorted(due):
+                send("advice", advice_id=aid, choice=choice)
+            answers = [a for a in answers if a[0] > t]
+        chats, schedule = phone.operator_messages, self._chats[k]
+        while chats < len(schedule) and schedule[chats][0] <= t:
+            if logged_in and here:
+                _, robot, text = schedule[chats]
+                send("operator_message", robot=robot, text=text)
+            chats += 1
 
         def register(index: int, tries: int) -> None:
             arrival = arrivals[index]
@@ -154,7 +224,8 @@ class OperatorPhones(LeafSystem):
                     register(index, tries)
         new = replace(phone, logged_in=logged_in, login_sent_at=login_sent_at, last_ping=last_ping,
                       next_msg_id=phone.next_msg_id + len(out), last_seq=last_seq, registered=registered,
-                      mistyped=mistyped, pending=tuple(sorted(pending.values())))
+                      mistyped=mistyped, pending=tuple(sorted(pending.values())), answers=tuple(sorted(answers)),
+                      operator_messages=chats, operator_replies=replies)
         return new, out
 
     def _cell_has_operator(self, cell: str, t: float) -> bool:

@@ -38,8 +38,8 @@ from troca_drake.mind.codelet import Codelet
 from troca_drake.mind.memories import (CurrentPerception, Goal, Percept, Plan, PlanRequest, PlanStep,
                                        VisuoSpatialMemory)
 from troca_drake.mind.memory import MemoryObject
-from troca_drake.mind.multistep import (CHARGED_LEVEL, CODELET_INDEX, move_step, number_plan, pick_steps,
-                                        place_steps, route_steps)
+from troca_drake.mind.multistep import (CHARGED_LEVEL, CODELET_INDEX, free_goal, move_step, number_plan,
+                                        pick_steps, place_steps, route_steps)
 from troca_drake.mind.perception import FactoryMap
 from troca_drake.navigation import OccupancyGrid
 
@@ -210,8 +210,12 @@ def expand(soar_plan, cp: CurrentPerception, fmap: FactoryMap, grid: OccupancyGr
         elif s.action == "visit":
             heading = math.atan2(s.place.y - here[1], s.place.x - here[0])
             target = (s.place.x, s.place.y, heading)
-            leg = route_steps(grid, here, target, s.place.name)
+            leg = route_steps(grid, here, target, s.place.name, snap=True)
+            if leg:
+                last = leg[-1]
+                target = (last.param("x"), last.param("y"), last.param("theta"))
             end = ends.get(s.place.name)
+            end = free_goal(grid, end) if end is not None else None
             if leg is not None and end is not None:      # a shelf pass: drive along the face
                 leg.append(move_step(end[0], end[1], end[2], s.place.name))
                 target = end
