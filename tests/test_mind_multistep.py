@@ -310,7 +310,7 @@ def test_provide_transportation_gives_up_after_repeated_failures(transport):
     assert out["plan"].evaluation >= ms.COMMITTED_ACTIVATION
 
 
-def test_provide_transportation_gives_up_a_failed_pick_sooner(transport):
+def test_provide_transportation_asks_a_person_after_two_failed_picks(transport):
     grant = Grant(8, 201, "shelf_1.L0S0", "a_out")
     memory = replace(ms.ProvideTransportationCodelet.memory, extra=("claim", 8))
     weak = drive_memory("Transportation", 0.1)
@@ -321,7 +321,20 @@ def test_provide_transportation_gives_up_a_failed_pick_sooner(transport):
                                         "plan_progress": progress(memory.plan, FAILED_PLAN, "pick 70 failed: no package")},
                             memory)
         kinds.append(out["plan"].value.steps[-1].param("kind"))
-    assert kinds == ["delivered"] * ms.MAX_PICK_RETRIES + ["failed"]
+    # The first failure is retried; after the second the robot asks an operator (paper: asking people).
+    assert kinds == ["delivered"] * ms.MAX_PICK_RETRIES + ["help_request"]
+    ask = out["plan"].value
+    assert ask.steps[0].param("situation") == "pick_failed" and ask.steps[0].param("options") == ("retry", "skip")
+    assert ask.steps[0].termination == ("help_answered", 8, "pick_failed")
+    asked = memory
+    # "skip": the request goes back to the GM.
+    out, _ = serve(transport, {"percept": pmo(time=5.0, grants=(grant,), help_answers=((8, "pick_failed", "skip"),)),
+                               "transportation_drive": weak, "plan_progress": progress(ask, DONE)}, asked)
+    assert out["plan"].value.steps[-1].param("kind") == "failed"
+    # "retry": one more attempt at the pick.
+    out, _ = serve(transport, {"percept": pmo(time=5.0, grants=(grant,), help_answers=((8, "pick_failed", "retry"),)),
+                               "transportation_drive": weak, "plan_progress": progress(ask, DONE)}, asked)
+    assert [s.behavior for s in out["plan"].value.steps].count("Pick") == 1
 
 
 def test_provide_transportation_does_not_reclaim_a_rejected_request(transport):

@@ -38,7 +38,7 @@ from troca_drake.mind.codelet import Codelet
 from troca_drake.mind.memories import OutgoingMessage, Percept, Plan, PlanStep
 from troca_drake.mind.memory import MemoryObject
 from troca_drake.mind.multistep import message_key
-from troca_drake.mind.perception import FactoryMap
+from troca_drake.mind.perception import FactoryMap, reply_key
 from troca_drake.mind.plans import SYSTEM1_PERIOD
 from troca_drake.systems.scripted import pose_in_robot
 
@@ -192,6 +192,22 @@ def _next_key(memory: CommunicationMemory, kind: str) -> tuple[str, Communicatio
     return f"{kind}..{memory.serial + 1}", replace(memory, serial=memory.serial + 1)
 
 
+def answer_operator(p: Percept, plan: Plan | None, text: str) -> str:
+    """A reply to an operator's question: where a package is, or what the robot is doing."""
+    import re
+    asked = re.search(r"package\s+(\d+)", text)
+    if asked:
+        tag = int(asked.group(1))
+        if tag in p.cargo:
+            return f"package {tag} is on board (slot {p.cargo.index(tag)})"
+        seen = p.known_tag(tag)
+        if seen is not None:
+            return f"I saw package {tag} at ({seen.x:.1f}, {seen.y:.1f}) {p.time - seen.seen_at:.0f} s ago"
+        return f"I have not seen package {tag}"
+    doing = plan.purpose if plan is not None else "idle"
+    return f"{doing}; battery {100 * p.battery:.0f} %; delivered {p.attended}"
+
+
 def communication_proc(inputs: dict, memory: CommunicationMemory, params):
     p = percept_of(inputs)
     if p is None:
@@ -219,6 +235,10 @@ def communication_proc(inputs: dict, memory: CommunicationMemory, params):
             key, memory = _next_key(memory, "tag_query")
             memory = replace(_queue(memory, OutgoingMessage(key, "tag_query", GM, (("tag", tag),))),
                              asked=memory.asked + (tag,))
+    # Operators' questions (the Communication drive): answer each once, from the Percept.
+    for ref, user, text in p.pending_replies:
+        memory = _queue(memory, OutgoingMessage(reply_key(ref), "operator_reply", GM,
+                                                (("ref", ref), ("text", answer_operator(p, plan, text)[:200]))))
     # Negotiation with the other robots (AvoidCollision's intents, proposals, yields).
     for serial, kind, recipient, fields in inputs.get("traffic") or ():
         if serial > memory.traffic_sent:

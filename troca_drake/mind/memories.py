@@ -191,7 +191,8 @@ class Percept:
     rejected_claims: tuple[tuple[int, str], ...] = ()   # recent (request_id, reason)
     acked: tuple[tuple[str, str, str], ...] = ()        # recent (key, "accepted"/"rejected", reason)
     sent: tuple[str, ...] = ()                # recent message keys the socket motor sent
-    pending_replies: tuple = ()               # messages that need an answer ((seq, Message), ...)
+    pending_replies: tuple = ()               # operator messages to answer: ((ref, user, text), ...)
+    help_answers: tuple = ()                  # recent (request_id, situation, choice) from the GM
     move_feedback: ActionFeedback = ActionFeedback("move")
     arm_feedback: ActionFeedback = ActionFeedback("pick")
     discrepancies: tuple[Discrepancy, ...] = ()

@@ -48,7 +48,7 @@ import numpy as np
 
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import value_type
-from troca_drake.messages import Window
+from troca_drake.messages import GM, Window
 from troca_drake.mind import geometry as mg
 from troca_drake.mind.codelet import Codelet
 from troca_drake.mind.memories import (DONE, FAILED_PLAN, RUNNING_PLAN, Percept, Plan, PlanRequest, PlanStep)
@@ -62,6 +62,7 @@ CHARGING_ACTIVATION = 0.9     # while GoToEnergySpot's plan runs after an urgent
 CHARGED_LEVEL = 0.9           # state of charge at which charging ends
 COMMITTED_ACTIVATION = 0.7    # a granted transport, whatever the Transportation drive says
 TRAFFIC_ACTIVATION = 0.95     # giving way to a robot subsumes every errand, below the safety stops
+ASK_AFTER = 60.0              # s of a human-care stop before asking an operator to clear the way
 SECURITY_DISTANCE = 1.0       # m, HumanCare: stop while a human is this close (scenario mind.security_distance)
 CLEAR_MARGIN = 0.3            # m, resume only once the human is this much farther
 CLEARANCE = geo.FOOTPRINT_RADIUS + 0.15   # m, AvoidCollision keeps obstacle points this far from the centre
@@ -111,6 +112,8 @@ class MultistepMemory:
     system2: bool = False         # System 2 is wired to the global input (the agent sets it)
     traffic: object = None        # AvoidCollision: the negotiation with other robots (traffic.TrafficState)
     outgoing: tuple = ()          # AvoidCollision: recent (serial, kind, recipient, fields) to send
+    hold_since: float = -1.0      # AvoidCollision: when the current human-care stop began
+    asked_at: float = -1.0        # AvoidCollision: when it last asked a person to clear the way
 
 
 def number_plan(plan_id: int, requester: str, steps: list[PlanStep], activation: float, purpose: str) -> Plan:
@@ -411,7 +414,18 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
                             termination=("all", ("move_succeeded", "?"),
                                          ("human_clear", security_distance + CLEAR_MARGIN)))
             plan, memory = new_plan(memory, me, [step], 1.0, "waiting for a human to pass")
-            memory = replace(memory, extra=("hold", errand), note="human")
+            memory = replace(memory, extra=("hold", errand), note="human", hold_since=p.time)
+        if params.robot and p.time - memory.hold_since >= ASK_AFTER and p.time - memory.asked_at >= ASK_AFTER:
+            # A person keeps blocking the passage: ask an operator to clear it (the robot keeps waiting).
+            rid = min((g.request_id for g in p.grants), default=0)
+            fields = (("request_id", rid), ("situation", "passage_blocked"),
+                      ("question", f"{params.robot} has been waiting {p.time - memory.hold_since:.0f} s for a person "
+                                   f"at ({p.x:.1f}, {p.y:.1f}) to clear the way. Ask them to step aside?"),
+                      ("options", ("wait", "ask_person")))
+            serial = memory.outgoing[-1][0] if memory.outgoing else 0
+            memory = replace(memory, asked_at=p.time,
+                             outgoing=Window((memory.outgoing + ((serial + 1, "help_request", GM, fields),))[-16:]))
+            out_traffic = {"traffic": memory.outgoing}
         return write(memory.plan, 1.0), memory
     # Danger: a small correction of the pose keeping clearance from the obstacle points.
     if mode == "correct" and status == RUNNING_PLAN:
@@ -437,7 +451,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
                                     f"{decision.action.replace('_', ' ')} for {decision.peer}")
             memory = replace(memory, extra=("traffic", errand), note=repr(key))
         return write(memory.plan, TRAFFIC_ACTIVATION), memory
-    return write(None, activation), replace(memory, plan=None, extra=("", errand), note="")
+    return write(None, activation), replace(memory, plan=None, extra=("", errand), note="", hold_since=-1.0)
 
 
 class AvoidCollisionCodelet(Codelet):
@@ -529,9 +543,32 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
         # longer includes it, so the drive alone would drop the errand half-way.
         act = max(activation, COMMITTED_ACTIVATION)
         return _write(me, memory.plan, act), memory
+    if status == DONE and kind == "ask" and grant is not None:
+        # A person answered: try once more, or give the request back.
+        choice = next((a[2] for a in reversed(p.help_answers) if a[0] == grant.request_id), "skip")
+        if choice == "retry":
+            memory = replace(memory, retries=0, plan=None, extra=("", grant.request_id))
+            kind, status = "", ""
+        else:
+            plan, memory = new_plan(memory, me, [failure_step(grant.request_id, "pick failed twice; operator: skip")],
+                                    COMMITTED_ACTIVATION, f"give up request {grant.request_id}")
+            memory = replace(memory, plan=plan, extra=("fail", grant.request_id),
+                             avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0)
+            return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
     if status == FAILED_PLAN and kind == "serve" and grant is not None:
         why = _reason(inputs, memory)
         limit = MAX_PICK_RETRIES if "pick" in why else MAX_MOVE_RETRIES
+        if "pick" in why and memory.retries >= limit and not memory.extra[2:]:
+            # Paper: communication with human operators to solve problems.
+            step = PlanStep("Communication", (("kind", "help_request"), ("request_id", grant.request_id),
+                                              ("situation", "pick_failed"),
+                                              ("question", f"{me}: the pick of package {grant.tag} at "
+                                                           f"{grant.pickup} failed twice ({why[:80]}). Retry?"),
+                                              ("options", ("retry", "skip"))),
+                            termination=("help_answered", grant.request_id, "pick_failed"))
+            plan, memory = new_plan(memory, me, [step], COMMITTED_ACTIVATION, f"ask for help with {grant.tag}")
+            memory = replace(memory, plan=plan, extra=("ask", grant.request_id, "asked"))
+            return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
         if memory.retries >= limit:
             plan, memory = new_plan(memory, me, [failure_step(grant.request_id, why)], COMMITTED_ACTIVATION,
                                     f"give up request {grant.request_id}")

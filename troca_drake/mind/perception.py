@@ -158,6 +158,8 @@ class PerceptionMemory:
     reported: tuple = ()                  # keys of inventory reports already accepted
     frontiers: tuple = ()                 # as of the last coverage update
     peers: tuple = ()                     # traffic.PeerIntent by name
+    operator_messages: tuple = ()         # (ref, user, text) received, newest last
+    help_answers: tuple = ()              # (request_id, situation, choice), newest last
 
 
 def initial_memory(fmap: FactoryMap) -> PerceptionMemory:
@@ -348,6 +350,12 @@ def _apply_message(mem: PerceptionMemory, m: Message, sent: dict, t: float) -> P
         if kind == "inventory":
             mem = replace(mem, reported=(mem.reported + (key,))[-RECENT:])
         return mem
+    if k == "operator_message":
+        entry = (int(m.get("ref", 0)), str(m.get("user", "")), str(m.get("text", "")))
+        return replace(mem, operator_messages=(mem.operator_messages + (entry,))[-RECENT:])
+    if k == "help_answer":
+        entry = (int(m.get("request_id", 0)), str(m.get("situation", "")), str(m.get("choice", "")))
+        return replace(mem, help_answers=(mem.help_answers + (entry,))[-RECENT:])
     if k == "tag_info" and m.get("known"):
         tag = int(m.get("tag"))
         info = tuple(x for x in mem.tag_info if x[0] != tag) + \
@@ -473,6 +481,11 @@ def _nearest_location(fmap: FactoryMap, tag: PerceivedTag) -> str | None:
     return best
 
 
+def reply_key(ref: int) -> str:
+    """The message key of this robot's answer to operator message `ref`."""
+    return f"operator_reply.{ref}"
+
+
 def self_stats(mem: PerceptionMemory) -> SelfStats:
     n, total, low, high = mem.identified
     return SelfStats(mem.attended, mem.attend_min if mem.attended else 0.0,
@@ -552,7 +565,8 @@ def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
         visible_tags=visible, known_tags=known, cargo=mem.cargo,
         slots_occupied=feedback.slots if feedback else (), open_requests=mem.open_requests,
         open_count=mem.open_count, grants=mem.grants, rejected_claims=mem.rejected, acked=mem.acked,
-        sent=sent_keys, pending_replies=(),
+        sent=sent_keys, help_answers=mem.help_answers,
+        pending_replies=tuple(o for o in mem.operator_messages if reply_key(o[0]) not in sent_keys),
         move_feedback=feedback.move if feedback else ActionFeedback("move"),
         arm_feedback=feedback.arm if feedback else ActionFeedback("pick"),
         discrepancies=discrepancies,

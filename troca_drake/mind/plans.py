@@ -19,6 +19,7 @@ condition                              holds when
 ("slot_empty", slot)                   deck slot `slot` is free
 ("battery_at_least", level)            state of charge >= level
 ("human_clear", distance)              no perceived human within `distance` m
+("help_answered", request_id, situation)  the GM relayed a person's answer to our help request
 ("elapsed", seconds)                   the step has been current this long
 ("all", cond, ...)                     every cond holds (broken if any is broken)
 =====================================  =================================================
@@ -94,6 +95,9 @@ def condition_status(condition: tuple, percept: Percept, step_since: float = 0.0
         return (HOLDS, "") if percept.battery >= args[0] else (PENDING, "")
     if kind == "human_clear":
         return (HOLDS, "") if percept.closest_human_distance > args[0] else (PENDING, "")
+    if kind == "help_answered":
+        return (HOLDS, "") if any(a[0] == args[0] and a[1] == args[1] for a in percept.help_answers) \
+            else (PENDING, "")
     if kind == "elapsed":
         return (HOLDS, "") if percept.time - step_since >= args[0] else (PENDING, "")
     if kind == "all":

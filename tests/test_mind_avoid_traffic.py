@@ -1,0 +1,267 @@
+"""AvoidCollision's traffic path: intents and negotiation with another robot, the giving-way plan,
+the human-care hold above it, and the messages through Communication and the Socket motor.
+
+troca_drake.mind.traffic is imported inside the tests (not at collection): importing it
+registers the `intent` and `negotiate` kinds, which changes the GM fuzz test's sample
+(see tests/test_mind_traffic.py).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+
+from troca_drake import factory
+from troca_drake import messages as msgs
+from troca_drake.messages import BROADCAST, GM, Window
+from troca_drake.mind import actions as ac
+from troca_drake.mind import motor as mt
+from troca_drake.mind import multistep as ms
+from troca_drake.mind.memories import Grant, OutgoingMessage, Percept, Plan
+from troca_drake.mind.memory import MemoryObject
+from troca_drake.mind.motivation import drive_memory
+
+ROBOT, PEER = "troca_1", "troca_2"
+HOME = dict(x=6.0, y=5.0, theta=0.0)
+
+
+def traffic():
+    from troca_drake.mind import traffic as tr
+    return tr
+
+
+@pytest.fixture(scope="module")
+def grid(one_cell):
+    return factory.known_map(one_cell)
+
+
+@pytest.fixture(scope="module")
+def params(grid):
+    return ms.AvoidParams(ms.SECURITY_DISTANCE, grid, None, ROBOT)
+
+
+def pmo(**kw):
+    kw = {**HOME, **kw}
+    kw.setdefault("cargo", (0, 0, 0, 0))
+    return MemoryObject("Percept", Percept(**kw))
+
+
+def run_once(system, inputs: dict, t: float = 0.0, ctx=None):
+    ctx = ctx or system.CreateDefaultContext()
+    for name, value in inputs.items():
+        if value is not None:
+            system.GetInputPort(name).FixValue(ctx, value)
+    ctx.SetTime(t)
+    system.ExecuteForcedEvents(ctx, publish=False)
+    return ctx
+
+
+# My errand drives east along y = 5; the peer comes west along the same line, 3.5 m ahead
+# (beyond the winner's hold distance, within the 4 m conflict horizon).
+ERRAND = ms.number_plan(2, "ProvideTransportation", [ms.move_step(8.0, 5.0, 0.0, "deliver"),
+                                                      ms.move_step(10.0, 5.0, 0.0, "deliver")], 0.7, "go east")
+
+
+def head_on_peer(t=1.0, request_id=5, moving=True):
+    return traffic().make_intent(PEER, (9.5, 5.0, math.pi), ((7.0, 5.0), (5.0, 5.0)), created_at=float(request_id),
+                                 request_id=request_id, moving=moving, heard_at=t)
+
+
+def inputs_with(t=1.0, peers=None, grants=(), negotiations=(), human=math.inf, human_drive=None):
+    peers = (head_on_peer(t),) if peers is None else peers
+    return {"percept": pmo(time=t, vx=0.3, peers=peers, grants=grants, negotiations=negotiations,
+                           closest_human_distance=human),
+            "danger_avoidance_drive": None, "human_care_drive": human_drive, "plan_progress": (),
+            "global_input": None, "executive_plan": MemoryObject("ExecutivePlan", ERRAND, 0.7)}
+
+
+def avoid(inputs, params, memory=ms.AvoidCollisionCodelet.memory):
+    return ms.avoid_collision_proc(inputs, memory, params)
+
+
+def kinds(traffic_out):
+    return [(kind, recipient) for _, kind, recipient, _ in traffic_out]
+
+
+def fields_of(traffic_out, kind):
+    return [dict(f) for _, k, _, f in traffic_out if k == kind]
+
+
+# ---- the lower priority gives way -------------------------------------------------------------------
+
+
+def test_the_peer_is_head_on_on_my_line(params):
+    tr = traffic()
+    me = ms.my_intent(inputs_with()["percept"].value, ERRAND, ROBOT)
+    assert me.waypoints == ((8.0, 5.0), (10.0, 5.0)) and me.moving and me.priority[0] == math.inf
+    assert tr.pair_conflict(me, head_on_peer()) == tr.HEAD_ON
+    assert not tr.priority_wins(me, head_on_peer())          # no request vs the peer's request 5
+
+
+def test_lower_priority_sends_intent_and_propose_and_steps_aside(params, grid):
+    out, memory = avoid(inputs_with(), params)
+    sent = out["traffic"]
+    assert isinstance(sent, Window)
+    assert kinds(sent) == [("intent", BROADCAST), ("negotiate", PEER)]
+    assert [s for s, *_ in sent] == [1, 2]                    # serials, increasing
+    intent = fields_of(sent, "intent")[0]
+    assert (intent["x"], intent["y"], intent["request_id"], intent["moving"]) == (6.0, 5.0, 0, True)
+    assert intent["waypoints"] == ((8.0, 5.0), (10.0, 5.0))
+    assert fields_of(sent, "negotiate")[0] == {"action": "propose", "conflict": f"{ROBOT}|{PEER}",
+                                               "created_at": 0.0, "request_id": 0}
+    mo = out["plan"]
+    plan = mo.value
+    assert mo.evaluation == pytest.approx(ms.TRAFFIC_ACTIVATION) == plan.activation == 0.95
+    assert ms.TRAFFIC_ACTIVATION < 1.0
+    assert plan.requester == "AvoidCollision" and plan.purpose == f"step aside for {PEER}"
+    *aside, hold = plan.steps
+    assert hold.behavior == "MoveToLocation" and hold.param("hold") is True and hold.termination == ("never",)
+    assert hold.param("label") == f"giving way to {PEER}"
+    target = aside[-1]
+    assert all(s.param("label") == "stepping aside" for s in aside)
+    assert abs(target.param("y") - 5.0) >= traffic().TrafficParams().side_step - 1e-9     # off the shared line
+    assert grid.is_free(grid.cell_of(target.param("x"), target.param("y")))
+    assert memory.traffic.decision == "step_aside" and memory.extra[0] == "traffic"
+    assert memory.extra[1] == ERRAND                          # the errand it interrupted
+
+
+def test_lower_priority_yields_to_a_propose_and_keeps_its_plan(params):
+    tr = traffic()
+    out, memory = avoid(inputs_with(), params)
+    plan = out["plan"].value
+    propose = tr.negotiate_message(PEER, ROBOT, 7, 1.0, "propose", f"{ROBOT}|{PEER}", 5.0, 5)
+    out2, memory2 = avoid(inputs_with(t=1.1, negotiations=((3, propose),)), params, memory)
+    new = [(s, k, r, dict(f)) for s, k, r, f in out2["traffic"] if s > 2]
+    assert [(k, r, f["action"]) for _, k, r, f in new] == [("negotiate", PEER, "yield")]
+    assert new[0][0] == 3
+    assert out2["plan"].value == plan                          # the same side step, not replanned
+    assert out2["plan"].evaluation == pytest.approx(ms.TRAFFIC_ACTIVATION)
+    # the propose heard again (a window read again) is not answered twice
+    out3, _ = avoid(inputs_with(t=1.2, negotiations=((3, propose),)), params, memory2)
+    assert [k for s, k, _, _ in out3["traffic"] if s > 3] == []
+
+
+def test_lower_priority_waits_when_blocking(params):
+    # the peer stands still on my line ahead: blocking, not head-on: a wait (hold) plan
+    tr = traffic()
+    peer = tr.make_intent(PEER, (8.5, 5.0, math.pi), (), created_at=5.0, request_id=5, moving=False, heard_at=1.0)
+    out, memory = avoid(inputs_with(peers=(peer,)), params)
+    plan = out["plan"].value
+    assert memory.traffic.decision == "wait"
+    assert len(plan.steps) == 1 and plan.steps[0].param("hold") is True
+    assert out["plan"].evaluation == pytest.approx(ms.TRAFFIC_ACTIVATION) and plan.purpose == f"wait for {PEER}"
+
+
+# ---- the higher priority goes ----------------------------------------------------------------------
+
+
+def test_higher_priority_writes_no_plan_once_the_peer_yields(params):
+    tr = traffic()
+    grants = (Grant(3, 200, "a_in", "shelf_1.L1S1"),)          # my request 3 is older than the peer's 5
+    me = ms.my_intent(inputs_with(grants=grants)["percept"].value, ERRAND, ROBOT)
+    assert tr.priority_wins(me, head_on_peer())
+    yielded = tr.negotiate_message(PEER, ROBOT, 9, 1.0, "yield", f"{ROBOT}|{PEER}", 5.0, 5)
+    out, memory = avoid(inputs_with(grants=grants, negotiations=((4, yielded),)), params)
+    assert out["plan"] is None and memory.plan is None and memory.traffic.decision == "go"
+    assert kinds(out["traffic"]) == [("intent", BROADCAST), ("negotiate", PEER)]
+    intent = fields_of(out["traffic"], "intent")[0]
+    assert (intent["request_id"], intent["created_at"]) == (3, 3.0)
+    assert fields_of(out["traffic"], "negotiate")[0]["action"] == "propose"
+    # a peer standing still (it is not coming) needs no yield either
+    out, memory = avoid(inputs_with(grants=grants, peers=(head_on_peer(moving=False),)), params)
+    assert out["plan"] is None and memory.traffic.decision == "go"
+
+
+def test_without_a_peer_no_traffic_plan(params):
+    out, memory = avoid(inputs_with(peers=()), params)
+    assert out["plan"] is None and memory.traffic.decision == "go"
+    assert kinds(out["traffic"]) == [("intent", BROADCAST)]    # the intent is still broadcast
+
+
+# ---- the human-care hold wins -----------------------------------------------------------------------
+
+
+def test_a_close_human_wins_over_the_negotiation(params):
+    # during the negotiation (the side step was under way), a human comes within the security distance
+    out, memory = avoid(inputs_with(), params)
+    assert out["plan"].evaluation == pytest.approx(ms.TRAFFIC_ACTIVATION)
+    out2, memory2 = avoid(inputs_with(t=1.1, human=0.6), params, memory)
+    plan = out2["plan"].value
+    assert out2["plan"].evaluation == 1.0 and plan.activation == 1.0
+    assert len(plan.steps) == 1 and plan.steps[0].param("hold") is True
+    assert plan.steps[0].param("label") == "waiting for a human"
+    assert memory2.extra[0] == "hold" and memory2.traffic.decision == "step_aside"   # negotiation goes on
+    assert "traffic" in out2                                     # and its messages still go out
+    # the same from the first cycle, with the HumanCare drive urgent
+    out3, memory3 = avoid(inputs_with(human_drive=drive_memory("HumanCare", 1.0, True)), params)
+    assert out3["plan"].evaluation == 1.0 and out3["plan"].value.steps[0].param("label") == "waiting for a human"
+    assert kinds(out3["traffic"]) == [("intent", BROADCAST), ("negotiate", PEER)]
+
+
+def test_avoid_collision_codelet_as_a_leaf_system(params):
+    c = ms.AvoidCollisionCodelet(ROBOT, params=params)
+    ctx = run_once(c, inputs_with(), t=1.0)
+    plan_mo = c.GetOutputPort("plan").Eval(ctx)
+    assert plan_mo.evaluation == pytest.approx(ms.TRAFFIC_ACTIVATION) and plan_mo.value.steps[-1].param("hold")
+    sent = c.GetOutputPort("traffic").Eval(ctx)
+    assert kinds(sent) == [("intent", BROADCAST), ("negotiate", PEER)]
+    ctx = run_once(c, inputs_with(t=1.1, human=0.5), t=1.1, ctx=ctx)
+    assert c.GetOutputPort("plan").Eval(ctx).evaluation == 1.0
+
+
+# ---- Communication and the Socket motor ---------------------------------------------------------------
+
+
+def test_communication_queues_each_traffic_serial_once_and_the_socket_sends_valid_messages(params):
+    out, memory = avoid(inputs_with(), params)
+    sent = out["traffic"]
+    percept = pmo(time=1.0)
+    c_out, cm = ac.communication_proc({"percept": percept, "traffic": sent}, ac.CommunicationMemory(), None)
+    queued = [m for m in c_out["socket"].value if m.key.startswith("traffic..")]
+    assert queued == [OutgoingMessage(f"traffic..{s}", k, r, f) for s, k, r, f in sent]
+    assert [(m.kind, m.recipient) for m in queued] == [("intent", BROADCAST), ("negotiate", PEER)]
+    assert cm.traffic_sent == 2
+    # the same window next cycle: nothing queued again
+    again, cm2 = ac.communication_proc({"percept": pmo(time=1.1), "traffic": sent}, cm, None)
+    assert again == {} and cm2 == cm
+    # the next cycle's window holds the old serials and a new one: only the new one is queued
+    tr = traffic()
+    propose = tr.negotiate_message(PEER, ROBOT, 7, 1.0, "propose", f"{ROBOT}|{PEER}", 5.0, 5)
+    out2, _ = avoid(inputs_with(t=1.1, negotiations=((3, propose),)), params, memory)
+    c_out2, cm3 = ac.communication_proc({"percept": pmo(time=1.2), "traffic": out2["traffic"]}, cm2, None)
+    traffic_keys = [m.key for m in c_out2["socket"].value if m.key.startswith("traffic..")]
+    assert traffic_keys == ["traffic..1", "traffic..2", "traffic..3"] and cm3.traffic_sent == 3
+    assert [m.kind for m in c_out2["socket"].value].count("negotiate") == 2
+    # the socket motor makes each a valid message, each once
+    s_out, sm = mt.socket_motor_proc({"command": c_out2["socket"], "time": 1.2}, mt.SocketMotorMemory(), ROBOT)
+    outbox = s_out["outbox"]
+    assert all(msgs.validate(m) is None for m in outbox), [(m, msgs.validate(m)) for m in outbox]
+    by_kind = [(m.kind, m.sender, m.recipient) for m in outbox if m.kind in ("intent", "negotiate")]
+    assert by_kind == [("intent", ROBOT, BROADCAST), ("negotiate", ROBOT, PEER), ("negotiate", ROBOT, PEER)]
+    negotiate = [m for m in outbox if m.kind == "negotiate"]
+    assert [m.get("action") for m in negotiate] == ["propose", "yield"]
+    intent = next(m for m in outbox if m.kind == "intent")
+    assert tr.intent_from_message(intent) == replace(ms.my_intent(percept.value, ERRAND, ROBOT), heard_at=1.2,
+                                                     moving=True, x=6.0, y=5.0)
+    assert [m.msg_id for m in outbox] == list(range(1, len(outbox) + 1))
+    assert {k for k, _ in sm.sent} >= {"traffic..1", "traffic..2", "traffic..3"}
+    # the same queue again: nothing resent
+    s_again, _ = mt.socket_motor_proc({"command": c_out2["socket"], "time": 1.3}, sm, ROBOT)
+    assert s_again == {}
+
+
+def test_communication_and_socket_motor_as_leaf_systems(params):
+    out, _ = avoid(inputs_with(), params)
+    comm = ac.CommunicationCodelet(ROBOT)
+    ctx = run_once(comm, {"percept": pmo(time=1.0), "traffic": out["traffic"]}, t=1.0)
+    socket = comm.GetOutputPort("socket").Eval(ctx)
+    assert [m.key for m in socket.value if m.kind in ("intent", "negotiate")] == ["traffic..1", "traffic..2"]
+    motor = mt.SocketMotorCodelet(ROBOT)
+    mctx = run_once(motor, {"command": socket}, t=1.0)
+    outbox = motor.GetOutputPort("outbox").Eval(mctx)
+    assert [(m.kind, m.recipient) for m in outbox if m.kind in ("intent", "negotiate")] == \
+        [("intent", BROADCAST), ("negotiate", PEER)]
+    assert all(msgs.validate(m) is None for m in outbox) and all(m.sent_at == 1.0 for m in outbox)
+    assert {m.recipient for m in outbox if m.kind not in ("intent", "negotiate")} == {GM}
