@@ -484,17 +484,17 @@ def test_the_broadcast_reaches_only_the_requesters_plan_slot(explorer, charger, 
 def test_a_plan_answering_an_old_serial_is_ignored(explorer):
     ctx = run_once(explorer, explorer_inputs(0.0), t=0.0)
     first = explorer.GetOutputPort("plan_request").Eval(ctx).value
-    # the frontiers changed: a new request, serial 2
+    # the frontiers changed: the open request stays (renewing it would restart the wait)
     ctx = run_once(explorer, explorer_inputs(0.5, frontiers=((9.0, 3.0),)), t=0.5, ctx=ctx)
     second = explorer.GetOutputPort("plan_request").Eval(ctx).value
-    assert (first.serial, second.serial) == (1, 2) and second.params != first.params
-    old = Plan(4 * 8 + 7, "Exploration", (ms.move_step(4.5, 6.5, 0.0, "frontier 4.5,6.5"),), 0, 0.8, "old", 1)
+    assert first.serial == second.serial == 1 and second == first
+    old = Plan(4 * 8 + 7, "Exploration", (ms.move_step(4.5, 6.5, 0.0, "frontier 4.5,6.5"),), 0, 0.8, "old", 0)
     ctx = run_once(explorer, explorer_inputs(1.0, frontiers=((9.0, 3.0),), broadcast=mo("GlobalWorkspace", old, 0.8)),
                    t=1.0, ctx=ctx)
     assert explorer.GetOutputPort("plan").Eval(ctx) is None
-    assert explorer.GetOutputPort("plan_request").Eval(ctx).value == second
-    # the answer to serial 2 is taken
-    new = replace(old, plan_id=5 * 8 + 7, request_serial=2, purpose="new")
+    assert explorer.GetOutputPort("plan_request").Eval(ctx).value == first
+    # the answer to serial 1 is taken
+    new = replace(old, plan_id=5 * 8 + 7, request_serial=1, purpose="new")
     ctx = run_once(explorer, explorer_inputs(1.5, frontiers=((9.0, 3.0),), broadcast=mo("GlobalWorkspace", new, 0.8)),
                    t=1.5, ctx=ctx)
     assert explorer.GetOutputPort("plan").Eval(ctx).value.plan_id == new.plan_id

@@ -223,12 +223,14 @@ def ask_system2(inputs: dict, memory: MultistepMemory, requester: str, goal: str
                 activation: float, t: float):
     """(System 2's plan | WAITING | None on timeout or without System 2, memory).
 
-    A new request (goal or params changed) gets a new serial; the broadcast plan
-    is taken only when it answers that serial."""
+    A new request gets a new serial; the broadcast plan is taken only when it
+    answers that serial."""
     if not memory.system2:
         return None, memory
     request = memory.request
-    if request is None or request.goal != goal or request.params != params:
+    # A request stays open until answered or timed out, even when its params move on (new
+    # frontiers every sweep): renewing it would restart the wait and could starve the codelet.
+    if request is None or request.goal != goal:
         request = PlanRequest(requester, goal, params, activation, memory.request_serial + 1)
         memory = replace(memory, request=request, requested_at=t, request_serial=request.serial)
     plan = _global_plan(inputs, requester)
