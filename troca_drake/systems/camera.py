@@ -71,6 +71,14 @@ CORNER_REFINEMENT = cv2.aruco.CORNER_REFINE_CONTOUR
 # calibrating the marker side against its border, for every distance at once.
 CORNER_OFFSET_PX = 0.5
 MIN_MARKER_DISTANCE_RATE = 0.01
+# Bit reading.  A marker's cells are sampled after removing its perspective at
+# this many pixels per cell, ignoring this fraction of each cell's margin.  The
+# defaults (4 px, 0.13) misread small rendered markers whose cells are 1-2 px
+# and whose edges FXAA blurs: with 8 px and 0.2, markers 8-12 px wide were
+# decoded 45 % of the time instead of 36 %, at no extra cost and with no
+# extra (wrong) ids (benchmarks/camera_calibration.py images, December 2026).
+PERSPECTIVE_PX_PER_CELL = 8
+PERSPECTIVE_IGNORED_MARGIN = 0.2
 
 
 def camera_info(width: int = IMAGE_WIDTH, height: int = IMAGE_HEIGHT, fov_y: float = FOV_Y) -> CameraInfo:
@@ -181,6 +189,8 @@ def make_aruco_detector(dictionary_name: str) -> cv2.aruco.ArucoDetector:
     # in favour of its own inner bit contours when seen at an angle (a 0.16 m
     # tag at 1.1 m was missed); duplicates of an id are dropped in decode_image.
     params.minMarkerDistanceRate = MIN_MARKER_DISTANCE_RATE
+    params.perspectiveRemovePixelPerCell = PERSPECTIVE_PX_PER_CELL
+    params.perspectiveRemoveIgnoredMarginPerCell = PERSPECTIVE_IGNORED_MARGIN
     return cv2.aruco.ArucoDetector(tags.aruco_dictionary(dictionary_name), params)
 
 
@@ -193,26 +203,43 @@ def expand_corners(corners: np.ndarray, offset_px: float) -> np.ndarray:
     return c + offset_px * (unit(c - prev) + unit(c - nxt))
 
 
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """One contiguous uint8 grey image from an RGBA, RGB or grey array (one conversion, no copy of grey)."""
+    img = np.asarray(image)
+    if img.ndim == 3:
+        code = cv2.COLOR_RGBA2GRAY if img.shape[2] == 4 else cv2.COLOR_RGB2GRAY
+        return cv2.cvtColor(img, code)
+    return np.ascontiguousarray(img)
+
+
+def _perimeter(c: np.ndarray) -> float:
+    return float(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1).sum())
+
+
 def decode_image(image: np.ndarray, detector: cv2.aruco.ArucoDetector, K: np.ndarray,
                  sizes: dict[int, float], offset_px: float = CORNER_OFFSET_PX) -> tuple[TagDetection, ...]:
     """ArUco detections in an RGB(A) image: (id, pose of the tag in the camera frame).
 
     ``sizes`` maps id -> full tag side (m); ids not in it are ignored (unknown
-    size, so no metric pose).  A duplicate id keeps its first detection.
-    Sorted by id, so the result is independent of the detector's order.
+    size, so no metric pose).  A duplicate id (the same outline found at two
+    threshold windows, or one id on two faces) keeps its largest quad.  Sorted
+    by id, so the result is independent of the detector's order.
     """
-    img = np.asarray(image)
-    if img.ndim == 3:
-        img = cv2.cvtColor(img[:, :, :3], cv2.COLOR_RGB2GRAY)
-    corners, ids, _ = detector.detectMarkers(np.ascontiguousarray(img))
+    img = to_gray(image)
+    corners, ids, _ = detector.detectMarkers(img)
     if ids is None:
         return ()
-    found: dict[int, TagDetection] = {}
-    dist = np.zeros(5)
+    largest: dict[int, np.ndarray] = {}
     for c, tag_id in zip(corners, ids.ravel()):
         tag_id = int(tag_id)
-        if tag_id not in sizes or tag_id in found:
+        if tag_id not in sizes:
             continue
+        c = c.reshape(4, 2)
+        if tag_id not in largest or _perimeter(c) > _perimeter(largest[tag_id]):
+            largest[tag_id] = c
+    found: dict[int, TagDetection] = {}
+    dist = np.zeros(5)
+    for tag_id, c in largest.items():
         side = tags.tag_marker_side(sizes[tag_id])
         ok, rvec, tvec = cv2.solvePnP(marker_object_points(side), expand_corners(c, offset_px),
                                       K, dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
@@ -230,13 +257,26 @@ def decode_image(image: np.ndarray, detector: cv2.aruco.ArucoDetector, K: np.nda
 class GeometricParams:
     """The geometric detector's model of the ARUCO node (calibrated against rendered).
 
-    A tag is detected when its black marker lies entirely inside the image
-    (``image_margin_px`` from the edges), its centre within ``max_range`` and
-    beyond the near clip, its face turned to the camera within
-    ``max_incidence`` (angle between the face normal and the direction to the
-    camera), its shortest projected marker edge at least ``min_edge_px``
-    pixels, and the rays from the camera to the marker's centre and corners
-    free of proximity geometry.
+    A tag is detected when all of these hold (``benchmarks/camera_calibration.py``
+    fits the thresholds to the rendered detector; the defaults are its fit):
+
+    - its black marker lies entirely inside the image, ``image_margin_px``
+      from the edges, and its centre is within ``max_range`` and beyond the
+      near clip;
+    - its face is turned to the camera within ``max_incidence`` (the angle
+      between the face normal and the direction to the camera);
+    - it is lit: RenderEngineVtk's only light is a headlight along the
+      camera's optical axis, so a face whose normal makes more than
+      ``acos(min_light_cos)`` with the reversed axis renders black;
+    - its marker is at least ``min_width_px`` pixels wide in its narrowest
+      direction (projected area over longest projected edge: a tag seen
+      obliquely is a thin parallelogram whose edges stay long);
+    - nothing opaque hides the marker (rays to its centre, corners and edge
+      midpoints) nor more than ``max_border_hidden`` of the white quiet zone
+      around it (rays to 8 points in the middle of the border), which ArUco
+      needs to find the marker's outline.  Occluders are the scene's
+      *perception* geometry -- what the renderer draws -- with diffuse alpha
+      >= ``OPAQUE_ALPHA``; see-through volumes (the work cells) do not hide.
 
     Noise, per detection, from the marker's apparent side ``s_px = f * side / d``
     (f the focal length in pixels, d the distance): the depth along the line
@@ -247,12 +287,29 @@ class GeometricParams:
     """
 
     max_range: float = 6.0
-    min_edge_px: float = 11.0
-    max_incidence: float = math.radians(70.0)
+    min_width_px: float = 9.0
+    max_incidence: float = math.radians(80.0)
+    min_light_cos: float = 0.05
     image_margin_px: float = 2.0
+    max_border_hidden: float = 0.0
     depth_px: float = 0.2
     lateral_px: float = 0.3
     rot_px: float = 0.6
+
+
+# Perception geometry with a diffuse alpha below this is see-through for the
+# geometric model's occlusion test (RenderEngineVtk blends it; tags behind the
+# 0.9-alpha work-cell volumes still decode).
+OPAQUE_ALPHA = 1.0
+# Rays stop this short of the tag: tags sit 1-2 mm proud of their surfaces.
+RAY_STOP_SHORT = 0.0005   # m
+# Sample points on a tag, in units of the black marker's half side: the
+# marker's centre, corners and edge midpoints, then the middle of the white
+# quiet zone (the marker is 6 cells, the tag 8) at its corners and midpoints.
+_MARKER_SAMPLES = np.array([[0, 0, 0], [-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0],
+                            [0, 1, 0], [1, 0, 0], [0, -1, 0], [-1, 0, 0]], dtype=float)
+_BORDER_SAMPLES = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0],
+                            [0, 1, 0], [1, 0, 0], [0, -1, 0], [-1, 0, 0]], dtype=float) * (7.0 / 6.0)
 
 
 @dataclass(frozen=True)
@@ -335,61 +392,124 @@ def segments_blocked(p0: np.ndarray, p1: np.ndarray, normals: np.ndarray, offset
     return hit.any(axis=1)
 
 
-def tags_in_view(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: int, height: int,
-                 tag_ids: np.ndarray, R_WT: np.ndarray, p_WT: np.ndarray, marker_sides: np.ndarray,
-                 occluder_normals: np.ndarray, occluder_offsets: np.ndarray,
-                 params: GeometricParams, stop_short: float = 0.01) -> list[TagInView]:
-    """The tags a camera at X_WC = (R_WC, p_WC) detects, by the geometric model (pure numpy).
+@dataclass
+class TagObservables:
+    """What the geometric model sees of each tag in front of a camera (arrays over tags).
 
-    Tags: ``tag_ids`` (M,), rotations ``R_WT`` (M, 3, 3), centres ``p_WT`` (M, 3)
-    and black-marker sides (M,).  Rays stop ``stop_short`` before the tag so that
-    the surface the tag is stuck on does not hide it.
+    ``index`` indexes the scene's tag arrays; ``width_px`` is the marker's
+    narrowest projected width (area over longest edge), ``edge_px`` its
+    shortest projected edge, ``margin_px`` the smallest distance of a marker
+    corner to the image border (negative when outside), ``incidence`` the
+    angle (rad) between the face normal and the direction to the camera,
+    ``light_cos`` the cosine between the face normal and the reversed optical
+    axis (the headlight), ``marker_hidden`` whether an opaque occluder cuts a
+    ray to the marker, ``border_hidden`` the fraction of quiet-zone samples
+    hidden, ``p_CT``/``R_CT`` the true pose in the camera frame.
     """
-    M = len(tag_ids)
-    if M == 0:
-        return []
+
+    index: np.ndarray
+    distance: np.ndarray
+    width_px: np.ndarray
+    edge_px: np.ndarray
+    margin_px: np.ndarray
+    incidence: np.ndarray
+    light_cos: np.ndarray
+    marker_hidden: np.ndarray
+    border_hidden: np.ndarray
+    uv_centre: np.ndarray
+    p_CT: np.ndarray
+    R_CT: np.ndarray
+
+
+def tag_observables(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: int, height: int,
+                    R_WT: np.ndarray, p_WT: np.ndarray, marker_sides: np.ndarray, occluders,
+                    max_incidence: float = math.radians(89.0), max_range: float = 1e9,
+                    occlusion: bool = True) -> TagObservables:
+    """The geometric model's observables of every tag whose marker is in front of the camera.
+
+    Tags facing away (incidence above ``max_incidence``), beyond ``max_range``
+    or with a corner behind the near clip are left out.  ``occluders`` is an
+    ``Occluders`` (``SceneTags.poses``); ``occlusion=False`` skips the ray
+    tests (they report nothing hidden).
+    """
     R_CW = R_WC.T
     p_CT = (p_WT - p_WC) @ R_CW.T                   # (M, 3)
     dist = np.linalg.norm(p_CT, axis=1)
-    ok = (p_CT[:, 2] > CLIP_NEAR) & (dist <= params.max_range)
-    # Facing: the tag's +z (out of the face) towards the camera.
-    normal_W = R_WT[:, :, 2]
+    normal_W = R_WT[:, :, 2] if len(R_WT) else np.zeros((0, 3))
     to_cam = (p_WC - p_WT) / np.maximum(dist, 1e-9)[:, None]
-    ok &= np.einsum("mk,mk->m", normal_W, to_cam) >= math.cos(params.max_incidence)
-    if not ok.any():
-        return []
+    cos_inc = np.einsum("mk,mk->m", normal_W, to_cam)
+    ok = (p_CT[:, 2] > CLIP_NEAR) & (dist <= max_range) & (cos_inc >= math.cos(max_incidence))
     idx = np.nonzero(ok)[0]
-    # Marker corners in world and camera frames.
     h = marker_sides[idx] / 2
-    local = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], dtype=float)
-    corners_W = p_WT[idx, None, :] + np.einsum("mij,cj->mci", R_WT[idx], local) * h[:, None, None]
+    corners_W = p_WT[idx, None, :] + np.einsum("mij,cj->mci", R_WT[idx], _MARKER_SAMPLES[1:5]) * h[:, None, None]
     corners_C = (corners_W - p_WC) @ R_CW.T           # (m, 4, 3)
+    front = (corners_C[:, :, 2] > CLIP_NEAR).all(axis=1)
+    idx, h, corners_C = idx[front], h[front], corners_C[front]
     z = corners_C[:, :, 2]
-    front = (z > CLIP_NEAR).all(axis=1)
-    zs = np.where(z > CLIP_NEAR, z, 1.0)
-    u = K[0, 0] * corners_C[:, :, 0] / zs + K[0, 2]
-    v = K[1, 1] * corners_C[:, :, 1] / zs + K[1, 2]
-    m = params.image_margin_px
-    inside = front & (u >= m).all(axis=1) & (u <= width - 1 - m).all(axis=1) \
-        & (v >= m).all(axis=1) & (v <= height - 1 - m).all(axis=1)
+    u = K[0, 0] * corners_C[:, :, 0] / z + K[0, 2]
+    v = K[1, 1] * corners_C[:, :, 1] / z + K[1, 2]
     uv = np.stack([u, v], axis=2)
-    edges = np.linalg.norm(uv - np.roll(uv, -1, axis=1), axis=2).min(axis=1)
-    keep = inside & (edges >= params.min_edge_px)
+    edge_vec = np.roll(uv, -1, axis=1) - uv
+    edges = np.linalg.norm(edge_vec, axis=2)
+    d1, d2 = uv[:, 2] - uv[:, 0], uv[:, 3] - uv[:, 1]
+    area = 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
+    width_px = area / np.maximum(edges.max(axis=1), 1e-9)
+    margin = np.minimum.reduce([u.min(axis=1), v.min(axis=1), (width - 1) - u.max(axis=1),
+                                (height - 1) - v.max(axis=1)]) if len(idx) else np.zeros(0)
+    R_CT = np.einsum("ij,mjk->mik", R_CW, R_WT[idx])
+    light_cos = -R_CT[:, 2, 2]
+    pc = p_CT[idx]
+    uvc = np.stack([K[0, 0] * pc[:, 0] / pc[:, 2] + K[0, 2], K[1, 1] * pc[:, 1] / pc[:, 2] + K[1, 2]], axis=1)
+    m = len(idx)
+    marker_hidden = np.zeros(m, dtype=bool)
+    border_hidden = np.zeros(m)
+    if occlusion and m and occluders is not None and len(occluders.offsets):
+        local = np.concatenate([_MARKER_SAMPLES, _BORDER_SAMPLES])            # (17, 3)
+        n_s = len(local)
+        targets = (p_WT[idx, None, :] + np.einsum("mij,cj->mci", R_WT[idx], local) * h[:, None, None]).reshape(-1, 3)
+        # Rays start on the near clip plane (the camera's own housing is clipped there too).
+        z_t = (targets - p_WC) @ R_CW[2]
+        start = p_WC + (targets - p_WC) * (CLIP_NEAR / np.maximum(z_t, CLIP_NEAR))[:, None]
+        lengths = np.linalg.norm(targets - start, axis=1)
+        t_max = np.clip(1.0 - RAY_STOP_SHORT / np.maximum(lengths, 1e-9), 0.0, 1.0)
+        blocked = occluders.blocked(start, targets, t_max).reshape(m, n_s)
+        marker_hidden = blocked[:, :len(_MARKER_SAMPLES)].any(axis=1)
+        border_hidden = blocked[:, len(_MARKER_SAMPLES):].mean(axis=1)
+    return TagObservables(idx, dist[idx], width_px, edges.min(axis=1) if m else np.zeros(0), margin,
+                          np.arccos(np.clip(cos_inc[idx], -1.0, 1.0)), light_cos, marker_hidden, border_hidden,
+                          uvc, pc, R_CT)
+
+
+def detected_by_model(obs: TagObservables, params: GeometricParams, width: int, height: int) -> np.ndarray:
+    """The geometric model's detect / no-detect decision for each tag of ``obs``."""
+    return ((obs.distance <= params.max_range) & (obs.incidence <= params.max_incidence)
+            & (obs.margin_px >= params.image_margin_px) & (obs.light_cos >= params.min_light_cos)
+            & (obs.width_px >= params.min_width_px) & ~obs.marker_hidden
+            & (obs.border_hidden <= params.max_border_hidden + 1e-9))
+
+
+def tags_in_view(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: int, height: int,
+                 tag_ids: np.ndarray, R_WT: np.ndarray, p_WT: np.ndarray, marker_sides: np.ndarray,
+                 occluders, params: GeometricParams) -> list[TagInView]:
+    """The tags a camera at X_WC = (R_WC, p_WC) detects, by the geometric model (pure numpy).
+
+    Tags: ``tag_ids`` (M,), rotations ``R_WT`` (M, 3, 3), centres ``p_WT`` (M, 3)
+    and black-marker sides (M,); ``occluders`` from ``SceneTags.poses``.  The
+    cheap tests run first; rays are cast only for tags that pass them.
+    """
+    if len(tag_ids) == 0:
+        return []
+    obs = tag_observables(R_WC, p_WC, K, width, height, R_WT, p_WT, marker_sides, None,
+                          params.max_incidence, params.max_range, occlusion=False)
+    keep = detected_by_model(obs, params, width, height)
     if not keep.any():
         return []
-    idx, corners_W = idx[keep], corners_W[keep]
-    # Occlusion: centre and four corners must all be visible.
-    targets = np.concatenate([p_WT[idx, None, :], corners_W], axis=1).reshape(-1, 3)
-    lengths = np.linalg.norm(targets - p_WC, axis=1)
-    t_max = np.clip(1.0 - stop_short / np.maximum(lengths, 1e-9), 0.0, 1.0)
-    blocked = segments_blocked(np.broadcast_to(p_WC, targets.shape), targets,
-                               occluder_normals, occluder_offsets, t_max).reshape(len(idx), 5).any(axis=1)
-    out = []
-    for j, i in enumerate(idx):
-        if blocked[j]:
-            continue
-        out.append(TagInView(int(tag_ids[i]), R_CW @ R_WT[i], p_CT[i].copy(), float(dist[i])))
-    return out
+    sel = obs.index[keep]
+    obs = tag_observables(R_WC, p_WC, K, width, height, R_WT[sel], p_WT[sel], marker_sides[sel], occluders,
+                          params.max_incidence, params.max_range)
+    keep = detected_by_model(obs, params, width, height)
+    return [TagInView(int(tag_ids[sel[i]]), obs.R_CT[j], obs.p_CT[j].copy(), float(obs.distance[j]))
+            for j, i in enumerate(obs.index) if keep[j]]
 
 
 def small_rotation(w: np.ndarray) -> np.ndarray:
@@ -425,94 +545,135 @@ def noisy_detection(tag: TagInView, z: np.ndarray, params: GeometricParams, foca
 # ---- scene reading (QueryObject) --------------------------------------------------
 
 
-class SceneTags:
-    """Tag quads and proximity occluders of a scene, read once from a QueryObject's inspector.
+@dataclass
+class Occluders:
+    """Convex occluders in world: (N, P, 3) plane normals, (N, P) offsets, bounding spheres."""
 
-    Anchored geometry never moves, so its world poses and half-spaces are
-    cached; moving geometry (robots, packages) is re-posed from the
-    QueryObject at each call of ``poses``.
+    normals: np.ndarray
+    offsets: np.ndarray
+    centres: np.ndarray
+    radii: np.ndarray
+
+    def blocked(self, p0: np.ndarray, p1: np.ndarray, t_max) -> np.ndarray:
+        """Whether each segment p0[s] -> p1[s] (t in [0, t_max[s]]) passes through an occluder.
+
+        A bounding-sphere test picks the occluders near any segment first, so
+        the exact (Cyrus-Beck) test runs on a few polytopes, not the fleet.
+        """
+        if len(self.radii) == 0 or len(p0) == 0:
+            return np.zeros(len(p0), dtype=bool)
+        d = p1 - p0
+        dd = np.maximum(np.einsum("sk,sk->s", d, d), 1e-18)
+        w = self.centres[None, :, :] - p0[:, None, :]                       # (S, N, 3)
+        t = np.clip(np.einsum("snk,sk->sn", w, d) / dd[:, None], 0.0, 1.0)
+        gap = np.linalg.norm(w - t[:, :, None] * d[:, None, :], axis=2)
+        near = (gap <= self.radii[None, :]).any(axis=0)
+        if not near.any():
+            return np.zeros(len(p0), dtype=bool)
+        return segments_blocked(p0, p1, self.normals[near], self.offsets[near], t_max)
+
+
+def _stack_occluders(polys) -> Occluders:
+    """Occluders from a list of (normals, offsets, centre, radius) in world."""
+    N, B = pad_polytopes([(n, b) for n, b, _, _ in polys])
+    centres = np.array([c for _, _, c, _ in polys], dtype=float).reshape(-1, 3)
+    radii = np.array([r for _, _, _, r in polys], dtype=float)
+    return Occluders(N, B, centres, radii)
+
+
+def _pose_polytope(X: RigidTransform, local):
+    n, b, c, r = local
+    R, t = X.rotation().matrix(), X.translation()
+    nw, bw = transform_halfspaces(R, t, n, b)
+    return nw, bw, R @ c + t, r
+
+
+class SceneTags:
+    """Tag quads and opaque occluders of a scene, read once from a QueryObject's inspector.
+
+    Occluders are the *perception* geometry (what RenderEngineVtk draws) other
+    than the tag quads, with diffuse alpha >= ``OPAQUE_ALPHA``, each as a
+    convex half-space set (boxes exactly, meshes by their convex hull,
+    cylinders and spheres by their bounding box).  Anchored geometry never
+    moves, so its world poses and half-spaces are cached; moving geometry
+    (robots, packages) is re-posed from the QueryObject at each call of ``poses``.
     """
 
     def __init__(self, query: QueryObject, sizes: dict[int, float]):
+        from pydrake.geometry import Rgba
         insp = query.inspector()
         world = insp.world_frame_id()
         static_tags, dynamic_tags = [], []
         static_polys, self._dynamic_polys = [], []
-        for gid in insp.GetAllGeometryIds():
+        for gid in insp.GetAllGeometryIds(Role.kPerception):
             name = insp.GetName(gid)
             tag_id = tags.tag_id_of_geometry(name)
             anchored = insp.GetFrameId(gid) == world
-            if tag_id is not None and insp.GetProperties(gid, Role.kPerception) is not None:
+            if tag_id is not None:
                 if tag_id not in sizes:
                     continue
                 entry = (tag_id, gid, tags.tag_marker_side(sizes[tag_id]))
                 (static_tags if anchored else dynamic_tags).append(entry)
                 continue
-            if insp.GetProperties(gid, Role.kProximity) is None:
+            props = insp.GetPerceptionProperties(gid)
+            if props.GetPropertyOrDefault("phong", "diffuse", Rgba(1, 1, 1, 1)).a() < OPAQUE_ALPHA:
                 continue
-            local = self._local_halfspaces(insp, gid)
+            local = self._local_polytope(insp, gid)
             if local is None:
                 continue
             if anchored:
-                X = query.GetPoseInWorld(gid)
-                static_polys.append(transform_halfspaces(X.rotation().matrix(), X.translation(), *local))
+                static_polys.append(_pose_polytope(query.GetPoseInWorld(gid), local))
             else:
                 self._dynamic_polys.append((gid, local))
-        self._static_normals, self._static_offsets = pad_polytopes(static_polys)
+        self._static_polys = static_polys
+        self._static_occluders = _stack_occluders(static_polys)
         self._static_tags = static_tags
         self._dynamic_tags = dynamic_tags
         self._static_tag_poses = [query.GetPoseInWorld(gid) for _, gid, _ in static_tags]
 
     @staticmethod
-    def _local_halfspaces(insp, gid):
+    def _local_polytope(insp, gid):
+        """(normals, offsets, centre, radius) of a geometry in its own frame, or None."""
         from pydrake.geometry import Box, Convex, Mesh
         shape = insp.GetShape(gid)
         if isinstance(shape, Box):
-            return _halfspaces_box((shape.width(), shape.depth(), shape.height()))
+            size = (shape.width(), shape.depth(), shape.height())
+            return (*_halfspaces_box(size), np.zeros(3), 0.5 * float(np.linalg.norm(size)))
         if isinstance(shape, (Convex, Mesh)):
-            return _halfspaces_mesh(insp.GetConvexHull(gid))
-        # Other shapes (cylinders, spheres) by their bounding box in the geometry frame.
-        for attrs in (("radius", "length"),):
-            if all(hasattr(shape, a) for a in attrs):
-                r, L = shape.radius(), shape.length()
-                return _halfspaces_box((2 * r, 2 * r, L))
-        if hasattr(shape, "radius"):
-            r = shape.radius()
-            return _halfspaces_box((2 * r, 2 * r, 2 * r))
-        return None
+            hull = insp.GetConvexHull(gid)
+            if hull is None:
+                return None
+            verts = np.array([hull.vertex(i) for i in range(hull.num_vertices())], dtype=float)
+            centre = 0.5 * (verts.min(axis=0) + verts.max(axis=0))
+            return (*_halfspaces_mesh(hull), centre, float(np.linalg.norm(verts - centre, axis=1).max()))
+        # Other shapes (cylinders, spheres, capsules) by their bounding box in the geometry frame.
+        if hasattr(shape, "radius") and hasattr(shape, "length"):
+            r, L = shape.radius(), shape.length()
+            size = (2 * r, 2 * r, L + (2 * r if type(shape).__name__ == "Capsule" else 0.0))
+        elif hasattr(shape, "radius"):
+            size = (2 * shape.radius(),) * 3
+        else:
+            return None
+        return (*_halfspaces_box(size), np.zeros(3), 0.5 * float(np.linalg.norm(size)))
 
     @property
     def num_tags(self) -> int:
         return len(self._static_tags) + len(self._dynamic_tags)
 
     def poses(self, query: QueryObject):
-        """(ids (M,), R_WT (M,3,3), p_WT (M,3), marker sides (M,), occluder normals, offsets)."""
+        """(ids (M,), R_WT (M,3,3), p_WT (M,3), marker sides (M,), Occluders)."""
         entries = self._static_tags + self._dynamic_tags
         Xs = self._static_tag_poses + [query.GetPoseInWorld(gid) for _, gid, _ in self._dynamic_tags]
         ids = np.array([e[0] for e in entries], dtype=int)
         sides = np.array([e[2] for e in entries], dtype=float)
         R = np.array([X.rotation().matrix() for X in Xs]).reshape(-1, 3, 3)
         p = np.array([X.translation() for X in Xs]).reshape(-1, 3)
-        dyn = []
-        for gid, (n, b) in self._dynamic_polys:
-            X = query.GetPoseInWorld(gid)
-            dyn.append(transform_halfspaces(X.rotation().matrix(), X.translation(), n, b))
-        if dyn:
-            dn, db = pad_polytopes(dyn)
-            P = max(dn.shape[1], self._static_normals.shape[1])
-            normals = np.concatenate([_pad_planes(self._static_normals, P), _pad_planes(dn, P)])
-            offsets = np.concatenate([_pad_offsets(self._static_offsets, P), _pad_offsets(db, P)])
+        if self._dynamic_polys:
+            dyn = [_pose_polytope(query.GetPoseInWorld(gid), local) for gid, local in self._dynamic_polys]
+            occluders = _stack_occluders(self._static_polys + dyn)
         else:
-            normals, offsets = self._static_normals, self._static_offsets
-        return ids, R, p, sides, normals, offsets
-
-
-def _pad_planes(n: np.ndarray, P: int) -> np.ndarray:
-    return n if n.shape[1] == P else np.concatenate([n, np.zeros((n.shape[0], P - n.shape[1], 3))], axis=1)
-
-
-def _pad_offsets(b: np.ndarray, P: int) -> np.ndarray:
-    return b if b.shape[1] == P else np.concatenate([b, np.ones((b.shape[0], P - b.shape[1]))], axis=1)
+            occluders = self._static_occluders
+        return ids, R, p, sides, occluders
 
 
 # ---- the systems ----------------------------------------------------------------
@@ -642,7 +803,7 @@ class GeometricTagDetector(LeafSystem):
     def _update(self, context, state):
         t = context.get_time()
         query = self._query.Eval(context)
-        ids, R_WT, p_WT, sides, normals, offsets = self.scene(query).poses(query)
+        ids, R_WT, p_WT, sides, occluders = self.scene(query).poses(query)
         body_poses = self._body_poses.Eval(context)
         counters = context.get_discrete_state(self._counters).get_value().copy()
         w, h = self._info.width(), self._info.height()
@@ -655,7 +816,7 @@ class GeometricTagDetector(LeafSystem):
                     continue
                 X_WC = body_poses[mount.body_index] @ mount.X_BC
                 seen = tags_in_view(X_WC.rotation().matrix(), X_WC.translation(), self._K, w, h,
-                                    ids, R_WT, p_WT, sides, normals, offsets, self._params)
+                                    ids, R_WT, p_WT, sides, occluders, self._params)
                 seen.sort(key=lambda v: (v.id, v.distance))
                 dets = []
                 for tag in seen:
