@@ -23,6 +23,7 @@ benchmarks/results/camera_calibration.md.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as dt
 import math
 import os
@@ -120,7 +121,7 @@ def target_frames(scenario, targets, distances, spread_deg=(-35.0, 0.0, 35.0), a
 
 def static_tag_targets(scene_tags, query):
     """(x, y, out_yaw) of every anchored tag that faces roughly horizontally."""
-    ids, R, p, _, _, _ = scene_tags.poses(query)
+    ids, R, p, _, _ = scene_tags.poses(query)
     out = []
     for i in range(len(ids)):
         n = R[i][:, 2]
@@ -188,50 +189,23 @@ def build(scenario):
     return diagram, plant, scene_graph, handles, rendered, geometric, sizes
 
 
-def truth_in_view(scene_tags, query, X_WC, K, width, height):
-    """Every tag geometry in the comparison set: (id, distance, p_CT, R_CT)."""
-    ids, R_WT, p_WT, sides, _, _ = scene_tags.poses(query)
-    R_CW = X_WC.rotation().matrix().T
-    p_WC = X_WC.translation()
-    out = []
-    for i in range(len(ids)):
-        p = R_CW @ (p_WT[i] - p_WC)
-        d = float(np.linalg.norm(p))
-        if p[2] <= camera.CLIP_NEAR:
-            continue
-        u = K[0, 0] * p[0] / p[2] + K[0, 2]
-        v = K[1, 1] * p[1] / p[2] + K[1, 2]
-        if not (0 <= u < width and 0 <= v < height):
-            continue
-        facing = float(R_WT[i][:, 2] @ (p_WC - p_WT[i])) / d
-        if facing < math.cos(CANDIDATE_MAX_INCIDENCE):
-            continue
-        if K[0, 0] * sides[i] / d < CANDIDATE_MIN_PX:
-            continue
-        out.append((int(ids[i]), d, p, R_CW @ R_WT[i], _edge_px(K, p, R_CW @ R_WT[i], sides[i]),
-                    math.degrees(math.acos(min(1.0, facing)))))
-    return out
+FIT_FIELDS = ("min_width_px", "min_light_cos", "max_incidence", "image_margin_px", "max_border_hidden", "max_range")
+FIT_GRID = {
+    "min_width_px": [6.0 + 0.5 * i for i in range(15)],
+    "min_light_cos": [0.0, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3],
+    "max_incidence": [math.radians(a) for a in (60, 65, 70, 75, 80, 85, 89)],
+    "image_margin_px": [0.0, 1.0, 2.0, 3.0, 4.0, 6.0],
+    "max_border_hidden": [0.0, 0.125, 0.25, 0.375, 0.5, 1.0],
+    "max_range": [4.0, 4.5, 5.0, 5.5, 6.0, 7.0, 8.0, 99.0],
+}
 
 
-def _edge_px(K, p_CT, R_CT, side):
-    """The shortest projected edge (px) of a marker of `side` at (R_CT, p_CT)."""
-    local = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]]) * side / 2
-    c = p_CT + local @ R_CT.T
-    uv = np.stack([K[0, 0] * c[:, 0] / c[:, 2], K[1, 1] * c[:, 1] / c[:, 2]], axis=1)
-    return float(np.linalg.norm(uv - np.roll(uv, -1, axis=0), axis=1).min())
+def frontal_px(K, marker_side, distance):
+    return K[0, 0] * marker_side / np.maximum(distance, 1e-9)
 
 
-def errors(det, truths):
-    """(position error m, rotation error rad) of a detection against the nearest true geometry."""
-    p = np.array(det.pose[:3])
-    best = min((t for t in truths if t[0] == det.id), key=lambda t: np.linalg.norm(t[2] - p), default=None)
-    if best is None:
-        return None
-    q_true = camera.quaternion_from_rotation(best[3])
-    return float(np.linalg.norm(best[2] - p)), camera.rotation_angle_between(q_true, det.pose[3:]), best[1]
-
-
-def run(step: float, dump: str | None = None):
+def run(step: float, limit: int | None = None):
+    """Render and decide every frame in both modes; returns per-frame records and timings."""
     scenario = load_scenario(str(ROOT / "scenarios" / "one_cell.yaml"))
     diagram, plant, scene_graph, handles, rendered, geometric, sizes = build(scenario)
     context = diagram.CreateDefaultContext()
@@ -243,12 +217,15 @@ def run(step: float, dump: str | None = None):
     geo_ctx = geo_sys.GetMyMutableContextFromRoot(context)
     info = camera.camera_info()
     K = camera.intrinsic_matrix(info)
+    W, H = info.width(), info.height()
     mounts = camera.camera_mounts(plant, handles)
     query = scene_graph.get_query_output_port().Eval(sg_ctx)
     scene_tags = camera.SceneTags(query, sizes)
     frames = tour_frames(step) + target_frames(scenario, static_tag_targets(scene_tags, query),
                                                np.arange(0.8, 4.81, 0.4))
-    rows = []           # (frame, camera, id, distance, rendered?, geometric?, err_r, err_g)
+    if limit:
+        frames = frames[::max(1, len(frames) // limit)]
+    records = []        # per (frame, camera): observables, ids, rendered and geometric detections
     t_render, t_geo = [], []
     for k, (x, y, yaw) in enumerate(frames):
         context.SetTime(k / scenario.sensing.camera_rate_hz)
@@ -262,133 +239,276 @@ def run(step: float, dump: str | None = None):
         if k > 0:   # the first render warms VTK up
             t_render.append(t1 - t0)
         t_geo.append(t2 - t1)
-        if dump:
-            import cv2
-            for cam_name in camera.CAMERAS:
-                sensor = diagram.GetSubsystemByName(f"{handles.name}.{cam_name}")
-                image = sensor.color_image_output_port().Eval(sensor.GetMyContextFromRoot(context))
-                cv2.imwrite(f"{dump}/{k:04d}_{cam_name}.png", cv2.cvtColor(image.data[:, :, :3], cv2.COLOR_RGB2BGR))
         det_r = rendered["tag_detections"].Eval(aruco_ctx)
         det_g = geometric["tag_detections"].Eval(geo_ctx)
+        ids, R_WT, p_WT, sides, occluders = scene_tags.poses(query)
         body = plant.get_body_poses_output_port().Eval(plant_ctx)[handles.base_body_index]
-        for c, (mount, side_r, side_g) in enumerate(zip(mounts, (det_r.left, det_r.right),
-                                                        (det_g.left, det_g.right))):
+        for c, (mount, side_r, side_g) in enumerate(zip(mounts, (det_r.left, det_r.right), (det_g.left, det_g.right))):
             X_WC = body @ mount.X_BC
-            truths = truth_in_view(scene_tags, query, X_WC, K, info.width(), info.height())
-            by_r = {d.id: d for d in side_r}
-            by_g = {d.id: d for d in side_g}
-            for tag_id in sorted({t[0] for t in truths}):
-                near = min((t for t in truths if t[0] == tag_id), key=lambda t: t[1])
-                dist = near[1]
-                er = errors(by_r[tag_id], truths) if tag_id in by_r else None
-                eg = errors(by_g[tag_id], truths) if tag_id in by_g else None
-                rows.append((k, c, tag_id, dist, tag_id in by_r, tag_id in by_g, er, eg, sizes[tag_id],
-                             near[4], near[5]))
-            # Detections outside the comparison set count as disagreements too.
-            for tag_id in (set(by_r) | set(by_g)) - {t[0] for t in truths}:
-                rows.append((k, c, tag_id, float("nan"), tag_id in by_r, tag_id in by_g, None, None,
-                             sizes.get(tag_id, 0.0), float("nan"), float("nan")))
-    if dump:
-        import pickle
-        with open(f"{dump}/rows.pkl", "wb") as f:
-            pickle.dump(rows, f)
-    return frames, rows, t_render, t_geo, scene_tags
+            obs = camera.tag_observables(X_WC.rotation().matrix(), X_WC.translation(), K, W, H,
+                                         R_WT, p_WT, sides, occluders)
+            records.append(dict(frame=k, camera=c, obs=obs, ids=ids[obs.index], sides=sides[obs.index],
+                                rendered={d.id: d for d in side_r}, geometric={d.id: d for d in side_g}))
+    return frames, records, t_render, t_geo, scene_tags, sizes, K
+
+
+def case_table(records, K, sizes):
+    """One row per (frame, camera, tag id) that is in the comparison set or detected by either mode.
+
+    Geometry arrays (one entry per tag geometry in front of the camera) with
+    ``case`` giving the row each belongs to, so that a parameter set can be
+    evaluated vectorised: a row is predicted when any of its geometries is.
+    """
+    geo = {f: [] for f in ("case", "distance", "width_px", "margin_px", "incidence", "light_cos",
+                           "marker_hidden", "border_hidden")}
+    rows = []
+    for rec in records:
+        obs = rec["obs"]
+        W, H = 2 * K[0, 2] + 1, 2 * K[1, 2] + 1
+        in_set = ((obs.uv_centre[:, 0] >= 0) & (obs.uv_centre[:, 0] < W) & (obs.uv_centre[:, 1] >= 0)
+                  & (obs.uv_centre[:, 1] < H) & (obs.incidence < CANDIDATE_MAX_INCIDENCE)
+                  & (frontal_px(K, rec["sides"], obs.distance) >= CANDIDATE_MIN_PX))
+        by_id: dict[int, list[int]] = {}
+        for j, tag_id in enumerate(rec["ids"]):
+            by_id.setdefault(int(tag_id), []).append(j)
+        for tag_id in sorted(set(by_id) | set(rec["rendered"]) | set(rec["geometric"])):
+            js = by_id.get(tag_id, [])
+            inside = bool(any(in_set[j] for j in js))
+            r, g = tag_id in rec["rendered"], tag_id in rec["geometric"]
+            row = len(rows)
+            # The geometry the truth is taken from: in the set if any, else the nearest.
+            best = min(js, key=lambda j: (not in_set[j], obs.distance[j])) if js else None
+            rows.append(dict(frame=rec["frame"], camera=rec["camera"], id=tag_id, side=sizes.get(tag_id, 0.0),
+                             in_set=inside, rendered=r, geometric=g, j=best, obs=obs,
+                             det_r=rec["rendered"].get(tag_id), det_g=rec["geometric"].get(tag_id)))
+            for j in js:
+                geo["case"].append(row)
+                for f in ("distance", "width_px", "margin_px", "incidence", "light_cos", "marker_hidden", "border_hidden"):
+                    geo[f].append(getattr(obs, f)[j])
+    geo = {f: np.asarray(v) for f, v in geo.items()}
+    return rows, geo
+
+
+def predict_rows(geo, n_rows, params) -> np.ndarray:
+    ok = ((geo["distance"] <= params.max_range) & (geo["incidence"] <= params.max_incidence)
+          & (geo["margin_px"] >= params.image_margin_px) & (geo["light_cos"] >= params.min_light_cos)
+          & (geo["width_px"] >= params.min_width_px) & ~geo["marker_hidden"].astype(bool)
+          & (geo["border_hidden"] <= params.max_border_hidden + 1e-9))
+    out = np.zeros(n_rows, dtype=bool)
+    np.logical_or.at(out, geo["case"][ok], True)
+    return out
+
+
+def agreement(rows_mask, in_set, rendered, predicted) -> tuple[float, int]:
+    counted = rows_mask & (in_set | rendered | predicted)
+    n = int(counted.sum())
+    return (float((rendered == predicted)[counted].sum()) / max(n, 1), n)
+
+
+def fit(rows, geo, start: camera.GeometricParams, sweeps: int = 3):
+    """Coordinate descent over FIT_GRID on even frames; returns (params, train, test agreement)."""
+    in_set = np.array([r["in_set"] for r in rows])
+    rendered = np.array([r["rendered"] for r in rows])
+    train = np.array([r["frame"] % 2 == 0 for r in rows])
+    params = start
+    score = lambda p: agreement(train, in_set, rendered, predict_rows(geo, len(rows), p))[0]
+    best = score(params)
+    for _ in range(sweeps):
+        changed = False
+        for name in FIT_FIELDS:
+            for value in FIT_GRID[name]:
+                cand = dataclasses.replace(params, **{name: value})
+                s_ = score(cand)
+                if s_ > best + 1e-12:
+                    best, params, changed = s_, cand, True
+        if not changed:
+            break
+    pred = predict_rows(geo, len(rows), params)
+    return params, agreement(train, in_set, rendered, pred), agreement(~train, in_set, rendered, pred)
+
+
+def errors(det, row):
+    """(position error m, rotation error rad) of a detection against its true geometry."""
+    if det is None or row["j"] is None:
+        return None
+    obs, j = row["obs"], row["j"]
+    p_true, R_true = obs.p_CT[j], obs.R_CT[j]
+    q_true = camera.quaternion_from_rotation(R_true)
+    return float(np.linalg.norm(p_true - np.array(det.pose[:3]))), camera.rotation_angle_between(q_true, det.pose[3:])
 
 
 def percentile(values, q):
     return float(np.percentile(values, q)) if len(values) else float("nan")
 
 
-def report(step: float, frames, rows, t_render, t_geo, scene_tags) -> str:
-    n = len(rows)
-    agree = sum(r[4] == r[5] for r in rows)
-    both = sum(r[4] and r[5] for r in rows)
-    only_r = sum(r[4] and not r[5] for r in rows)
-    only_g = sum(r[5] and not r[4] for r in rows)
-    lines = []
-    lines.append("# Camera calibration: geometric vs rendered ARUCO\n")
-    lines.append(f"- date: {dt.datetime.now(dt.timezone.utc).isoformat(timespec='seconds')}")
-    lines.append(f"- machine: {os.cpu_count()} cores, {platform.processor() or platform.machine()}, "
-                 f"{platform.platform()}")
+def _category(row, params):
+    """Why a (tag, camera, frame) is hard: the first model condition it is near or fails."""
+    if row["j"] is None:
+        return "no geometry in front"
+    o, j = row["obs"], row["j"]
+    if not row["in_set"]:
+        return "outside comparison set"
+    if o.marker_hidden[j]:
+        return "marker occluded"
+    if o.border_hidden[j] > params.max_border_hidden:
+        return "quiet zone occluded"
+    if o.light_cos[j] < params.min_light_cos:
+        return "unlit (headlight)"
+    if o.margin_px[j] < params.image_margin_px:
+        return "at/over image border"
+    if o.incidence[j] > params.max_incidence:
+        return "incidence"
+    if o.distance[j] > params.max_range:
+        return "range"
+    w = o.width_px[j]
+    if w < 16:
+        lo = int(w // 2 * 2)
+        return f"width {lo}-{lo + 2} px"
+    return "width >= 16 px"
+
+
+def report(step, frames, rows, geo, t_render, t_geo, scene_tags, fitted) -> str:
+    params = camera.GeometricParams()
+    S = [r for r in rows if r["in_set"] or r["rendered"] or r["geometric"]]
+    n = len(S)
+    agree = sum(r["rendered"] == r["geometric"] for r in S)
+    both = sum(r["rendered"] and r["geometric"] for r in S)
+    only_r = sum(r["rendered"] and not r["geometric"] for r in S)
+    only_g = sum(r["geometric"] and not r["rendered"] for r in S)
+    L = []
+    L.append("# Camera calibration: geometric vs rendered ARUCO\n")
+    L.append(f"- date: {dt.datetime.now(dt.timezone.utc).isoformat(timespec='seconds')}")
+    L.append(f"- machine: {os.cpu_count()} cores (shared with other jobs), {platform.processor() or platform.machine()}, "
+             f"{platform.platform()}")
     from importlib.metadata import version
-    lines.append(f"- python {platform.python_version()}, drake {version('drake')}, opencv {version('opencv-python-headless')}")
-    lines.append(f"- command: `python benchmarks/camera_calibration.py --step {step}`")
-    lines.append(f"- scene: scenarios/one_cell.yaml, robot troca_1 placed at {len(frames)} frames: a tour past "
-                 "the spots, the shelf and the charger, then passes that put each location and charger tag "
-                 f"in the left or right camera at 0.8-4.8 m and -35/0/+35 deg off its normal; "
-                 f"{scene_tags.num_tags} tag quads")
-    lines.append(f"- camera: {camera.IMAGE_WIDTH}x{camera.IMAGE_HEIGHT}, horizontal fov "
-                 f"{math.degrees(camera.HFOV):.0f} deg, corner offset {camera.CORNER_OFFSET_PX} px, "
-                 f"geometric {camera.GeometricParams()}")
-    lines.append("")
-    lines.append("## Detect / no-detect agreement per (tag, camera, frame)\n")
-    lines.append("Comparison set: the tag's centre in the image, in front, facing within "
-                 f"{math.degrees(CANDIDATE_MAX_INCIDENCE):.0f} deg and its marker at least "
-                 f"{CANDIDATE_MIN_PX:.0f} px across, plus any detection outside it.\n")
-    lines.append("| cases | both detect | rendered only | geometric only | neither | agreement |")
-    lines.append("| ---: | ---: | ---: | ---: | ---: | ---: |")
-    lines.append(f"| {n} | {both} | {only_r} | {only_g} | {n - both - only_r - only_g} | "
-                 f"{100.0 * agree / max(n, 1):.1f} % |")
-    lines.append("")
-    lines.append("By tag size (full side, m):\n")
-    lines.append("| tag side | cases | agreement | rendered detects | geometric detects |")
-    lines.append("| ---: | ---: | ---: | ---: | ---: |")
-    for side in sorted({r[8] for r in rows}):
-        sub = [r for r in rows if r[8] == side]
-        lines.append(f"| {side:.2f} | {len(sub)} | {100.0 * sum(r[4] == r[5] for r in sub) / len(sub):.1f} % | "
-                     f"{sum(r[4] for r in sub)} | {sum(r[5] for r in sub)} |")
-    lines.append("")
-    lines.append("## Pose error against ground truth, by distance\n")
-    lines.append("Position error |p - p_true| (m) and rotation error (deg), median / 90th percentile; "
-                 "agreement within the bin.\n")
-    lines.append("| distance m | cases | agreement | rendered n | rendered pos med / p90 | rendered rot med / p90 | "
-                 "geometric n | geometric pos med / p90 | geometric rot med / p90 |")
-    lines.append("| --- | ---: | ---: | ---: | --- | --- | ---: | --- | --- |")
+    L.append(f"- python {platform.python_version()}, drake {version('drake')}, opencv {version('opencv-python-headless')}")
+    L.append(f"- command: `PYTHONPATH=. python benchmarks/camera_calibration.py --step {step}`")
+    L.append(f"- scene: scenarios/one_cell.yaml plus 8 calibration boards, robot troca_1 placed at {len(frames)} frames: "
+             "a tour past the spots, the shelf and the charger, then passes that put each location and charger tag "
+             f"in the left or right camera at 0.8-4.8 m and -35/0/+35 deg off its normal; {scene_tags.num_tags} tag quads")
+    L.append(f"- camera: {camera.IMAGE_WIDTH}x{camera.IMAGE_HEIGHT}, horizontal fov {math.degrees(camera.HFOV):.0f} deg, "
+             f"corner offset {camera.CORNER_OFFSET_PX} px, ArUco {camera.PERSPECTIVE_PX_PER_CELL} px/cell, "
+             f"ignored margin {camera.PERSPECTIVE_IGNORED_MARGIN}")
+    L.append(f"- geometric model in the run (systems/camera.py defaults): {_fmt_params(params)}")
+    L.append("")
+    L.append("## Detect / no-detect agreement per (tag, camera, frame)\n")
+    L.append("Comparison set: the tag's centre in the image, in front, facing within "
+             f"{math.degrees(CANDIDATE_MAX_INCIDENCE):.0f} deg and its marker at least {CANDIDATE_MIN_PX:.0f} px "
+             "across head-on (f * marker side / distance), plus any detection by either mode outside it.\n")
+    L.append("| cases | both detect | rendered only | geometric only | neither | agreement |")
+    L.append("| ---: | ---: | ---: | ---: | ---: | ---: |")
+    L.append(f"| {n} | {both} | {only_r} | {only_g} | {n - both - only_r - only_g} | {100.0 * agree / max(n, 1):.1f} % |")
+    L.append("")
+    L.append("By tag size (full side, m):\n")
+    L.append("| tag side | cases | agreement | rendered detects | geometric detects |")
+    L.append("| ---: | ---: | ---: | ---: | ---: |")
+    for side in sorted({r["side"] for r in S}):
+        sub = [r for r in S if r["side"] == side]
+        L.append(f"| {side:.2f} | {len(sub)} | {100.0 * sum(r['rendered'] == r['geometric'] for r in sub) / len(sub):.1f} % | "
+                 f"{sum(r['rendered'] for r in sub)} | {sum(r['geometric'] for r in sub)} |")
+    L.append("")
+    L.append("## Fit of the geometric thresholds\n")
+    L.append("Coordinate descent over a grid (benchmarks/camera_calibration.py FIT_GRID), maximising agreement on the "
+             "even frames; the odd frames are held out.\n")
+    fp, (tr, ntr), (te, nte) = fitted
+    L.append(f"- fitted: {_fmt_params(fp)}")
+    L.append(f"- agreement with the fitted thresholds: train {100 * tr:.1f} % of {ntr}, held-out {100 * te:.1f} % of {nte}")
+    same = all(abs(getattr(fp, f) - getattr(params, f)) < 1e-9 for f in FIT_FIELDS)
+    L.append(f"- the defaults in the run {'are' if same else 'are NOT'} the fitted values")
+    L.append("")
+    L.append("## Where the modes disagree\n")
+    L.append("Each case is put in the first category it falls in (model condition failed, else the marker's "
+             "narrowest projected width).\n")
+    L.append("| category | cases | agreement | rendered only | geometric only |")
+    L.append("| --- | ---: | ---: | ---: | ---: |")
+    cats = {}
+    for r in S:
+        cats.setdefault(_category(r, params), []).append(r)
+    for cat, sub in sorted(cats.items(), key=lambda kv: -sum(r["rendered"] != r["geometric"] for r in kv[1])):
+        L.append(f"| {cat} | {len(sub)} | {100.0 * sum(r['rendered'] == r['geometric'] for r in sub) / len(sub):.1f} % | "
+                 f"{sum(r['rendered'] and not r['geometric'] for r in sub)} | "
+                 f"{sum(r['geometric'] and not r['rendered'] for r in sub)} |")
+    L.append("")
+    for title, key, bins in (("incidence (deg)", lambda r: math.degrees(r["obs"].incidence[r["j"]]), (0, 20, 40, 60, 80, 90)),
+                             ("distance (m)", lambda r: r["obs"].distance[r["j"]], (0, 1, 2, 3, 4, 5, 7))):
+        L.append(f"By {title}:\n")
+        L.append("| bin | cases | agreement | rendered detects | geometric detects |")
+        L.append("| --- | ---: | ---: | ---: | ---: |")
+        for lo, hi in zip(bins, bins[1:]):
+            sub = [r for r in S if r["j"] is not None and lo <= key(r) < hi]
+            if sub:
+                L.append(f"| {lo}-{hi} | {len(sub)} | {100.0 * sum(r['rendered'] == r['geometric'] for r in sub) / len(sub):.1f} % | "
+                         f"{sum(r['rendered'] for r in sub)} | {sum(r['geometric'] for r in sub)} |")
+        L.append("")
+    L.append("## Pose error against ground truth, by distance\n")
+    L.append("Position error |p - p_true| (m) and rotation error (deg), median / 90th percentile, over each mode's "
+             "detections; agreement within the bin.\n")
+    L.append("| distance m | cases | agreement | rendered n | rendered pos med / p90 | rendered rot med / p90 | "
+             "geometric n | geometric pos med / p90 | geometric rot med / p90 |")
+    L.append("| --- | ---: | ---: | ---: | --- | --- | ---: | --- | --- |")
     for lo, hi in BINS:
-        sub = [r for r in rows if lo <= r[3] < hi]
+        sub = [r for r in S if r["j"] is not None and lo <= r["obs"].distance[r["j"]] < hi]
         if not sub:
             continue
-        er = [r[6] for r in sub if r[6] is not None]
-        eg = [r[7] for r in sub if r[7] is not None]
+        er = [e for e in (errors(r["det_r"], r) for r in sub) if e is not None]
+        eg = [e for e in (errors(r["det_g"], r) for r in sub) if e is not None]
         fmt = lambda es, j, scale: (f"{scale * percentile([e[j] for e in es], 50):.3f} / "
                                     f"{scale * percentile([e[j] for e in es], 90):.3f}") if es else "-"
-        lines.append(f"| {lo:.0f}-{hi:.0f} | {len(sub)} | {100.0 * sum(r[4] == r[5] for r in sub) / len(sub):.1f} % | "
-                     f"{len(er)} | {fmt(er, 0, 1)} | {fmt(er, 1, 180 / math.pi)} | "
-                     f"{len(eg)} | {fmt(eg, 0, 1)} | {fmt(eg, 1, 180 / math.pi)} |")
-    lines.append("")
-    lines.append("## Cost per frame (both cameras of one robot)\n")
-    lines.append("| mode | median ms | p90 ms |")
-    lines.append("| --- | ---: | ---: |")
-    lines.append(f"| rendered: render 2 x {camera.IMAGE_WIDTH}x{camera.IMAGE_HEIGHT} + detect + solvePnP | "
-                 f"{1e3 * percentile(t_render, 50):.1f} | {1e3 * percentile(t_render, 90):.1f} |")
-    lines.append(f"| geometric (whole update, 1 robot) | {1e3 * percentile(t_geo, 50):.2f} | "
-                 f"{1e3 * percentile(t_geo, 90):.2f} |")
-    lines.append("")
-    disagreements = [r for r in rows if r[4] != r[5]]
-    if disagreements:
-        lines.append("## Disagreements\n")
-        lines.append("| frame | camera | tag | side m | distance m | min edge px | incidence deg | rendered | geometric |")
-        lines.append("| ---: | --- | ---: | ---: | ---: | ---: | ---: | --- | --- |")
-        for r in disagreements[:40]:
-            lines.append(f"| {r[0]} | {camera.CAMERAS[r[1]]} | {r[2]} | {r[8]:.2f} | {r[3]:.2f} | {r[9]:.1f} | "
-                         f"{r[10]:.0f} | {'yes' if r[4] else 'no'} | {'yes' if r[5] else 'no'} |")
-        if len(disagreements) > 40:
-            lines.append(f"\n({len(disagreements) - 40} more)")
-    return "\n".join(lines) + "\n"
+        L.append(f"| {lo:.0f}-{hi:.0f} | {len(sub)} | {100.0 * sum(r['rendered'] == r['geometric'] for r in sub) / len(sub):.1f} % | "
+                 f"{len(er)} | {fmt(er, 0, 1)} | {fmt(er, 1, 180 / math.pi)} | "
+                 f"{len(eg)} | {fmt(eg, 0, 1)} | {fmt(eg, 1, 180 / math.pi)} |")
+    L.append("")
+    L.append("## Cost per frame (both cameras of one robot, inside this benchmark)\n")
+    L.append("See benchmarks/results/camera_calibration.md 'Rendered cost' (benchmarks/camera_cost.py) for the per-camera breakdown.\n")
+    L.append("| mode | median ms | p90 ms |")
+    L.append("| --- | ---: | ---: |")
+    L.append(f"| rendered: render 2 x {camera.IMAGE_WIDTH}x{camera.IMAGE_HEIGHT} + detect + solvePnP | "
+             f"{1e3 * percentile(t_render, 50):.1f} | {1e3 * percentile(t_render, 90):.1f} |")
+    L.append(f"| geometric (whole update, 1 robot) | {1e3 * percentile(t_geo, 50):.2f} | {1e3 * percentile(t_geo, 90):.2f} |")
+    L.append("")
+    dis = [r for r in S if r["rendered"] != r["geometric"]]
+    if dis:
+        L.append("## Disagreements (first 30)\n")
+        L.append("| frame | camera | tag | side m | distance m | width px | incidence deg | light cos | margin px | "
+                 "border hidden | category | rendered | geometric |")
+        L.append("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- | --- |")
+        for r in dis[:30]:
+            o, j = r["obs"], r["j"]
+            vals = ("nan",) * 6 if j is None else (f"{o.distance[j]:.2f}", f"{o.width_px[j]:.1f}",
+                                                   f"{math.degrees(o.incidence[j]):.0f}", f"{o.light_cos[j]:.2f}",
+                                                   f"{o.margin_px[j]:.0f}", f"{o.border_hidden[j]:.2f}")
+            L.append(f"| {r['frame']} | {camera.CAMERAS[r['camera']]} | {r['id']} | {r['side']:.2f} | " + " | ".join(vals)
+                     + f" | {_category(r, params)} | {'yes' if r['rendered'] else 'no'} | {'yes' if r['geometric'] else 'no'} |")
+        if len(dis) > 30:
+            L.append(f"\n({len(dis) - 30} more)")
+    return "\n".join(L) + "\n"
+
+
+def _fmt_params(p) -> str:
+    return (f"min_width_px={p.min_width_px:g}, min_light_cos={p.min_light_cos:g}, "
+            f"max_incidence={math.degrees(p.max_incidence):.0f} deg, image_margin_px={p.image_margin_px:g}, "
+            f"max_border_hidden={p.max_border_hidden:g}, max_range={p.max_range:g} m, noise depth_px={p.depth_px:g}, "
+            f"lateral_px={p.lateral_px:g}, rot_px={p.rot_px:g}")
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--step", type=float, default=0.25, help="metres between frames along the tour")
     parser.add_argument("--no-write", action="store_true", help="print only")
-    parser.add_argument("--dump", help="write every camera image into this folder (debugging)")
+    parser.add_argument("--limit", type=int, help="about this many frames, evenly spaced (a quick check)")
     args = parser.parse_args(argv)
-    text = report(args.step, *run(args.step, args.dump))
+    frames, records, t_render, t_geo, scene_tags, sizes, K = run(args.step, args.limit)
+    rows, geo = case_table(records, K, sizes)
+    fitted = fit(rows, geo, camera.GeometricParams())
+    text = report(args.step, frames, rows, geo, t_render, t_geo, scene_tags, fitted)
     print(text)
     if not args.no_write:
         out = ROOT / "benchmarks" / "results" / "camera_calibration.md"
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text)
+        cost = ""
+        if out.exists() and "\n## Rendered cost" in out.read_text():
+            cost = out.read_text()[out.read_text().index("\n## Rendered cost"):]
+        out.write_text(text + cost)
     return 0
 
 

@@ -220,3 +220,86 @@ def test_expand_corners_grows_a_square():
     square = np.array([[0, 0], [10, 0], [10, 10], [0, 10]], dtype=float)
     grown = camera.expand_corners(square, 0.5)
     assert np.allclose(grown, [[-0.5, -0.5], [10.5, -0.5], [10.5, 10.5], [-0.5, 10.5]])
+
+
+# ---- the geometric model's thresholds (fitted by benchmarks/camera_calibration.py) ----------
+
+
+def _facing_tag_at(distance: float, yaw: float = 0.0):
+    """One tag straight ahead of a camera at the origin (camera frame = world), turned `yaw` about its y."""
+    R = RotationMatrix.MakeYRotation(yaw) @ RotationMatrix(np.diag([1.0, -1.0, -1.0]))
+    return R.matrix()[None], np.array([[0.0, 0.0, distance]])
+
+
+def _observe(distance, marker_side=tags.tag_marker_side(0.10), yaw=0.0):
+    K = camera.intrinsic_matrix(camera.camera_info())
+    R_WT, p_WT = _facing_tag_at(distance, yaw)
+    return camera.tag_observables(np.eye(3), np.zeros(3), K, camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT,
+                                  R_WT, p_WT, np.array([marker_side]), None)
+
+
+def test_geometric_model_rejects_a_marker_below_the_fitted_width():
+    params = camera.GeometricParams()
+    f = camera.intrinsic_matrix(camera.camera_info())[0, 0]
+    side = tags.tag_marker_side(0.10)
+    d_limit = f * side / params.min_width_px          # head-on, width = f * side / d
+    near, far = _observe(0.95 * d_limit), _observe(1.05 * d_limit)
+    assert near.width_px[0] > params.min_width_px > far.width_px[0]
+    W, H = camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT
+    assert camera.detected_by_model(near, params, W, H).tolist() == [True]
+    assert camera.detected_by_model(far, params, W, H).tolist() == [False]
+
+
+def test_width_is_the_narrow_side_of_an_oblique_marker():
+    head_on, oblique = _observe(1.5), _observe(1.5, yaw=math.radians(70.0))
+    assert oblique.width_px[0] < 0.45 * head_on.width_px[0]      # cos 70 deg = 0.34, plus perspective
+    assert oblique.edge_px[0] < oblique.width_px[0] * 1.2
+
+
+def test_geometric_model_rejects_an_unlit_face():
+    # A tag seen 80 deg off the optical axis... facing the camera but not the headlight.
+    params = camera.GeometricParams()
+    obs = _observe(1.5)
+    assert obs.light_cos[0] == pytest.approx(1.0)
+    dark = camera.TagObservables(**{**obs.__dict__, "light_cos": np.array([params.min_light_cos / 2])})
+    assert camera.detected_by_model(dark, params, camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT).tolist() == [False]
+    hidden = camera.TagObservables(**{**obs.__dict__, "border_hidden": np.array([0.5])})
+    assert camera.detected_by_model(hidden, params, camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT).tolist() == [False]
+
+
+def test_occluder_broadphase_matches_the_exact_test():
+    rng = np.random.default_rng(1)
+    polys = []
+    for _ in range(30):
+        c = rng.uniform(-3, 3, size=3)
+        n, b = camera._halfspaces_box(rng.uniform(0.1, 0.8, size=3))
+        size_r = 0.5 * float(np.linalg.norm([0.8, 0.8, 0.8]))
+        polys.append((*camera.transform_halfspaces(np.eye(3), c, n, b), c, size_r))
+    occ = camera._stack_occluders(polys)
+    p0 = rng.uniform(-4, 4, size=(200, 3))
+    p1 = rng.uniform(-4, 4, size=(200, 3))
+    exact = camera.segments_blocked(p0, p1, occ.normals, occ.offsets, 1.0)
+    assert occ.blocked(p0, p1, np.ones(200)).tolist() == exact.tolist()
+    assert 0 < exact.sum() < 200
+
+
+def test_geometric_agrees_with_rendering_on_the_fixed_scene(rendered, geometric):
+    """On this test scene's six tags (1-3 m, occluded, out of view, turned away) both modes agree."""
+    r = rendered("tag_detections")
+    g = geometric("tag_detections")
+    assert [d.id for d in r.left] == [d.id for d in g.left]
+    assert [d.id for d in r.right] == [d.id for d in g.right]
+
+
+def test_to_gray_is_one_conversion_of_rgba():
+    import cv2
+    rgba = np.random.default_rng(0).integers(0, 255, size=(48, 64, 4), dtype=np.uint8)
+    grey = camera.to_gray(rgba)
+    assert grey.shape == (48, 64) and grey.flags["C_CONTIGUOUS"]
+    assert np.array_equal(grey, cv2.cvtColor(rgba[:, :, :3], cv2.COLOR_RGB2GRAY))
+
+
+def test_rendered_decoding_is_deterministic(tag_cache):
+    a, _ = run("rendered", 0.25, cache_dir=tag_cache)
+    b, _ = run("rendered", 0.25, cache_dir=tag_cache)
+    assert a("aruco_json") == b("aruco_json")
