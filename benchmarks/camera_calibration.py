@@ -189,15 +189,18 @@ def build(scenario):
     return diagram, plant, scene_graph, handles, rendered, geometric, sizes
 
 
-FIT_FIELDS = ("min_width_px", "min_light_cos", "max_incidence", "image_margin_px", "max_border_hidden", "max_range")
+FIT_FIELDS = ("min_width_px", "min_contrast", "max_incidence", "image_margin_px", "max_border_hidden", "max_range")
 FIT_GRID = {
     "min_width_px": [6.0 + 0.5 * i for i in range(15)],
-    "min_light_cos": [0.0, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3],
+    "min_contrast": [0.0, 0.02, 0.03, 0.04, 0.05, 0.06, 0.07, 0.08, 0.1, 0.15, 0.2, 0.3],
     "max_incidence": [math.radians(a) for a in (60, 65, 70, 75, 80, 85, 89)],
     "image_margin_px": [0.0, 1.0, 2.0, 3.0, 4.0, 6.0],
-    "max_border_hidden": [0.0, 0.125, 0.25, 0.375, 0.5, 1.0],
+    "max_border_hidden": [0.0, 0.125, 0.25, 0.375, 0.5, 0.625, 1.0],
     "max_range": [4.0, 4.5, 5.0, 5.5, 6.0, 7.0, 8.0, 99.0],
 }
+
+
+OBS_FIELDS = ("distance", "width_px", "margin_px", "incidence", "light_cos", "see_through", "marker_hidden", "border_hidden")
 
 
 def frontal_px(K, marker_side, distance):
@@ -259,8 +262,7 @@ def case_table(records, K, sizes):
     ``case`` giving the row each belongs to, so that a parameter set can be
     evaluated vectorised: a row is predicted when any of its geometries is.
     """
-    geo = {f: [] for f in ("case", "distance", "width_px", "margin_px", "incidence", "light_cos",
-                           "marker_hidden", "border_hidden")}
+    geo = {f: [] for f in ("case",) + OBS_FIELDS}
     rows = []
     for rec in records:
         obs = rec["obs"]
@@ -283,17 +285,15 @@ def case_table(records, K, sizes):
                              det_r=rec["rendered"].get(tag_id), det_g=rec["geometric"].get(tag_id)))
             for j in js:
                 geo["case"].append(row)
-                for f in ("distance", "width_px", "margin_px", "incidence", "light_cos", "marker_hidden", "border_hidden"):
+                for f in OBS_FIELDS:
                     geo[f].append(getattr(obs, f)[j])
     geo = {f: np.asarray(v) for f, v in geo.items()}
     return rows, geo
 
 
 def predict_rows(geo, n_rows, params) -> np.ndarray:
-    ok = ((geo["distance"] <= params.max_range) & (geo["incidence"] <= params.max_incidence)
-          & (geo["margin_px"] >= params.image_margin_px) & (geo["light_cos"] >= params.min_light_cos)
-          & (geo["width_px"] >= params.min_width_px) & ~geo["marker_hidden"].astype(bool)
-          & (geo["border_hidden"] <= params.max_border_hidden + 1e-9))
+    """The model's decision per row: camera.detected_by_model on every geometry, any per row."""
+    ok = camera.detected_by_model(types.SimpleNamespace(**{f: geo[f] for f in OBS_FIELDS}), params, 0, 0)
     out = np.zeros(n_rows, dtype=bool)
     np.logical_or.at(out, geo["case"][ok], True)
     return out
@@ -352,8 +352,8 @@ def _category(row, params):
         return "marker occluded"
     if o.border_hidden[j] > params.max_border_hidden:
         return "quiet zone occluded"
-    if o.light_cos[j] < params.min_light_cos:
-        return "unlit (headlight)"
+    if o.light_cos[j] * o.see_through[j] < params.min_contrast:
+        return "dim (headlight, see-through volume)" if o.see_through[j] < 1 else "unlit (headlight)"
     if o.margin_px[j] < params.image_margin_px:
         return "at/over image border"
     if o.incidence[j] > params.max_incidence:
@@ -469,13 +469,13 @@ def report(step, frames, rows, geo, t_render, t_geo, scene_tags, fitted) -> str:
     dis = [r for r in S if r["rendered"] != r["geometric"]]
     if dis:
         L.append("## Disagreements (first 30)\n")
-        L.append("| frame | camera | tag | side m | distance m | width px | incidence deg | light cos | margin px | "
+        L.append("| frame | camera | tag | side m | distance m | width px | incidence deg | contrast | margin px | "
                  "border hidden | category | rendered | geometric |")
         L.append("| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- | --- |")
         for r in dis[:30]:
             o, j = r["obs"], r["j"]
             vals = ("nan",) * 6 if j is None else (f"{o.distance[j]:.2f}", f"{o.width_px[j]:.1f}",
-                                                   f"{math.degrees(o.incidence[j]):.0f}", f"{o.light_cos[j]:.2f}",
+                                                   f"{math.degrees(o.incidence[j]):.0f}", f"{o.light_cos[j] * o.see_through[j]:.2f}",
                                                    f"{o.margin_px[j]:.0f}", f"{o.border_hidden[j]:.2f}")
             L.append(f"| {r['frame']} | {camera.CAMERAS[r['camera']]} | {r['id']} | {r['side']:.2f} | " + " | ".join(vals)
                      + f" | {_category(r, params)} | {'yes' if r['rendered'] else 'no'} | {'yes' if r['geometric'] else 'no'} |")
@@ -485,7 +485,7 @@ def report(step, frames, rows, geo, t_render, t_geo, scene_tags, fitted) -> str:
 
 
 def _fmt_params(p) -> str:
-    return (f"min_width_px={p.min_width_px:g}, min_light_cos={p.min_light_cos:g}, "
+    return (f"min_width_px={p.min_width_px:g}, min_contrast={p.min_contrast:g}, "
             f"max_incidence={math.degrees(p.max_incidence):.0f} deg, image_margin_px={p.image_margin_px:g}, "
             f"max_border_hidden={p.max_border_hidden:g}, max_range={p.max_range:g} m, noise depth_px={p.depth_px:g}, "
             f"lateral_px={p.lateral_px:g}, rot_px={p.rot_px:g}")
@@ -496,8 +496,13 @@ def main(argv=None) -> int:
     parser.add_argument("--step", type=float, default=0.25, help="metres between frames along the tour")
     parser.add_argument("--no-write", action="store_true", help="print only")
     parser.add_argument("--limit", type=int, help="about this many frames, evenly spaced (a quick check)")
+    parser.add_argument("--dump", help="pickle the per-frame records here (for analysis)")
     args = parser.parse_args(argv)
     frames, records, t_render, t_geo, scene_tags, sizes, K = run(args.step, args.limit)
+    if args.dump:
+        import pickle
+        with open(args.dump, "wb") as f:
+            pickle.dump(dict(frames=frames, records=records, t_render=t_render, t_geo=t_geo, sizes=sizes, K=K), f)
     rows, geo = case_table(records, K, sizes)
     fitted = fit(rows, geo, camera.GeometricParams())
     text = report(args.step, frames, rows, geo, t_render, t_geo, scene_tags, fitted)

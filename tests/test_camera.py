@@ -261,7 +261,10 @@ def test_geometric_model_rejects_an_unlit_face():
     params = camera.GeometricParams()
     obs = _observe(1.5)
     assert obs.light_cos[0] == pytest.approx(1.0)
-    dark = camera.TagObservables(**{**obs.__dict__, "light_cos": np.array([params.min_light_cos / 2])})
+    dark = camera.TagObservables(**{**obs.__dict__, "light_cos": np.array([params.min_contrast / 2])})
+    assert camera.detected_by_model(obs, params, camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT).tolist() == [True]
+    behind_glass = camera.TagObservables(**{**obs.__dict__, "see_through": np.array([params.min_contrast / 2])})
+    assert camera.detected_by_model(behind_glass, params, camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT).tolist() == [False]
     assert camera.detected_by_model(dark, params, camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT).tolist() == [False]
     hidden = camera.TagObservables(**{**obs.__dict__, "border_hidden": np.array([0.5])})
     assert camera.detected_by_model(hidden, params, camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT).tolist() == [False]

@@ -265,9 +265,12 @@ class GeometricParams:
       near clip;
     - its face is turned to the camera within ``max_incidence`` (the angle
       between the face normal and the direction to the camera);
-    - it is lit: RenderEngineVtk's only light is a headlight along the
-      camera's optical axis, so a face whose normal makes more than
-      ``acos(min_light_cos)`` with the reversed axis renders black;
+    - it shows contrast: RenderEngineVtk's only light is a headlight along
+      the camera's optical axis, so a face renders with brightness
+      ``light_cos`` (the cosine between its normal and the reversed axis),
+      and each see-through volume on the line of sight (diffuse alpha a < 1,
+      e.g. the 0.9-alpha work cells) keeps (1 - a) of the tag's contrast;
+      ``light_cos * see_through`` must be at least ``min_contrast``;
     - its marker is at least ``min_width_px`` pixels wide in its narrowest
       direction (projected area over longest projected edge: a tag seen
       obliquely is a thin parallelogram whose edges stay long);
@@ -286,10 +289,10 @@ class GeometricParams:
     into metres the way a pinhole camera does it.
     """
 
-    max_range: float = 6.0
-    min_width_px: float = 9.0
+    max_range: float = 7.0
+    min_width_px: float = 10.0
     max_incidence: float = math.radians(80.0)
-    min_light_cos: float = 0.05
+    min_contrast: float = 0.07
     image_margin_px: float = 2.0
     max_border_hidden: float = 0.0
     depth_px: float = 0.2
@@ -298,16 +301,21 @@ class GeometricParams:
 
 
 # Perception geometry with a diffuse alpha below this is see-through for the
-# geometric model's occlusion test (RenderEngineVtk blends it; tags behind the
-# 0.9-alpha work-cell volumes still decode).
+# geometric model: it does not hide a tag but dims its contrast by (1 - alpha)
+# (RenderEngineVtk blends it; well-lit tags behind the 0.9-alpha work-cell
+# volumes still decode).
 OPAQUE_ALPHA = 1.0
 # Rays stop this short of the tag: tags sit 1-2 mm proud of their surfaces.
 RAY_STOP_SHORT = 0.0005   # m
 # Sample points on a tag, in units of the black marker's half side: the
 # marker's centre, corners and edge midpoints, then the middle of the white
 # quiet zone (the marker is 6 cells, the tag 8) at its corners and midpoints.
+# Marker samples lie on the outline of its 4x4 data bits (2/3 of the half
+# side): ArUco tolerates a sliver of its black border hidden (a shelf lip over
+# a package's tag still decodes), not a hidden bit.
 _MARKER_SAMPLES = np.array([[0, 0, 0], [-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0],
-                            [0, 1, 0], [1, 0, 0], [0, -1, 0], [-1, 0, 0]], dtype=float)
+                            [0, 1, 0], [1, 0, 0], [0, -1, 0], [-1, 0, 0]], dtype=float) * (2.0 / 3.0)
+_CORNERS = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], dtype=float)
 _BORDER_SAMPLES = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0],
                             [0, 1, 0], [1, 0, 0], [0, -1, 0], [-1, 0, 0]], dtype=float) * (7.0 / 6.0)
 
@@ -359,19 +367,20 @@ def pad_polytopes(polys: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarra
 
 
 def segments_blocked(p0: np.ndarray, p1: np.ndarray, normals: np.ndarray, offsets: np.ndarray,
-                     t_max: np.ndarray | float = 1.0) -> np.ndarray:
+                     t_max: np.ndarray | float = 1.0, per_polytope: bool = False) -> np.ndarray:
     """For S segments p0[s] -> p1[s], whether each passes through any convex polytope.
 
     Polytopes are (N, P, 3) normals and (N, P) offsets (``pad_polytopes``).  A
     segment is parameterised p0 + t (p1 - p0), t in [0, t_max[s]]; it is
     blocked when some polytope's entry and exit parameters overlap that range
-    with positive length (Cyrus-Beck clipping).
+    with positive length (Cyrus-Beck clipping).  ``per_polytope`` gives the
+    (S, N) hits instead of their any over N.
     """
     p0 = np.atleast_2d(p0)
     p1 = np.atleast_2d(p1)
     S = len(p0)
     if S == 0 or len(normals) == 0:
-        return np.zeros(S, dtype=bool)
+        return np.zeros((S, len(normals)) if per_polytope else S, dtype=bool)
     d = p1 - p0
     # (S, N, P)
     nd = np.einsum("npk,sk->snp", normals, d)
@@ -389,7 +398,7 @@ def segments_blocked(p0: np.ndarray, p1: np.ndarray, normals: np.ndarray, offset
     lo = np.maximum(t_enter, 0.0)
     hi = np.minimum(t_exit, tmax)
     hit = (hi - lo > 1e-9) & ~outside_parallel
-    return hit.any(axis=1)
+    return hit if per_polytope else hit.any(axis=1)
 
 
 @dataclass
@@ -402,7 +411,8 @@ class TagObservables:
     corner to the image border (negative when outside), ``incidence`` the
     angle (rad) between the face normal and the direction to the camera,
     ``light_cos`` the cosine between the face normal and the reversed optical
-    axis (the headlight), ``marker_hidden`` whether an opaque occluder cuts a
+    axis (the headlight), ``see_through`` the product of (1 - alpha) over the
+    see-through volumes on the line of sight, ``marker_hidden`` whether an opaque occluder cuts a
     ray to the marker, ``border_hidden`` the fraction of quiet-zone samples
     hidden, ``p_CT``/``R_CT`` the true pose in the camera frame.
     """
@@ -414,6 +424,7 @@ class TagObservables:
     margin_px: np.ndarray
     incidence: np.ndarray
     light_cos: np.ndarray
+    see_through: np.ndarray
     marker_hidden: np.ndarray
     border_hidden: np.ndarray
     uv_centre: np.ndarray
@@ -441,7 +452,7 @@ def tag_observables(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: in
     ok = (p_CT[:, 2] > CLIP_NEAR) & (dist <= max_range) & (cos_inc >= math.cos(max_incidence))
     idx = np.nonzero(ok)[0]
     h = marker_sides[idx] / 2
-    corners_W = p_WT[idx, None, :] + np.einsum("mij,cj->mci", R_WT[idx], _MARKER_SAMPLES[1:5]) * h[:, None, None]
+    corners_W = p_WT[idx, None, :] + np.einsum("mij,cj->mci", R_WT[idx], _CORNERS) * h[:, None, None]
     corners_C = (corners_W - p_WC) @ R_CW.T           # (m, 4, 3)
     front = (corners_C[:, :, 2] > CLIP_NEAR).all(axis=1)
     idx, h, corners_C = idx[front], h[front], corners_C[front]
@@ -463,6 +474,9 @@ def tag_observables(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: in
     m = len(idx)
     marker_hidden = np.zeros(m, dtype=bool)
     border_hidden = np.zeros(m)
+    see_through = np.ones(m)
+    if occlusion and m and occluders is not None and len(occluders.see_through_alpha):
+        see_through = occluders.see_through(p_WC, p_WT[idx])
     if occlusion and m and occluders is not None and len(occluders.offsets):
         local = np.concatenate([_MARKER_SAMPLES, _BORDER_SAMPLES])            # (17, 3)
         n_s = len(local)
@@ -476,14 +490,15 @@ def tag_observables(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: in
         marker_hidden = blocked[:, :len(_MARKER_SAMPLES)].any(axis=1)
         border_hidden = blocked[:, len(_MARKER_SAMPLES):].mean(axis=1)
     return TagObservables(idx, dist[idx], width_px, edges.min(axis=1) if m else np.zeros(0), margin,
-                          np.arccos(np.clip(cos_inc[idx], -1.0, 1.0)), light_cos, marker_hidden, border_hidden,
+                          np.arccos(np.clip(cos_inc[idx], -1.0, 1.0)), light_cos, see_through, marker_hidden,
+                          border_hidden,
                           uvc, pc, R_CT)
 
 
 def detected_by_model(obs: TagObservables, params: GeometricParams, width: int, height: int) -> np.ndarray:
     """The geometric model's detect / no-detect decision for each tag of ``obs``."""
     return ((obs.distance <= params.max_range) & (obs.incidence <= params.max_incidence)
-            & (obs.margin_px >= params.image_margin_px) & (obs.light_cos >= params.min_light_cos)
+            & (obs.margin_px >= params.image_margin_px) & (obs.light_cos * obs.see_through >= params.min_contrast)
             & (obs.width_px >= params.min_width_px) & ~obs.marker_hidden
             & (obs.border_hidden <= params.max_border_hidden + 1e-9))
 
@@ -547,12 +562,25 @@ def noisy_detection(tag: TagInView, z: np.ndarray, params: GeometricParams, foca
 
 @dataclass
 class Occluders:
-    """Convex occluders in world: (N, P, 3) plane normals, (N, P) offsets, bounding spheres."""
+    """Convex occluders in world: (N, P, 3) plane normals, (N, P) offsets, bounding spheres;
+    and the see-through volumes (Q, P', 3), (Q, P') with their alphas (Q,)."""
 
     normals: np.ndarray
     offsets: np.ndarray
     centres: np.ndarray
     radii: np.ndarray
+    see_through_normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 1, 3)))
+    see_through_offsets: np.ndarray = field(default_factory=lambda: np.zeros((0, 1)))
+    see_through_alpha: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def see_through(self, p_WC: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """Per target, the product of (1 - alpha) over the see-through volumes between it and the camera."""
+        p0 = np.broadcast_to(p_WC, targets.shape)
+        lengths = np.linalg.norm(targets - p0, axis=1)
+        t_max = np.clip(1.0 - RAY_STOP_SHORT / np.maximum(lengths, 1e-9), 0.0, 1.0)
+        hits = segments_blocked(p0, targets, self.see_through_normals, self.see_through_offsets, t_max,
+                                per_polytope=True)
+        return np.prod(np.where(hits, 1.0 - self.see_through_alpha[None, :], 1.0), axis=1)
 
     def blocked(self, p0: np.ndarray, p1: np.ndarray, t_max) -> np.ndarray:
         """Whether each segment p0[s] -> p1[s] (t in [0, t_max[s]]) passes through an occluder.
@@ -573,12 +601,14 @@ class Occluders:
         return segments_blocked(p0, p1, self.normals[near], self.offsets[near], t_max)
 
 
-def _stack_occluders(polys) -> Occluders:
-    """Occluders from a list of (normals, offsets, centre, radius) in world."""
+def _stack_occluders(polys, see_through=()) -> Occluders:
+    """Occluders from a list of (normals, offsets, centre, radius) in world, and (poly, alpha) see-through ones."""
     N, B = pad_polytopes([(n, b) for n, b, _, _ in polys])
     centres = np.array([c for _, _, c, _ in polys], dtype=float).reshape(-1, 3)
     radii = np.array([r for _, _, _, r in polys], dtype=float)
-    return Occluders(N, B, centres, radii)
+    TN, TB = pad_polytopes([(n, b) for (n, b, _, _), _ in see_through])
+    alpha = np.array([a for _, a in see_through], dtype=float)
+    return Occluders(N, B, centres, radii, TN, TB, alpha)
 
 
 def _pose_polytope(X: RigidTransform, local):
@@ -605,6 +635,7 @@ class SceneTags:
         world = insp.world_frame_id()
         static_tags, dynamic_tags = [], []
         static_polys, self._dynamic_polys = [], []
+        static_clear, self._dynamic_clear = [], []
         for gid in insp.GetAllGeometryIds(Role.kPerception):
             name = insp.GetName(gid)
             tag_id = tags.tag_id_of_geometry(name)
@@ -616,17 +647,23 @@ class SceneTags:
                 (static_tags if anchored else dynamic_tags).append(entry)
                 continue
             props = insp.GetPerceptionProperties(gid)
-            if props.GetPropertyOrDefault("phong", "diffuse", Rgba(1, 1, 1, 1)).a() < OPAQUE_ALPHA:
-                continue
+            alpha = props.GetPropertyOrDefault("phong", "diffuse", Rgba(1, 1, 1, 1)).a()
             local = self._local_polytope(insp, gid)
-            if local is None:
+            if local is None or alpha <= 0.0:
+                continue
+            if alpha < OPAQUE_ALPHA:
+                if anchored:
+                    static_clear.append((_pose_polytope(query.GetPoseInWorld(gid), local), alpha))
+                else:
+                    self._dynamic_clear.append((gid, local, alpha))
                 continue
             if anchored:
                 static_polys.append(_pose_polytope(query.GetPoseInWorld(gid), local))
             else:
                 self._dynamic_polys.append((gid, local))
         self._static_polys = static_polys
-        self._static_occluders = _stack_occluders(static_polys)
+        self._static_clear = static_clear
+        self._static_occluders = _stack_occluders(static_polys, static_clear)
         self._static_tags = static_tags
         self._dynamic_tags = dynamic_tags
         self._static_tag_poses = [query.GetPoseInWorld(gid) for _, gid, _ in static_tags]
@@ -668,9 +705,10 @@ class SceneTags:
         sides = np.array([e[2] for e in entries], dtype=float)
         R = np.array([X.rotation().matrix() for X in Xs]).reshape(-1, 3, 3)
         p = np.array([X.translation() for X in Xs]).reshape(-1, 3)
-        if self._dynamic_polys:
+        if self._dynamic_polys or self._dynamic_clear:
             dyn = [_pose_polytope(query.GetPoseInWorld(gid), local) for gid, local in self._dynamic_polys]
-            occluders = _stack_occluders(self._static_polys + dyn)
+            clear = [(_pose_polytope(query.GetPoseInWorld(gid), local), a) for gid, local, a in self._dynamic_clear]
+            occluders = _stack_occluders(self._static_polys + dyn, self._static_clear + clear)
         else:
             occluders = self._static_occluders
         return ids, R, p, sides, occluders
