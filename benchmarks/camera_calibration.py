@@ -367,7 +367,48 @@ def _category(row, params):
     return "width >= 16 px"
 
 
-def report(step, frames, rows, geo, t_render, t_geo, scene_tags, fitted) -> str:
+def band_stability(frames, rows, n_cases: int = 150, seed: int = 0):
+    """How repeatable the rendered decision is for markers 7-13 px wide (lit, unoccluded, inside the image).
+
+    Each sampled case is rendered again with the robot moved 3 mm along x and
+    y (both ways) and turned +-0.1 deg.  Returns (band size, sampled, cases
+    whose decision never changed, the agreement of the best possible
+    deterministic predictor with the 7 renders).
+    """
+    band = [r for r in rows if r["in_set"] and r["j"] is not None and 7 <= r["obs"].width_px[r["j"]] < 13
+            and not r["obs"].marker_hidden[r["j"]] and r["obs"].border_hidden[r["j"]] == 0
+            and r["obs"].light_cos[r["j"]] * r["obs"].see_through[r["j"]] >= 0.1 and r["obs"].margin_px[r["j"]] >= 3]
+    if not band:
+        return 0, 0, 0, float("nan")
+    rng = np.random.default_rng(seed)
+    pick = [band[i] for i in sorted(rng.choice(len(band), size=min(n_cases, len(band)), replace=False))]
+    scenario = load_scenario(str(ROOT / "scenarios" / "one_cell.yaml"))
+    diagram, plant, scene_graph, handles, rendered, _, sizes = build(scenario)
+    context = diagram.CreateDefaultContext()
+    plant_ctx = plant.GetMyMutableContextFromRoot(context)
+    aruco = rendered["tag_detections"].get_system()
+    sensors = [diagram.GetSubsystemByName(f"{handles.name}.{c}") for c in camera.CAMERAS]
+    sensor_ctx = [s.GetMyContextFromRoot(context) for s in sensors]
+    K = camera.intrinsic_matrix(camera.camera_info())
+    moves = [(0, 0, 0), (0.003, 0, 0), (-0.003, 0, 0), (0, 0.003, 0), (0, -0.003, 0),
+             (0, 0, math.radians(0.1)), (0, 0, -math.radians(0.1))]
+    steady, rates, t = 0, [], 0.0
+    for r in pick:
+        x, y, yaw = frames[r["frame"]]
+        seen = []
+        for dx, dy, dyaw in moves:
+            t += 1.0
+            context.SetTime(t)
+            plant.SetPositions(plant_ctx, handles.base, [x + dx, y + dy, yaw + dyaw])
+            image = sensors[r["camera"]].color_image_output_port().Eval(sensor_ctx[r["camera"]]).data
+            seen.append(r["id"] in {d.id for d in camera.decode_image(image, aruco._detector, K, sizes)})
+        steady += len(set(seen)) == 1
+        rates.append(float(np.mean(seen)))
+    rates = np.array(rates)
+    return len(band), len(pick), steady, float(np.mean(np.maximum(rates, 1 - rates)))
+
+
+def report(step, frames, rows, geo, t_render, t_geo, scene_tags, fitted, stability=None) -> str:
     params = camera.GeometricParams()
     S = [r for r in rows if r["in_set"] or r["rendered"] or r["geometric"]]
     n = len(S)
@@ -407,6 +448,20 @@ def report(step, frames, rows, geo, t_render, t_geo, scene_tags, fitted) -> str:
         L.append(f"| {side:.2f} | {len(sub)} | {100.0 * sum(r['rendered'] == r['geometric'] for r in sub) / len(sub):.1f} % | "
                  f"{sum(r['rendered'] for r in sub)} | {sum(r['geometric'] for r in sub)} |")
     L.append("")
+    clear = [r for r in S if r["j"] is None or not 6 <= r["obs"].width_px[r["j"]] < 14]
+    clear_ids = {id(r) for r in clear}
+    L.append(f"Outside the 6-14 px band of marker widths (narrowest projected width; 'no geometry' cases included): "
+             f"{len(clear)} cases, agreement {100.0 * sum(r['rendered'] == r['geometric'] for r in clear) / max(len(clear), 1):.1f} %; "
+             f"inside it: {n - len(clear)} cases, "
+             f"{100.0 * sum(r['rendered'] == r['geometric'] for r in S if id(r) not in clear_ids) / max(n - len(clear), 1):.1f} %.")
+    L.append("")
+    if stability is not None:
+        nb, ns, steady, ceiling = stability
+        L.append("How repeatable the rendered detector is in that band (`band_stability`): of "
+                 f"{nb} lit, unoccluded, in-image cases 7-13 px wide, {ns} sampled were rendered again with the robot "
+                 f"moved 3 mm (x, y, both ways) or turned 0.1 deg: the decision never changed in {steady} "
+                 f"({100.0 * steady / max(ns, 1):.0f} %); the best any deterministic predictor could agree with those "
+                 f"7 renders is {100.0 * ceiling:.1f} %.\n")
     L.append("## Fit of the geometric thresholds\n")
     L.append("Coordinate descent over a grid (benchmarks/camera_calibration.py FIT_GRID), maximising agreement on the "
              "even frames; the odd frames are held out.\n")
@@ -496,6 +551,7 @@ def main(argv=None) -> int:
     parser.add_argument("--step", type=float, default=0.25, help="metres between frames along the tour")
     parser.add_argument("--no-write", action="store_true", help="print only")
     parser.add_argument("--limit", type=int, help="about this many frames, evenly spaced (a quick check)")
+    parser.add_argument("--no-stability", action="store_true", help="skip the band re-render check")
     parser.add_argument("--dump", help="pickle the per-frame records here (for analysis)")
     args = parser.parse_args(argv)
     frames, records, t_render, t_geo, scene_tags, sizes, K = run(args.step, args.limit)
@@ -505,7 +561,8 @@ def main(argv=None) -> int:
             pickle.dump(dict(frames=frames, records=records, t_render=t_render, t_geo=t_geo, sizes=sizes, K=K), f)
     rows, geo = case_table(records, K, sizes)
     fitted = fit(rows, geo, camera.GeometricParams())
-    text = report(args.step, frames, rows, geo, t_render, t_geo, scene_tags, fitted)
+    stability = band_stability(frames, rows) if not args.no_stability else None
+    text = report(args.step, frames, rows, geo, t_render, t_geo, scene_tags, fitted, stability)
     print(text)
     if not args.no_write:
         out = ROOT / "benchmarks" / "results" / "camera_calibration.md"
