@@ -31,6 +31,7 @@ nothing.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -353,11 +354,15 @@ def transform_halfspaces(R: np.ndarray, p: np.ndarray, normals: np.ndarray, offs
     return nw, offsets + nw @ p
 
 
-def pad_polytopes(polys: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    """Stack half-space sets into (N, P, 3) normals and (N, P) offsets; padding planes are 0 . x <= 1."""
+def pad_polytopes(polys: list[tuple[np.ndarray, np.ndarray]],
+                  planes: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Stack half-space sets into (N, P, 3) normals and (N, P) offsets; padding planes are 0 . x <= 1.
+
+    ``planes`` fixes P (at least the largest set's plane count).
+    """
+    P = max([len(b) for _, b in polys] + [planes or 1])
     if not polys:
-        return np.zeros((0, 1, 3)), np.zeros((0, 1))
-    P = max(len(b) for _, b in polys)
+        return np.zeros((0, P, 3)), np.zeros((0, P))
     N = np.zeros((len(polys), P, 3))
     B = np.ones((len(polys), P))
     for i, (n, b) in enumerate(polys):
@@ -590,20 +595,27 @@ class Occluders:
         """
         if len(self.radii) == 0 or len(p0) == 0:
             return np.zeros(len(p0), dtype=bool)
+        # Cheapest first: spheres outside the segments' bounding box, then spheres off every segment.
+        lo = np.minimum(p0.min(axis=0), p1.min(axis=0))
+        hi = np.maximum(p0.max(axis=0), p1.max(axis=0))
+        cand = np.nonzero(((self.centres >= lo - self.radii[:, None]) & (self.centres <= hi + self.radii[:, None]))
+                          .all(axis=1))[0]
+        if len(cand) == 0:
+            return np.zeros(len(p0), dtype=bool)
         d = p1 - p0
         dd = np.maximum(np.einsum("sk,sk->s", d, d), 1e-18)
-        w = self.centres[None, :, :] - p0[:, None, :]                       # (S, N, 3)
+        w = self.centres[None, cand, :] - p0[:, None, :]                    # (S, N', 3)
         t = np.clip(np.einsum("snk,sk->sn", w, d) / dd[:, None], 0.0, 1.0)
         gap = np.linalg.norm(w - t[:, :, None] * d[:, None, :], axis=2)
-        near = (gap <= self.radii[None, :]).any(axis=0)
-        if not near.any():
+        near = cand[(gap <= self.radii[None, cand]).any(axis=0)]
+        if len(near) == 0:
             return np.zeros(len(p0), dtype=bool)
         return segments_blocked(p0, p1, self.normals[near], self.offsets[near], t_max)
 
 
-def _stack_occluders(polys, see_through=()) -> Occluders:
+def _stack_occluders(polys, see_through=(), planes: int | None = None) -> Occluders:
     """Occluders from a list of (normals, offsets, centre, radius) in world, and (poly, alpha) see-through ones."""
-    N, B = pad_polytopes([(n, b) for n, b, _, _ in polys])
+    N, B = pad_polytopes([(n, b) for n, b, _, _ in polys], planes=planes)
     centres = np.array([c for _, _, c, _ in polys], dtype=float).reshape(-1, 3)
     radii = np.array([r for _, _, _, r in polys], dtype=float)
     TN, TB = pad_polytopes([(n, b) for (n, b, _, _), _ in see_through])
@@ -661,9 +673,16 @@ class SceneTags:
                 static_polys.append(_pose_polytope(query.GetPoseInWorld(gid), local))
             else:
                 self._dynamic_polys.append((gid, local))
-        self._static_polys = static_polys
         self._static_clear = static_clear
-        self._static_occluders = _stack_occluders(static_polys, static_clear)
+        # Everything padded to one plane count, so that an update only re-poses the
+        # moving occluders (vectorised) and concatenates them to the cached static ones.
+        P = max([len(l[1]) for _, l in self._dynamic_polys] + [len(p_[1]) for p_ in static_polys] + [1])
+        self._static_occluders = _stack_occluders(static_polys, static_clear, planes=P)
+        locals_ = [l for _, l in self._dynamic_polys]
+        self._dyn_gids = [gid for gid, _ in self._dynamic_polys]
+        self._dyn_normals, self._dyn_offsets = pad_polytopes([(n, b) for n, b, _, _ in locals_], planes=P)
+        self._dyn_centres = np.array([c for _, _, c, _ in locals_], dtype=float).reshape(-1, 3)
+        self._dyn_radii = np.array([r for _, _, _, r in locals_], dtype=float)
         self._static_tags = static_tags
         self._dynamic_tags = dynamic_tags
         self._static_tag_poses = [query.GetPoseInWorld(gid) for _, gid, _ in static_tags]
@@ -705,12 +724,24 @@ class SceneTags:
         sides = np.array([e[2] for e in entries], dtype=float)
         R = np.array([X.rotation().matrix() for X in Xs]).reshape(-1, 3, 3)
         p = np.array([X.translation() for X in Xs]).reshape(-1, 3)
-        if self._dynamic_polys or self._dynamic_clear:
-            dyn = [_pose_polytope(query.GetPoseInWorld(gid), local) for gid, local in self._dynamic_polys]
+        occluders = self._static_occluders
+        if self._dyn_gids:
+            Xd = [query.GetPoseInWorld(gid) for gid in self._dyn_gids]
+            Rd = np.array([X.rotation().matrix() for X in Xd])
+            td = np.array([X.translation() for X in Xd])
+            nw = np.einsum("nij,npj->npi", Rd, self._dyn_normals)
+            bw = self._dyn_offsets + np.einsum("npi,ni->np", nw, td)
+            cw = np.einsum("nij,nj->ni", Rd, self._dyn_centres) + td
+            occluders = Occluders(np.concatenate([occluders.normals, nw]), np.concatenate([occluders.offsets, bw]),
+                                  np.concatenate([occluders.centres, cw]), np.concatenate([occluders.radii, self._dyn_radii]),
+                                  occluders.see_through_normals, occluders.see_through_offsets,
+                                  occluders.see_through_alpha)
+        if self._dynamic_clear:
             clear = [(_pose_polytope(query.GetPoseInWorld(gid), local), a) for gid, local, a in self._dynamic_clear]
-            occluders = _stack_occluders(self._static_polys + dyn, self._static_clear + clear)
-        else:
-            occluders = self._static_occluders
+            moved = _stack_occluders([], self._static_clear + clear)
+            occluders = dataclasses.replace(occluders, see_through_normals=moved.see_through_normals,
+                                            see_through_offsets=moved.see_through_offsets,
+                                            see_through_alpha=moved.see_through_alpha)
         return ids, R, p, sides, occluders
 
 
