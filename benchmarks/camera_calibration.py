@@ -327,6 +327,45 @@ def fit(rows, geo, start: camera.GeometricParams, sweeps: int = 3):
     return params, agreement(train, in_set, rendered, pred), agreement(~train, in_set, rendered, pred)
 
 
+def fit_noise(rows, K, flip_deg: float = 30.0):
+    """The geometric noise model's (depth_px, lateral_px, rot_px) from the rendered detections' errors.
+
+    Errors are expressed in the model's pixel units (systems/camera.py
+    GeometricParams): depth along the line of sight over d / s_px, each lateral
+    axis over d / f, rotation times s_px.  Robust estimates (median-based, so
+    the IPPE flips do not dominate); rotations beyond ``flip_deg`` are IPPE's
+    mirror solution and are counted apart.  Returns (depth_px, lateral_px,
+    rot_px, flip fraction, n).
+    """
+    from troca_drake.systems import tags
+    f = K[0, 0]
+    depth, lateral, rot, flips, n = [], [], [], 0, 0
+    for r in rows:
+        if r["det_r"] is None or r["j"] is None or r["side"] <= 0:
+            continue
+        o, j = r["obs"], r["j"]
+        p_true = o.p_CT[j]
+        d = float(np.linalg.norm(p_true))
+        los = p_true / d
+        s_px = f * tags.tag_marker_side(r["side"]) / d
+        e = np.array(r["det_r"].pose[:3]) - p_true
+        depth.append(float(e @ los) * s_px / d)
+        lateral.append(float(np.linalg.norm(e - (e @ los) * los)) * f / d)
+        angle = camera.rotation_angle_between(camera.quaternion_from_rotation(o.R_CT[j]), r["det_r"].pose[3:])
+        n += 1
+        if angle > math.radians(flip_deg):
+            flips += 1
+            continue
+        rot.append(angle * s_px)
+    if n == 0:
+        return float("nan"), float("nan"), float("nan"), float("nan"), 0
+    depth = np.array(depth)
+    depth_px = 1.4826 * float(np.median(np.abs(depth - np.median(depth))))
+    lateral_px = float(np.median(lateral)) / 1.1774      # Rayleigh median, 2 axes
+    rot_px = float(np.median(rot)) / 1.5382              # chi (3 dof) median, 3 axes
+    return depth_px, lateral_px, rot_px, flips / n, n
+
+
 def errors(det, row):
     """(position error m, rotation error rad) of a detection against its true geometry."""
     if det is None or row["j"] is None:
@@ -408,7 +447,7 @@ def band_stability(frames, rows, n_cases: int = 150, seed: int = 0):
     return len(band), len(pick), steady, float(np.mean(np.maximum(rates, 1 - rates)))
 
 
-def report(step, frames, rows, geo, t_render, t_geo, scene_tags, fitted, stability=None) -> str:
+def report(step, frames, rows, geo, t_render, t_geo, scene_tags, fitted, stability=None, noise=None) -> str:
     params = camera.GeometricParams()
     S = [r for r in rows if r["in_set"] or r["rendered"] or r["geometric"]]
     n = len(S)
@@ -468,6 +507,12 @@ def report(step, frames, rows, geo, t_render, t_geo, scene_tags, fitted, stabili
     fp, (tr, ntr), (te, nte) = fitted
     L.append(f"- fitted: {_fmt_params(fp)}")
     L.append(f"- agreement with the fitted thresholds: train {100 * tr:.1f} % of {ntr}, held-out {100 * te:.1f} % of {nte}")
+    if noise is not None:
+        dpx, lpx, rpx, flip, nn = noise
+        L.append(f"- pose noise fitted to the {nn} rendered detections (robust, see fit_noise): depth_px={dpx:.2f}, "
+                 f"lateral_px={lpx:.2f}, rot_px={rpx:.2f}; {100 * flip:.1f} % of rendered poses are IPPE's mirror "
+                 "solution (rotation error > 30 deg), which the geometric model does not reproduce; "
+                 f"defaults in the run: {params.depth_px:g}, {params.lateral_px:g}, {params.rot_px:g}")
     same = all(abs(getattr(fp, f) - getattr(params, f)) < 1e-9 for f in FIT_FIELDS)
     L.append(f"- the defaults in the run {'are' if same else 'are NOT'} the fitted values")
     L.append("")
@@ -562,7 +607,7 @@ def main(argv=None) -> int:
     rows, geo = case_table(records, K, sizes)
     fitted = fit(rows, geo, camera.GeometricParams())
     stability = band_stability(frames, rows) if not args.no_stability else None
-    text = report(args.step, frames, rows, geo, t_render, t_geo, scene_tags, fitted, stability)
+    text = report(args.step, frames, rows, geo, t_render, t_geo, scene_tags, fitted, stability, fit_noise(rows, K))
     print(text)
     if not args.no_write:
         out = ROOT / "benchmarks" / "results" / "camera_calibration.md"

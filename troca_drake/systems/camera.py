@@ -287,7 +287,10 @@ class GeometricParams:
     of sight has std ``d * depth_px / s_px``, each lateral direction
     ``d * lateral_px / f``, and the rotation about each tag axis
     ``rot_px / s_px`` rad -- a corner error of a fraction of a pixel, turned
-    into metres the way a pinhole camera does it.
+    into metres the way a pinhole camera does it.  The three are robust fits
+    to the rendered detector's errors (``fit_noise`` in the calibration
+    benchmark); its IPPE mirror solutions (about 16 % of rendered poses off
+    by more than 30 deg) are not reproduced.
     """
 
     max_range: float = 7.0
@@ -296,9 +299,9 @@ class GeometricParams:
     min_contrast: float = 0.07
     image_margin_px: float = 2.0
     max_border_hidden: float = 0.0
-    depth_px: float = 0.2
-    lateral_px: float = 0.3
-    rot_px: float = 0.6
+    depth_px: float = 0.22
+    lateral_px: float = 0.56
+    rot_px: float = 0.48
 
 
 # Perception geometry with a diffuse alpha below this is see-through for the
