@@ -17,7 +17,7 @@ exceed wall) are reported, median and 90th percentile, and the whole
 checks determinism: the same frame rendered and decoded twice gives
 bit-identical images and detections.
 
-    PYTHONPATH=. python benchmarks/camera_cost.py [--frames 300] [--no-write]
+    PYTHONPATH=. python benchmarks/camera_cost.py [--frames 300] [--compare COMMIT] [--no-write]
 """
 
 from __future__ import annotations
@@ -42,7 +42,19 @@ from troca_drake.scenario import load_scenario  # noqa: E402
 from troca_drake.systems import camera  # noqa: E402
 
 
-def measure(n_frames: int):
+def old_camera_module(commit: str):
+    """systems/camera.py as it was at ``commit`` (git show), loaded as a module for a side-by-side timing."""
+    import importlib.util
+    import subprocess
+    src = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:troca_drake/systems/camera.py"],
+                         capture_output=True, text=True, check=True).stdout
+    module = importlib.util.module_from_spec(importlib.util.spec_from_loader(f"camera_{commit}", loader=None))
+    sys.modules[module.__name__] = module
+    exec(compile(src, f"camera.py@{commit}", "exec"), module.__dict__)
+    return module
+
+
+def measure(n_frames: int, compare: str | None = None):
     scenario = load_scenario(str(ROOT / "scenarios" / "one_cell.yaml"))
     diagram, plant, scene_graph, handles, rendered, geometric, sizes = cc.build(scenario)
     context = diagram.CreateDefaultContext()
@@ -59,6 +71,9 @@ def measure(n_frames: int):
     detector = aruco._detector
     K = camera.intrinsic_matrix(camera.camera_info())
     parts = {k: [] for k in ("render", "image", "grey", "detect", "pose", "total")}
+    old = old_camera_module(compare) if compare else None
+    old_detector = old.make_aruco_detector(aruco._dictionary_name) if old else None
+    decode_old, decode_new = [], []
     cpu = {k: [] for k in ("render", "total")}
     update = []
     for k, (x, y, yaw) in enumerate(frames):
@@ -77,6 +92,15 @@ def measure(n_frames: int):
             camera.decode_image(grey, detector, K, sizes)   # detect again + pose; pose = this - detect
             t5 = time.perf_counter()
             c5 = time.process_time()
+            if old is not None:   # the previous code's grey + detect + pose on the same image, interleaved
+                u0 = time.perf_counter()
+                old.decode_image(data, old_detector, K, sizes)
+                u1 = time.perf_counter()
+                camera.decode_image(data, detector, K, sizes)
+                u2 = time.perf_counter()
+                if k > 0:
+                    decode_old.append(u1 - u0)
+                    decode_new.append(u2 - u1)
             if k == 0:
                 continue   # the first render warms VTK up
             parts["render"].append(t1 - t0)
@@ -101,16 +125,17 @@ def measure(n_frames: int):
         img = sensors[0].color_image_output_port().Eval(sensor_ctx[0]).data.copy()
         outs.append((img, camera.decode_image(img, detector, K, sizes)))
     identical = bool(np.array_equal(outs[0][0], outs[1][0]) and outs[0][1] == outs[1][1])
-    return len(frames), parts, cpu, update, identical
+    return len(frames), parts, cpu, update, identical, (compare, decode_old, decode_new)
 
 
-def report(n, parts, cpu, update, identical, threads: str) -> str:
+def report(n, parts, cpu, update, identical, threads: str, comparison=None) -> str:
     pct = lambda v, q: 1e3 * float(np.percentile(v, q))
     L = ["## Rendered cost per camera frame (benchmarks/camera_cost.py)\n"]
     L.append(f"- date: {dt.datetime.now(dt.timezone.utc).isoformat(timespec='seconds')}")
     L.append(f"- machine: {os.cpu_count()} cores shared with other jobs, {platform.platform()}; "
              f"LP_NUM_THREADS={threads}")
-    L.append(f"- command: `PYTHONPATH=. python benchmarks/camera_cost.py --frames {n}` "
+    L.append(f"- command: `PYTHONPATH=. python benchmarks/camera_cost.py --frames {n}"
+             + (f" --compare {comparison[0]}" if comparison and comparison[0] else "") + "` "
              f"({n} calibration frames, 2 cameras each, 640x480)")
     L.append("")
     L.append("| part | wall median ms | wall p90 ms |")
@@ -122,6 +147,11 @@ def report(n, parts, cpu, update, identical, threads: str) -> str:
     L.append(f"| CPU time, render (all threads) | {pct(cpu['render'], 50):.2f} | {pct(cpu['render'], 90):.2f} |")
     L.append(f"| ArucoDetector update, both cameras (wall) | {pct(update, 50):.2f} | {pct(update, 90):.2f} |")
     L.append("")
+    if comparison and comparison[0]:
+        commit, a, b = comparison
+        L.append(f"| grey + detect + pose, code of {commit} (same images, interleaved) | {pct(a, 50):.2f} | {pct(a, 90):.2f} |")
+        L.append(f"| grey + detect + pose, this code | {pct(b, 50):.2f} | {pct(b, 90):.2f} |")
+        L.append("")
     L.append(f"- same frame rendered and decoded twice: {'bit-identical' if identical else 'DIFFERENT'}")
     return "\n".join(L) + "\n"
 
@@ -130,9 +160,11 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--no-write", action="store_true")
+    parser.add_argument("--compare", help="also time this commit's systems/camera.py decoding (e.g. 558e531)")
     args = parser.parse_args(argv)
-    n, parts, cpu, update, identical = measure(args.frames)
-    text = report(n, parts, cpu, update, identical, os.environ.get("LP_NUM_THREADS", "unset (Mesa default)"))
+    n, parts, cpu, update, identical, comparison = measure(args.frames, args.compare)
+    text = report(n, parts, cpu, update, identical, os.environ.get("LP_NUM_THREADS", "unset (Mesa default)"),
+                  comparison)
     print(text)
     if not args.no_write:
         out = ROOT / "benchmarks" / "results" / "camera_calibration.md"

@@ -782,6 +782,7 @@ class ArucoDetector(LeafSystem):
                  faults: dict[str, tuple] | None = None, offset_px: float = CORNER_OFFSET_PX):
         super().__init__()
         self.set_name(f"{robot}.aruco")
+        self._dictionary_name = dictionary_name
         self._detector = make_aruco_detector(dictionary_name)
         self._sizes = dict(sizes)
         self._K = tuple(intrinsic_matrix(info) for info in camera_infos)
