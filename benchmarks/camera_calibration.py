@@ -406,6 +406,27 @@ def _category(row, params):
     return "width >= 16 px"
 
 
+NOTES = """## What the rendered detector responds to (found on this data, December 2026)
+
+- Lighting: RenderEngineVtk's only light is a headlight along the optical axis, so a face's brightness is the
+  cosine between its normal and the reversed axis, not the viewing angle; a tag near the image edge can face the
+  camera and still render black (model: `light_cos`).
+- See-through volumes: the work cells are 0.9-alpha prisms.  The old model took their proximity geometry as
+  walls; the renderer draws them translucent and well-lit tags behind them still decode (model: `see_through`).
+  Occluders are now the perception geometry, which is what the renderer draws.
+- Oblique markers: the shortest projected edge overstates a marker seen at an angle (a thin parallelogram has
+  long edges); the narrowest width (area / longest edge) predicts decoding better.
+- Quiet zone: ArUco needs the white border.  The lowest shelf-slot tags (ids 10-12, centred 4 cm above the
+  floor, 10 cm tall) reach 1 cm below the floor, which hides their lower border; they rarely decode.  This is a
+  scene placement (systems/world.py), left as it is.
+- Size: below about 8 px of marker width almost nothing decodes, above about 14 px almost everything; in between
+  the decision flips with millimetre moves of the robot (see the repeatability check above).  A threshold can
+  not follow that, which is what holds the agreement down.
+- IPPE: about one rendered pose in six is the planar pose's mirror solution (rotation error above 30 deg);
+  the geometric model's Gaussian noise does not reproduce it.
+"""
+
+
 def band_stability(frames, rows, n_cases: int = 150, seed: int = 0):
     """How repeatable the rendered decision is for markers 7-13 px wide (lit, unoccluded, inside the image).
 
@@ -540,6 +561,7 @@ def report(step, frames, rows, geo, t_render, t_geo, scene_tags, fitted, stabili
                 L.append(f"| {lo}-{hi} | {len(sub)} | {100.0 * sum(r['rendered'] == r['geometric'] for r in sub) / len(sub):.1f} % | "
                          f"{sum(r['rendered'] for r in sub)} | {sum(r['geometric'] for r in sub)} |")
         L.append("")
+    L.append(NOTES)
     L.append("## Pose error against ground truth, by distance\n")
     L.append("Position error |p - p_true| (m) and rotation error (deg), median / 90th percentile, over each mode's "
              "detections; agreement within the bin.\n")
