@@ -32,11 +32,22 @@ def test_plan_move_rotate_drive_rotate():
 
 
 def test_plan_move_takes_the_short_way_round():
-    # Behind the robot: heading pi, turn1 must be +-pi, not 3*pi; goal yaw -170 deg from heading pi.
-    plan = bd.plan_move(MoveToPosition(1, 5.0, 5.0, math.radians(-170)), (6.0, 5.0, math.radians(10)), 0.0)
-    assert abs(plan.turn1) <= math.pi + 1e-12
+    # 2 m behind the robot: heading pi, turn1 must be +-pi, not 3*pi; goal yaw -170 deg from heading pi.
+    plan = bd.plan_move(MoveToPosition(1, 4.0, 5.0, math.radians(-170)), (6.0, 5.0, math.radians(10)), 0.0)
+    assert not plan.reverse and abs(plan.turn1) <= math.pi + 1e-12
     assert wrap_angle(plan.start[2] + plan.turn1 - plan.heading) == pytest.approx(0.0, abs=1e-12)
     assert plan.turn2 == pytest.approx(math.radians(10))
+
+
+def test_plan_move_backs_out_to_a_goal_close_behind():
+    # 1 m or less behind: no turn on the spot, the body keeps its yaw and drives backwards.
+    plan = bd.plan_move(MoveToPosition(1, 5.4, 5.0, 0.0), (6.0, 5.0, 0.0), 0.0)
+    assert plan.reverse and plan.turn1 == pytest.approx(0.0) and plan.turn2 == pytest.approx(0.0)
+    assert plan.heading == pytest.approx(math.pi) and plan.distance == pytest.approx(0.6)
+    profile = bd.MoveProfile(plan)
+    mid = profile.sample(profile.durations[0] + profile.durations[1] / 2)
+    assert mid[0] == pytest.approx(5.7, abs=0.02) and mid[2] == pytest.approx(0.0) and mid[3] < 0.0
+    assert abs(mid[3]) <= bd.REVERSE_SPEED + 1e-9
 
 
 def test_plan_move_tiny_distance_is_a_turn_in_place():

@@ -182,13 +182,20 @@ def route_steps(grid: OccupancyGrid, start_xy, goal: tuple[float, float, float],
         goal = free_goal(grid, goal)
         if goal is None:
             return None
+    steps: list[PlanStep] = []
+    if len(start_xy) > 2 and not grid.is_free(grid.cell_of(start_xy[0], start_xy[1])):
+        # At a service or docking pose: back straight out first (moveToPosition reverses to a
+        # goal close behind), so the base never turns on the spot next to the station.
+        sx, sy, syaw = start_xy[:3]
+        out = (sx - FINAL_APPROACH * math.cos(syaw), sy - FINAL_APPROACH * math.sin(syaw))
+        steps.append(move_step(out[0], out[1], syaw, label))
+        start_xy = out
     gx, gy, gyaw = goal
     pre = (gx - FINAL_APPROACH * math.cos(gyaw), gy - FINAL_APPROACH * math.sin(gyaw))
-    waypoints = plan_route(grid, tuple(start_xy), pre)
+    waypoints = plan_route(grid, tuple(start_xy[:2]), pre)
     if waypoints is None:
         return None
-    points = [tuple(start_xy)] + [tuple(w) for w in waypoints] + [(gx, gy)]
-    steps = []
+    points = [tuple(start_xy[:2])] + [tuple(w) for w in waypoints] + [(gx, gy)]
     for a, b in zip(points[:-1], points[1:]):
         if math.hypot(b[0] - a[0], b[1] - a[1]) < 1e-3:
             continue
@@ -302,7 +309,7 @@ def go_to_energy_spot_proc(inputs: dict, memory: MultistepMemory, params):
             if best is None or length < best[0]:
                 best = (length, name, dock)
         steps = None if best is None or not math.isfinite(best[0]) else \
-            route_steps(grid, p.pose[:2], best[2], f"charger {best[1]}", ("battery_at_least", CHARGED_LEVEL))
+            route_steps(grid, p.pose, best[2], f"charger {best[1]}", ("battery_at_least", CHARGED_LEVEL))
         if steps is None:
             return _write(me, None, activation), replace(memory, note="no reachable charger")
         plan, memory = new_plan(memory, me, steps, activation, f"charge at {best[1]}")
@@ -501,13 +508,13 @@ def transport_steps(grid: OccupancyGrid, p: Percept, fmap: FactoryMap, grant, sl
     if dest is None or (pickup is None and not carrying):
         return None
     steps: list[PlanStep] = []
-    here = p.pose[:2]
+    here = p.pose
     if not carrying:
         to_pickup = route_steps(grid, here, pickup.approach, f"pickup {pickup.name}")
         if to_pickup is None:
             return None
         steps += to_pickup + pick_steps(grant, slot, pickup)
-        here = pickup.approach[:2]
+        here = pickup.approach
     to_dest = route_steps(grid, here, dest.approach, f"deliver {dest.name}")
     if to_dest is None:
         return None
@@ -720,9 +727,9 @@ def exploration_proc(inputs: dict, memory: MultistepMemory, params):
             continue
         if end is None:
             heading = math.atan2(goal[1] - p.y, goal[0] - p.x)
-            steps = route_steps(grid, p.pose[:2], (goal[0], goal[1], heading), note, snap=True)
+            steps = route_steps(grid, p.pose, (goal[0], goal[1], heading), note, snap=True)
         else:
-            steps = route_steps(grid, p.pose[:2], goal, note, snap=True)
+            steps = route_steps(grid, p.pose, goal, note, snap=True)
             end = free_goal(grid, end)
             if steps is not None and end is not None:
                 steps.append(move_step(end[0], end[1], end[2], note))

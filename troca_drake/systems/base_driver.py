@@ -46,6 +46,9 @@ TURNING, DRIVING = 1, 2
 STOP_RAMP = 0.3  # s
 RESUME_RAMP = 1.0  # s
 BLOCKED_TIMEOUT = 30.0  # s
+# Goals at most this far behind the robot are reached driving backwards.
+REVERSE_MAX = 1.0  # m
+REVERSE_SPEED = 0.3  # m/s, backwards (the rear scanner's field covers it)
 
 
 @value_type
@@ -69,8 +72,9 @@ class MovePlan:
     t0: float
     heading: float   # direction of travel, rad
     distance: float  # m, >= 0
-    turn1: float     # rad, start yaw -> heading
-    turn2: float     # rad, heading -> goal yaw
+    turn1: float     # rad, start yaw -> the body yaw while driving
+    turn2: float     # rad, that yaw -> goal yaw
+    reverse: bool = False  # driving backwards (the body yaw is heading + pi)
 
 
 @value_type
@@ -84,17 +88,23 @@ class BaseDriverState:
 
 
 def plan_move(request: MoveToPosition, start: tuple[float, float, float], t0: float) -> MovePlan:
-    """Rotate to face the goal, drive straight to it, rotate to the goal yaw."""
+    """Rotate to face the goal, drive straight to it, rotate to the goal yaw.
+
+    A goal less than REVERSE_MAX behind the robot is reached backwards without
+    the first turn, as a MiR leaves a docking or service pose: turning on the
+    spot there would sweep the footprint's corners into the station."""
     dx, dy = request.x - start[0], request.y - start[1]
     distance = math.hypot(dx, dy)
     if distance < MIN_DRIVE:
         heading, distance = start[2], 0.0
     else:
         heading = math.atan2(dy, dx)
+    reverse = distance <= REVERSE_MAX and abs(wrap_angle(heading - start[2])) > math.pi / 2
+    body = wrap_angle(heading + math.pi) if reverse else heading
     return MovePlan(
         request_id=request.request_id, start=start, goal=(request.x, request.y, request.theta),
         t0=t0, heading=heading, distance=distance,
-        turn1=wrap_angle(heading - start[2]), turn2=wrap_angle(request.theta - heading))
+        turn1=wrap_angle(body - start[2]), turn2=wrap_angle(request.theta - body), reverse=reverse)
 
 
 # Profiles are tabulated at this step and interpolated: ruckig objects are not
@@ -133,7 +143,8 @@ class MoveProfile:
         turn = (geo.MAX_YAW_RATE, geo.MAX_YAW_ACCEL, geo.MAX_YAW_JERK)
         self.phases = [
             Profile1D(plan.turn1, *turn) if abs(plan.turn1) > 1e-9 else None,
-            Profile1D(plan.distance, geo.MAX_SPEED, geo.MAX_ACCEL, geo.MAX_JERK) if plan.distance > 0 else None,
+            Profile1D(plan.distance, REVERSE_SPEED if plan.reverse else geo.MAX_SPEED, geo.MAX_ACCEL,
+                      geo.MAX_JERK) if plan.distance > 0 else None,
             Profile1D(plan.turn2, *turn) if abs(plan.turn2) > 1e-9 else None,
         ]
         self.durations = [p.duration if p is not None else 0.0 for p in self.phases]

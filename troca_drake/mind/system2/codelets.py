@@ -188,7 +188,7 @@ def expand(soar_plan, cp: CurrentPerception, fmap: FactoryMap, grid: OccupancyGr
     `ends` gives the far end of a visit that is a pass along a shelf."""
     ends = ends or {}
     from troca_drake.mind.memories import Grant
-    here = (cp.x, cp.y)
+    here = (cp.x, cp.y, cp.theta)
     grants = {g.request_id: g for g in cp.grants}
     steps: list[PlanStep] = []
     for s in soar_plan.steps:
@@ -224,7 +224,7 @@ def expand(soar_plan, cp: CurrentPerception, fmap: FactoryMap, grid: OccupancyGr
         if leg is None:
             return None
         steps += leg
-        here = target[:2]
+        here = target
     return steps
 
 
