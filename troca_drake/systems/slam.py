@@ -798,6 +798,11 @@ def needs_keyframe(state: SlamState, t: float, odometry, scanned: bool,
         return True
     if age >= KEYFRAME_INTERVAL and (dist >= KEYFRAME_CREEP or turn >= KEYFRAME_CREEP_ROTATION):
         return True
+    if scanned and not state.keyframe_scanned and state.keyframes == 1:
+        # The first scans: anchor the map to them at once.  A keyframe the odometry
+        # alone places (here, after an initial turn) would skew the whole map by
+        # the odometry's error, since every later match is relative to it.
+        return True
     if age >= TAG_KEYFRAME_INTERVAL:
         if any(m.tag_id not in state.keyframe_tags for m in tags):
             return True
