@@ -86,8 +86,12 @@ PRIOR_NOISE = gtsam.noiseModel.Diagonal.Sigmas([0.01, 0.01, 0.005])  # initial p
 ODOMETRY_SIGMA_FLOOR = (0.005, 0.005, 0.002)     # m, m, rad
 ODOMETRY_SIGMA_PER_M = (0.03, 0.02, 0.01)        # m/m, m/m, rad/m
 ODOMETRY_SIGMA_PER_RAD = (0.005, 0.005, 0.03)    # m/rad, m/rad, rad/rad
-SCAN_MATCH_SIGMAS = (0.02, 0.02, 0.005)          # m, m, rad
-LOOP_CLOSURE_SIGMAS = (0.03, 0.03, 0.008)        # m, m, rad
+# Scan matches are far better than odometry: on paper_factory (3 robots, people) the
+# accepted matches err by 1.6 mm median, 3 mm p90 and 0.0003 rad p90 against the
+# truth.  Looser sigmas (they were 2 cm and 5 mrad) let the odometry's per-robot yaw
+# bias pull every keyframe, skewing the map by ~0.5 deg (ATE 0.14 -> 0.02 m).
+SCAN_MATCH_SIGMAS = (0.003, 0.003, 0.0005)       # m, m, rad
+LOOP_CLOSURE_SIGMAS = (0.005, 0.005, 0.001)      # m, m, rad
 TAG_SIGMAS = (0.05, 0.05, 0.05)                  # m, m, rad
 HUBER_K = 1.345                                  # Huber threshold, in sigmas
 SCAN_MATCH_NOISE = gtsam.noiseModel.Robust.Create(
