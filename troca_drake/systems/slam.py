@@ -51,6 +51,7 @@ inputs give bit-identical outputs in any process.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import struct
@@ -69,8 +70,8 @@ from troca_drake.systems.robot import wrap_angle
 
 # ---- keyframes -------------------------------------------------------------------
 
-KEYFRAME_DISTANCE = 0.5                 # m of odometry travel that makes a keyframe
-KEYFRAME_ROTATION = math.radians(15)    # rad of odometry turn that makes a keyframe
+KEYFRAME_DISTANCE = 0.75                # m of odometry travel that makes a keyframe
+KEYFRAME_ROTATION = math.radians(30)    # rad of odometry turn that makes a keyframe
 KEYFRAME_INTERVAL = 4.0                 # s; a slowly creeping robot still gets keyframes ...
 KEYFRAME_CREEP = 0.02                   # m ... once it has moved at least this far
 KEYFRAME_CREEP_ROTATION = math.radians(1.0)  # rad ... or turned this much
@@ -119,9 +120,9 @@ NORMAL_BEAMS = 3                # beams each side that fit a return's local line
 NORMAL_RADIUS = 0.25            # m ... if they lie this close to it
 NORMAL_MIN_NEIGHBOURS = 3       # returns (itself included) a line needs
 ICP_ITERATIONS = 25
-ICP_CORRESPONDENCE_START = 0.6  # m; correspondence gate of the first iteration ...
+ICP_CORRESPONDENCE_START = 0.4  # m; correspondence gate of the first iteration ...
 ICP_CORRESPONDENCE_END = 0.15   # m ... shrinking to this ...
-ICP_GATE_ITERATIONS = 4         # ... over this many iterations
+ICP_GATE_ITERATIONS = 2         # ... over this many iterations
 ICP_HUBER = 0.03                # m; point-to-line residual where ICP weights start to fall
 ICP_CONVERGED = 1e-4            # m and rad; an ICP step this small has converged
 ICP_INLIER_DISTANCE = 0.10      # m; a matched point this close counts as an inlier
@@ -316,9 +317,18 @@ R_CAMERA_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]
 
 
 def camera_optical_in_base(mount) -> tuple[np.ndarray, np.ndarray]:
-    """(R_BO, p_BO) of a camera mount (x, y, z, yaw[, pitch down]) in the base frame."""
+    """(R_BO, p_BO) of a camera mount (x, y, z, yaw[, pitch down]) in the base frame (read-only)."""
+    return _camera_optical_in_base(tuple(float(v) for v in mount))
+
+
+@functools.lru_cache(maxsize=64)
+def _camera_optical_in_base(mount: tuple) -> tuple[np.ndarray, np.ndarray]:
+    # Every SLAM period asks for the same few mounts: computed once each.
     pitch = mount[4] if len(mount) > 4 else CAMERA_PITCH
-    return _rot_z(mount[3]) @ _rot_y(pitch) @ R_CAMERA_OPTICAL, np.array(mount[:3], dtype=float)
+    R, p = _rot_z(mount[3]) @ _rot_y(pitch) @ R_CAMERA_OPTICAL, np.array(mount[:3], dtype=float)
+    R.setflags(write=False)
+    p.setflags(write=False)
+    return R, p
 
 
 def _rotation_of_quaternion(qx, qy, qz, qw) -> np.ndarray:
@@ -373,6 +383,14 @@ class MatchCloud:
     points: np.ndarray    # (M, 2) m, base frame
     normals: np.ndarray   # (M, 2)
 
+    def tree(self) -> cKDTree:
+        """The points' k-d tree, built on first use and kept (a cloud is matched many times)."""
+        tree = self.__dict__.get("_tree")
+        if tree is None:
+            tree = cKDTree(self.points)
+            object.__setattr__(self, "_tree", tree)
+        return tree
+
 
 @dataclass(frozen=True)
 class ScanMatch:
@@ -395,21 +413,23 @@ def _beam_normals(rays: ScanRays) -> tuple[np.ndarray, np.ndarray]:
     """(points, normal angles) of a scan's returns, each normal fitted to the beams beside it.
 
     Neighbours in beam order are neighbours on the surface, so the local line
-    costs O(beams) rather than a search over all points.
+    costs O(beams) rather than a search over all points: one shifted slice per
+    neighbour offset (the ends repeat the first and last beam).
     """
     P, hit = rays.ends, rays.hit
-    n = len(P)
-    offsets = np.arange(-NORMAL_BEAMS, NORMAL_BEAMS + 1)
-    idx = np.clip(np.arange(n)[:, None] + offsets[None, :], 0, n - 1)
-    Q = P[idx]                                                    # (n, 2K+1, 2)
-    near = (hit[idx] & hit[:, None]
-            & (((Q - P[:, None, :]) ** 2).sum(axis=2) <= NORMAL_RADIUS ** 2)).astype(float)
-    count = near.sum(axis=1)
+    n, K = len(P), NORMAL_BEAMS
+    px, py = P[:, 0], P[:, 1]
+    x, y, h = np.pad(px, K, mode="edge"), np.pad(py, K, mode="edge"), np.pad(hit, K, mode="edge")
+    X, Y, W = np.empty((2 * K + 1, n)), np.empty((2 * K + 1, n)), np.empty((2 * K + 1, n))
+    for j in range(2 * K + 1):
+        X[j], Y[j] = x[j:j + n], y[j:j + n]
+        W[j] = h[j:j + n] & ((X[j] - px) ** 2 + (Y[j] - py) ** 2 <= NORMAL_RADIUS ** 2)
+    W *= hit
+    count = W.sum(axis=0)
     keep = hit & (count >= NORMAL_MIN_NEIGHBOURS)
     count = np.maximum(count, 1.0)
-    mx, my = (near * Q[:, :, 0]).sum(axis=1) / count, (near * Q[:, :, 1]).sum(axis=1) / count
-    dx, dy = Q[:, :, 0] - mx[:, None], Q[:, :, 1] - my[:, None]
-    sxx, syy, sxy = (near * dx * dx).sum(axis=1), (near * dy * dy).sum(axis=1), (near * dx * dy).sum(axis=1)
+    dx, dy = X - (W * X).sum(axis=0) / count, Y - (W * Y).sum(axis=0) / count
+    sxx, syy, sxy = (W * dx * dx).sum(axis=0), (W * dy * dy).sum(axis=0), (W * dx * dy).sum(axis=0)
     # The normal is the direction of least spread: the line direction plus 90 degrees.
     angle = 0.5 * np.arctan2(2 * sxy, sxx - syy) + math.pi / 2
     return P[keep], angle[keep]
@@ -445,44 +465,56 @@ def match_cloud(scans: Sequence[ScanRays]) -> Optional[MatchCloud]:
 
 
 def icp(source: np.ndarray, target: MatchCloud, guess) -> ScanMatch:
-    """Point-to-line ICP: the pose of `source`'s frame in `target`'s, starting from `guess`."""
+    """Point-to-line ICP: the pose of `source`'s frame in `target`'s, starting from `guess`.
+
+    Gauss-Newton on Huber-weighted point-to-line residuals, the correspondence
+    gate shrinking over the first ICP_GATE_ITERATIONS.  Sums are einsum's plain
+    loops (no BLAS), so the result is bit-identical in any process.
+    """
     x, y, th = guess
     q, nq = target.points, target.normals
-    tree = cKDTree(q)   # exact nearest neighbours, built once per match
+    tree = target.tree()   # exact nearest neighbours
     iterations = 0
     for it in range(ICP_ITERATIONS):
         iterations = it + 1
         frac = min(1.0, it / ICP_GATE_ITERATIONS)
         gate = ICP_CORRESPONDENCE_START * (ICP_CORRESPONDENCE_END / ICP_CORRESPONDENCE_START) ** frac
         P = transform_points((x, y, th), source)
-        distance, nearest = tree.query(P)
+        distance, nearest = tree.query(P, distance_upper_bound=gate)
         inlier = distance < gate
-        if inlier.sum() < MATCH_MIN_POINTS:
+        if np.count_nonzero(inlier) < MATCH_MIN_POINTS:
             return ScanMatch((x, y, th), 0.0, math.inf, 0.0, iterations)
-        Pi, qi, ni = P[inlier], q[nearest[inlier]], nq[nearest[inlier]]
-        r = ni[:, 0] * (Pi[:, 0] - qi[:, 0]) + ni[:, 1] * (Pi[:, 1] - qi[:, 1])
-        J = np.column_stack([ni[:, 0], ni[:, 1], ni[:, 1] * Pi[:, 0] - ni[:, 0] * Pi[:, 1]])
+        Pi, near = P[inlier], nearest[inlier]
+        ni = nq[near]
+        d = Pi - q[near]
+        r = ni[:, 0] * d[:, 0] + ni[:, 1] * d[:, 1]
+        J = np.empty((len(r), 3))
+        J[:, 0], J[:, 1] = ni[:, 0], ni[:, 1]
+        J[:, 2] = ni[:, 1] * Pi[:, 0] - ni[:, 0] * Pi[:, 1]
         w = np.minimum(1.0, ICP_HUBER / np.maximum(np.abs(r), 1e-12))
-        H = np.array([[(w * J[:, i] * J[:, j]).sum() for j in range(3)] for i in range(3)])
-        g = np.array([(w * J[:, i] * r).sum() for i in range(3)])
-        step = -np.linalg.solve(H + 1e-9 * np.eye(3), g)
+        wJ = J * w[:, None]
+        H = np.einsum("ni,nj->ij", wJ, J)
+        g = np.einsum("ni,n->i", wJ, r)
+        H[0, 0] += 1e-9
+        H[1, 1] += 1e-9
+        H[2, 2] += 1e-9
+        step = -np.linalg.solve(H, g)
         c, s = math.cos(step[2]), math.sin(step[2])
         x, y, th = c * x - s * y + step[0], s * x + c * y + step[1], wrap_angle(th + step[2])
         if frac >= 1.0 and abs(step[0]) + abs(step[1]) < ICP_CONVERGED and abs(step[2]) < ICP_CONVERGED:
             break
     P = transform_points((x, y, th), source)
-    distance, nearest = tree.query(P)
+    distance, nearest = tree.query(P, distance_upper_bound=ICP_INLIER_DISTANCE)
     inlier = distance < ICP_INLIER_DISTANCE
-    count = int(inlier.sum())
+    count = int(np.count_nonzero(inlier))
     if count < MATCH_MIN_POINTS:
         return ScanMatch((x, y, th), count / len(source), math.inf, 0.0, iterations)
     ni = nq[nearest[inlier]]
-    r = (ni * (P[inlier] - q[nearest[inlier]])).sum(axis=1)
-    info = np.array([[(ni[:, 0] ** 2).sum(), (ni[:, 0] * ni[:, 1]).sum()],
-                     [(ni[:, 0] * ni[:, 1]).sum(), (ni[:, 1] ** 2).sum()]]) / count
+    r = np.einsum("ni,ni->n", ni, P[inlier] - q[nearest[inlier]])
+    info = np.einsum("ni,nj->ij", ni, ni) / count
     weakest = float(np.linalg.eigvalsh(info)[0])
     return ScanMatch((float(x), float(y), float(th)), count / len(source),
-                     float(math.sqrt((r * r).sum() / count)), weakest, iterations)
+                     float(math.sqrt(np.einsum("n,n->", r, r) / count)), weakest, iterations)
 
 
 def match_accepted(match: ScanMatch, min_inlier_fraction: float) -> bool:
