@@ -91,10 +91,10 @@ def drifting_odometry(truth: np.ndarray, seed: int = 3) -> np.ndarray:
     return np.array(odo)
 
 
-def ray_cast(origin, angles: np.ndarray) -> np.ndarray:
+def ray_cast(origin, angles: np.ndarray, segments=SEGMENTS) -> np.ndarray:
     """Distance along each ray from `origin` to the nearest segment (inf if none)."""
-    a = np.array([s[0] for s in SEGMENTS])
-    b = np.array([s[1] for s in SEGMENTS])
+    a = np.array([s[0] for s in segments])
+    b = np.array([s[1] for s in segments])
     d = np.column_stack([np.cos(angles), np.sin(angles)])           # (B, 2)
     e = b - a                                                      # (S, 2)
     w = a - np.asarray(origin)                                     # (S, 2)
@@ -106,10 +106,10 @@ def ray_cast(origin, angles: np.ndarray) -> np.ndarray:
     return np.where(valid, t, np.inf).min(axis=1)
 
 
-def synthetic_scan(pose, mount, rng, stamp: float) -> LaserScan:
+def synthetic_scan(pose, mount, rng, stamp: float, segments=SEGMENTS) -> LaserScan:
     ox, oy, _ = S.compose(pose, (mount[0], mount[1], 0.0))
     angles = pose[2] + mount[3] + SCAN_ANGLE_MIN + SCAN_ANGLE_INCREMENT * np.arange(SCAN_BEAMS)
-    r = ray_cast((ox, oy), angles)
+    r = ray_cast((ox, oy), angles, segments)
     r = r + RANGE_NOISE * rng.normal(size=r.shape)
     r[r > SCAN_RANGE_MAX] = np.inf
     return LaserScan(stamp, "laser", tuple(float(v) for v in r))
@@ -458,6 +458,85 @@ def test_icp_recovers_a_known_offset():
     assert S.match_accepted(match, S.ICP_MIN_INLIER_FRACTION)
     assert math.hypot(match.pose[0] - truth[0], match.pose[1] - truth[1]) < 0.02
     assert abs(match.pose[2] - truth[2]) < 0.005
+
+
+def _scans_at(pose, rng, segments=SEGMENTS):
+    return [S.scan_rays(synthetic_scan(pose, m, rng, 0.0, segments), m) for m in (geo.LASER_FRONT, geo.LASER_BACK)]
+
+
+def test_icp_ignores_moving_obstacles():
+    # Two people (0.5 m boxes) walk near the robot between two scans: their returns
+    # in either scan have no static counterpart, so the correspondence gate and the
+    # Huber weights keep them out of the match.
+    rng = np.random.default_rng(4)
+    pose, moved = (6.0, 2.5, 0.3), (6.4, 2.6, 0.35)
+    people = lambda *xy: [seg for x, y in xy for seg in _rect(x - 0.25, y - 0.25, x + 0.25, y + 0.25)]
+    target = S.match_cloud(_scans_at(pose, rng, SEGMENTS + people((7.3, 2.4), (5.0, 3.2))))
+    source = S.match_cloud(_scans_at(moved, rng, SEGMENTS + people((7.9, 2.9), (5.3, 2.5)))).points
+    truth = S.between(pose, moved)
+    guess = S.compose(truth, (0.05, -0.04, 0.02))   # an odometry-grade guess
+    match = S.icp(source, target, guess)
+    assert S.match_accepted(match, S.ICP_MIN_INLIER_FRACTION)
+    assert math.hypot(match.pose[0] - truth[0], match.pose[1] - truth[1]) < 0.01
+    assert abs(match.pose[2] - truth[2]) < 0.002
+
+
+def test_bad_matches_are_rejected():
+    rng = np.random.default_rng(5)
+    # A scan of another part of the room: too few inliers.
+    target = S.match_cloud(_scans_at((2.0, 2.0, 0.0), rng))
+    elsewhere = S.match_cloud(_scans_at((9.5, 7.0, 2.5), rng)).points
+    assert not S.match_accepted(S.icp(elsewhere, target, (0.0, 0.0, 0.0)), S.ICP_MIN_INLIER_FRACTION)
+    # A corridor (two long parallel walls): nothing pins the position along it.
+    corridor = [((-30.0, -1.0), (30.0, -1.0)), ((30.0, 1.0), (-30.0, 1.0))]
+    cloud = S.match_cloud(_scans_at((0.0, 0.0, 0.0), rng, corridor))
+    along = S.icp(S.match_cloud(_scans_at((0.3, 0.0, 0.0), rng, corridor)).points, cloud, (0.0, 0.0, 0.0))
+    assert along.translation_info < S.ICP_MIN_TRANSLATION_INFO
+    assert not S.match_accepted(along, S.ICP_MIN_INLIER_FRACTION)
+
+
+def test_a_match_far_from_the_odometry_is_not_a_factor():
+    # The odometry claims 0.6 m of travel the scans do not show: ICP cannot bridge
+    # that from the guess, and whatever it returns moves the guess past the gate.
+    rng = np.random.default_rng(6)
+    graph = S.SlamGraph(START, 0.05, MAP_EXTENT)
+    graph.add_keyframe(S.KeyframeInput(0.0, START, tuple(_scans_at(START, rng)), ()))
+    slipped = S.compose(START, (0.6, 0.0, 0.0))
+    graph.add_keyframe(S.KeyframeInput(1.0, slipped, tuple(_scans_at(START, rng)), ()))
+    assert graph.scan_matches == 0
+    assert math.hypot(graph.poses[1][0] - slipped[0], graph.poses[1][1] - slipped[1]) < 0.01
+
+
+def test_a_false_loop_closure_barely_moves_the_map():
+    samples = synthetic_run()
+    graph, _, _, _ = run_pure(samples)
+    before = graph.poses.copy()
+    k = graph.keyframes - 1
+    # Claim the last keyframe sits 1.5 m and 0.5 rad away from where keyframe 5 sees it.
+    wrong = S.ScanMatch(S.compose(S.between(before[5], before[k]), (1.5, 0.0, 0.5)), 1.0, 0.01, 0.5, 1)
+    factors = S.gtsam.NonlinearFactorGraph()
+    S.add_loop_closure_factor(factors, 5, k, wrong)
+    graph.isam.update(factors, S.gtsam.Values())
+    for _ in range(S.LOOP_CLOSURE_EXTRA_UPDATES):
+        graph.isam.update()
+    after = S.gtsam.utilities.extractPose2(graph.isam.calculateEstimate()).reshape(-1, 3)[-len(before):]
+    shift = np.hypot(*(after[:, :2] - before[:, :2]).T)
+    print(f"\nfalse loop closure: keyframes moved by {shift.max() * 1000:.1f} mm at most")
+    assert shift.max() < 0.002   # Huber would let it pull ~5 mm
+
+
+def test_the_first_scans_make_a_keyframe_at_once():
+    # Without scans at t = 0 the first keyframe has none; the first scans anchor the
+    # map immediately, not once the robot has moved (or a second has passed).
+    rng = np.random.default_rng(7)
+    graph = S.SlamGraph(START, 0.05, MAP_EXTENT)
+    state = S.SlamState(keyframe_odometry=START, keyframe_pose=START)
+    state, _, _ = S.slam_step(graph, state, 0.0, START, [])
+    assert graph.keyframes == 1 and not state.keyframe_scanned
+    state, _, _ = S.slam_step(graph, state, 0.2, START, _scans_at(START, rng))
+    assert graph.keyframes == 2 and state.keyframe_scanned
+    state, _, _ = S.slam_step(graph, state, 0.4, START, _scans_at(START, rng))
+    assert graph.keyframes == 2   # then only motion (or time) makes keyframes
 
 
 def test_camera_mount_matches_the_urdf_and_tags_land_in_the_base_frame():

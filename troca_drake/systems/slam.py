@@ -95,10 +95,13 @@ SCAN_MATCH_SIGMAS = (0.003, 0.003, 0.0005)       # m, m, rad
 LOOP_CLOSURE_SIGMAS = (0.005, 0.005, 0.001)      # m, m, rad
 TAG_SIGMAS = (0.05, 0.05, 0.05)                  # m, m, rad
 HUBER_K = 1.345                                  # Huber threshold, in sigmas
+CAUCHY_K = 3.0                                   # Cauchy scale, in sigmas
 SCAN_MATCH_NOISE = gtsam.noiseModel.Robust.Create(
     gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), gtsam.noiseModel.Diagonal.Sigmas(SCAN_MATCH_SIGMAS))
+# A false loop closure (a look-alike shelf bay) is the one gross outlier a scan
+# factor can be: Cauchy's influence falls to zero far out, where Huber's stays.
 LOOP_CLOSURE_NOISE = gtsam.noiseModel.Robust.Create(
-    gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), gtsam.noiseModel.Diagonal.Sigmas(LOOP_CLOSURE_SIGMAS))
+    gtsam.noiseModel.mEstimator.Cauchy.Create(CAUCHY_K), gtsam.noiseModel.Diagonal.Sigmas(LOOP_CLOSURE_SIGMAS))
 TAG_NOISE = gtsam.noiseModel.Robust.Create(
     gtsam.noiseModel.mEstimator.Huber.Create(HUBER_K), gtsam.noiseModel.Diagonal.Sigmas(TAG_SIGMAS))
 
@@ -130,8 +133,10 @@ ICP_MIN_INLIER_FRACTION = 0.5   # sequential matches need this many inliers
 LOOP_MIN_INLIER_FRACTION = 0.6  # loop closures need more
 ICP_MAX_RMS = 0.05              # m; point-to-line RMS of an accepted match
 ICP_MIN_TRANSLATION_INFO = 0.05  # per-point information in the weakest direction (1 = wall-normal)
-ICP_MAX_CORRECTION = 0.5        # m; a sequential match moving the odometry guess more is rejected
-ICP_MAX_CORRECTION_ROTATION = 0.3  # rad
+# A sequential match moving the odometry guess more than this is rejected: beyond the
+# first correspondence gate ICP cannot have found it (paper_factory: at most 6 cm, 0.04 rad).
+ICP_MAX_CORRECTION = 0.3        # m
+ICP_MAX_CORRECTION_ROTATION = 0.15  # rad
 LOOP_CLOSURE_RADIUS = 2.5       # m between the estimates of the current and an older keyframe
 LOOP_CLOSURE_MIN_GAP = 10       # keyframes; nearer ones are the sequential chain
 LOOP_CLOSURE_CANDIDATES = 2     # older keyframes tried per keyframe, nearest first
