@@ -539,6 +539,22 @@ def test_the_first_scans_make_a_keyframe_at_once():
     assert graph.keyframes == 2   # then only motion (or time) makes keyframes
 
 
+def test_tags_are_read_only_when_they_can_matter():
+    calls = []
+
+    def tags():
+        calls.append(1)
+        return (), None
+    graph = S.SlamGraph(START, 0.05, MAP_EXTENT)
+    state = S.SlamState(keyframe_odometry=START, keyframe_pose=START)
+    state, _, _ = S.slam_step(graph, state, 0.0, START, [], tags)
+    assert graph.keyframes == 1 and calls == [1]          # a keyframe reads them
+    state, _, _ = S.slam_step(graph, state, 0.2, START, [], tags)
+    assert calls == [1]                                   # young keyframe, no motion: not read
+    state, _, _ = S.slam_step(graph, state, 0.2 + S.TAG_KEYFRAME_INTERVAL, START, [], tags)
+    assert calls == [1, 1] and graph.keyframes == 1       # old enough for a new tag to count
+
+
 def test_camera_mount_matches_the_urdf_and_tags_land_in_the_base_frame():
     # models/mir100/mir100.urdf: camera_left rpy="-1.832596 0 -0.523599".
     R_urdf = RollPitchYaw(-1.832596, 0.0, -0.523599).ToRotationMatrix().matrix()

@@ -56,7 +56,7 @@ import hashlib
 import math
 import struct
 from dataclasses import dataclass, replace
-from typing import Collection, Optional, Sequence
+from typing import Callable, Collection, Optional, Sequence, Union
 
 import gtsam
 import numpy as np
@@ -70,8 +70,8 @@ from troca_drake.systems.robot import wrap_angle
 
 # ---- keyframes -------------------------------------------------------------------
 
-KEYFRAME_DISTANCE = 0.75                # m of odometry travel that makes a keyframe
-KEYFRAME_ROTATION = math.radians(30)    # rad of odometry turn that makes a keyframe
+KEYFRAME_DISTANCE = 1.0                 # m of odometry travel that makes a keyframe
+KEYFRAME_ROTATION = math.radians(60)    # rad of odometry turn that makes a keyframe
 KEYFRAME_INTERVAL = 4.0                 # s; a slowly creeping robot still gets keyframes ...
 KEYFRAME_CREEP = 0.02                   # m ... once it has moved at least this far
 KEYFRAME_CREEP_ROTATION = math.radians(1.0)  # rad ... or turned this much
@@ -830,7 +830,9 @@ def odometry_at(history, t: float) -> tuple[float, float, float]:
 
 
 def needs_keyframe(state: SlamState, t: float, odometry, scanned: bool,
-                   tags: Sequence[TagMeasurement]) -> bool:
+                   tags: Union[Sequence[TagMeasurement], Callable[[], Sequence[TagMeasurement]]]) -> bool:
+    """Whether to make a keyframe now.  `tags` may be a function giving them: it is
+    called only when the tags decide (a keyframe more than TAG_KEYFRAME_INTERVAL old)."""
     if state.keyframes == 0:
         return True
     d = between(state.keyframe_odometry, odometry)
@@ -845,7 +847,7 @@ def needs_keyframe(state: SlamState, t: float, odometry, scanned: bool,
         # the odometry's error, since every later match is relative to it.
         return True
     if age >= TAG_KEYFRAME_INTERVAL:
-        if any(m.tag_id not in state.keyframe_tags for m in tags):
+        if any(m.tag_id not in state.keyframe_tags for m in (tags() if callable(tags) else tags)):
             return True
         if scanned and not state.keyframe_scanned:   # scans are back: re-anchor soon
             return True
@@ -853,7 +855,7 @@ def needs_keyframe(state: SlamState, t: float, odometry, scanned: bool,
 
 
 def slam_step(graph: SlamGraph, state: SlamState, t: float, odometry,
-              scans: Sequence[ScanRays], tags: Sequence[TagMeasurement] = (),
+              scans: Sequence[ScanRays], tags: Union[Sequence[TagMeasurement], Callable] = (),
               tags_stamp: Optional[float] = None, odometry_delay: float = 0.0
               ) -> tuple[SlamState, tuple[float, float, float], bool]:
     """One SLAM period: maybe a keyframe; returns (state, pose in the map at t, degraded).
@@ -861,7 +863,9 @@ def slam_step(graph: SlamGraph, state: SlamState, t: float, odometry,
     Sensors and odometry are time-aligned as ROS does with TF: the odometry read
     at t is the pose at t - `odometry_delay`; a keyframe sits at its newest scan's
     stamp, and each scan and the tags are moved into it by the odometry between
-    their stamps.  Scans older than SCAN_MAX_AGE are ignored.
+    their stamps.  Scans older than SCAN_MAX_AGE are ignored.  `tags` may be a
+    function giving (tags, tags_stamp), called only if a keyframe needs them (the
+    LeafSystem reads its camera port that way: most periods make no keyframe).
     """
     t = float(t)
     reading = (t - odometry_delay, *(float(v) for v in odometry))
@@ -871,7 +875,20 @@ def slam_step(graph: SlamGraph, state: SlamState, t: float, odometry,
     last_scan_time = t if scanned else state.last_scan_time
     t_kf = max(r.stamp for r in scans) if scanned else reading[0]
     odo_kf = odometry_at(history, t_kf)
+    lazy_tags = tags if callable(tags) else None
+    if lazy_tags is not None:
+        # Read the tags only when they are needed (a keyframe, or deciding on one):
+        # `tags()` gives (tags, tags_stamp); it is called at most once.
+        read: list = []
+
+        def tags():
+            if not read:
+                read.append(lazy_tags())
+            return read[0][0]
     if needs_keyframe(state, t_kf, odo_kf, scanned, tags):
+        if lazy_tags is not None:
+            tags()
+            tags, tags_stamp = read[0]
         # Raw scans are turned into rays only here, when a keyframe needs them.
         scans = [r.rays() if isinstance(r, PendingScan) else r for r in scans]
         at = lambda stamp: between(odo_kf, odometry_at(history, stamp))
@@ -986,11 +1003,14 @@ class Slam(LeafSystem):
             odometry = slam_state.keyframe_odometry
         scans = [r for r in (pending_scan(self._read_scan(p, context), m) for p, m in
                              zip((self._scan_front, self._scan_back), self._laser_mounts)) if r is not None]
-        detections = self._tags.Eval(context) if self._tags.HasValue(context) else None
-        tags = tag_measurements(detections, self._camera_mounts, self._landmark_tags)
+
+        def tags():   # read only if slam_step needs them
+            detections = self._tags.Eval(context) if self._tags.HasValue(context) else None
+            return (tag_measurements(detections, self._camera_mounts, self._landmark_tags),
+                    None if detections is None else float(detections.stamp))
         new_state, pose, degraded = slam_step(
             graph, slam_state, context.get_time(), odometry, scans, tags,
-            None if detections is None else float(detections.stamp), self._odometry_delay)
+            odometry_delay=self._odometry_delay)
         state.get_mutable_abstract_state(int(self._state)).set_value(new_state)
         state.get_mutable_discrete_state(self._pose).set_value(np.array(pose))
         state.get_mutable_discrete_state(self._degraded).set_value(np.array([1.0 if degraded else 0.0]))
