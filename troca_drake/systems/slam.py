@@ -856,7 +856,8 @@ def needs_keyframe(state: SlamState, t: float, odometry, scanned: bool,
 
 def slam_step(graph: SlamGraph, state: SlamState, t: float, odometry,
               scans: Sequence[ScanRays], tags: Union[Sequence[TagMeasurement], Callable] = (),
-              tags_stamp: Optional[float] = None, odometry_delay: float = 0.0
+              tags_stamp: Optional[float] = None, odometry_delay: float = 0.0,
+              more_scans: Optional[Callable[[], Sequence]] = None
               ) -> tuple[SlamState, tuple[float, float, float], bool]:
     """One SLAM period: maybe a keyframe; returns (state, pose in the map at t, degraded).
 
@@ -866,6 +867,8 @@ def slam_step(graph: SlamGraph, state: SlamState, t: float, odometry,
     their stamps.  Scans older than SCAN_MAX_AGE are ignored.  `tags` may be a
     function giving (tags, tags_stamp), called only if a keyframe needs them (the
     LeafSystem reads its camera port that way: most periods make no keyframe).
+    `more_scans`, likewise, gives scans read only for a keyframe: scanners that
+    share one clock (as S300Scanners' do) decide the keyframe by one of them.
     """
     t = float(t)
     reading = (t - odometry_delay, *(float(v) for v in odometry))
@@ -889,6 +892,10 @@ def slam_step(graph: SlamGraph, state: SlamState, t: float, odometry,
         if lazy_tags is not None:
             tags()
             tags, tags_stamp = read[0]
+        if more_scans is not None:
+            scans += [r for r in more_scans() if t - SCAN_MAX_AGE <= r.stamp <= t]
+            t_kf = max(r.stamp for r in scans) if scans else reading[0]
+            odo_kf = odometry_at(history, t_kf)
         # Raw scans are turned into rays only here, when a keyframe needs them.
         scans = [r.rays() if isinstance(r, PendingScan) else r for r in scans]
         at = lambda stamp: between(odo_kf, odometry_at(history, stamp))
@@ -998,19 +1005,31 @@ class Slam(LeafSystem):
     def _update(self, context, state):
         slam_state: SlamState = context.get_abstract_state(int(self._state)).get_value()
         graph = self.graph_for(slam_state)
+        t = context.get_time()
         odometry = self._odometry.Eval(context) if self._odometry.HasValue(context) else None
         if odometry is None:
             odometry = slam_state.keyframe_odometry
-        scans = [r for r in (pending_scan(self._read_scan(p, context), m) for p, m in
-                             zip((self._scan_front, self._scan_back), self._laser_mounts)) if r is not None]
+        # The scanners share a clock: one fresh scan tells whether there are scans and
+        # their stamp, so the other is read only for a keyframe (or if the first is
+        # faulted).  Each read builds a LaserScan upstream: half the reads, half that.
+        readers = [lambda p=p, m=m: pending_scan(self._read_scan(p, context), m)
+                   for p, m in zip((self._scan_front, self._scan_back), self._laser_mounts)]
+        scans, more_scans = [], None
+        for i, read in enumerate(readers):
+            scan = read()
+            if scan is not None and t - SCAN_MAX_AGE <= scan.stamp <= t:
+                scans.append(scan)
+                rest = readers[i + 1:]
+                more_scans = (lambda rest=rest: [r for r in (f() for f in rest) if r is not None]) if rest else None
+                break
 
         def tags():   # read only if slam_step needs them
             detections = self._tags.Eval(context) if self._tags.HasValue(context) else None
             return (tag_measurements(detections, self._camera_mounts, self._landmark_tags),
                     None if detections is None else float(detections.stamp))
         new_state, pose, degraded = slam_step(
-            graph, slam_state, context.get_time(), odometry, scans, tags,
-            odometry_delay=self._odometry_delay)
+            graph, slam_state, t, odometry, scans, tags,
+            odometry_delay=self._odometry_delay, more_scans=more_scans)
         state.get_mutable_abstract_state(int(self._state)).set_value(new_state)
         state.get_mutable_discrete_state(self._pose).set_value(np.array(pose))
         state.get_mutable_discrete_state(self._degraded).set_value(np.array([1.0 if degraded else 0.0]))
