@@ -388,6 +388,15 @@ class MatchCloud:
     points: np.ndarray    # (M, 2) m, base frame
     normals: np.ndarray   # (M, 2)
 
+    def table(self) -> np.ndarray:
+        """(M, 5) rows [x, y, nx, ny, n.p]: what ICP needs of a correspondence, in one gather."""
+        table = self.__dict__.get("_table")
+        if table is None:
+            p, n = self.points, self.normals
+            table = np.column_stack([p, n, n[:, 0] * p[:, 0] + n[:, 1] * p[:, 1]])
+            object.__setattr__(self, "_table", table)
+        return table
+
     def tree(self) -> cKDTree:
         """The points' k-d tree, built on first use and kept (a cloud is matched many times)."""
         tree = self.__dict__.get("_tree")
@@ -424,7 +433,8 @@ def _beam_normals(rays: ScanRays) -> tuple[np.ndarray, np.ndarray]:
     P, hit = rays.ends, rays.hit
     n, K = len(P), NORMAL_BEAMS
     px, py = P[:, 0], P[:, 1]
-    x, y, h = np.pad(px, K, mode="edge"), np.pad(py, K, mode="edge"), np.pad(hit, K, mode="edge")
+    edge = np.clip(np.arange(-K, n + K), 0, n - 1)
+    x, y, h = px[edge], py[edge], hit[edge]
     X, Y, W = np.empty((2 * K + 1, n)), np.empty((2 * K + 1, n)), np.empty((2 * K + 1, n))
     for j in range(2 * K + 1):
         X[j], Y[j] = x[j:j + n], y[j:j + n]
@@ -478,7 +488,7 @@ def icp(source: np.ndarray, target: MatchCloud, guess) -> ScanMatch:
     """
     x, y, th = guess
     q, nq = target.points, target.normals
-    tree = target.tree()   # exact nearest neighbours
+    tree, table = target.tree(), target.table()   # exact nearest neighbours
     iterations = 0
     for it in range(ICP_ITERATIONS):
         iterations = it + 1
@@ -489,13 +499,11 @@ def icp(source: np.ndarray, target: MatchCloud, guess) -> ScanMatch:
         inlier = distance < gate
         if np.count_nonzero(inlier) < MATCH_MIN_POINTS:
             return ScanMatch((x, y, th), 0.0, math.inf, 0.0, iterations)
-        Pi, near = P[inlier], nearest[inlier]
-        ni = nq[near]
-        d = Pi - q[near]
-        r = ni[:, 0] * d[:, 0] + ni[:, 1] * d[:, 1]
-        J = np.empty((len(r), 3))
-        J[:, 0], J[:, 1] = ni[:, 0], ni[:, 1]
-        J[:, 2] = ni[:, 1] * Pi[:, 0] - ni[:, 0] * Pi[:, 1]
+        Pi, A = P[inlier], table[nearest[inlier]]
+        J = np.empty((len(Pi), 3))
+        J[:, :2] = A[:, 2:4]
+        J[:, 2] = A[:, 3] * Pi[:, 0] - A[:, 2] * Pi[:, 1]
+        r = A[:, 2] * Pi[:, 0] + A[:, 3] * Pi[:, 1] - A[:, 4]
         w = np.minimum(1.0, ICP_HUBER / np.maximum(np.abs(r), 1e-12))
         wJ = J * w[:, None]
         H = np.einsum("ni,nj->ij", wJ, J)
