@@ -1,7 +1,7 @@
 """Real-time factors of the factory simulation, measured in one run.
 
     python benchmarks/rtf.py [--robots 1 10 50] [--duration 20] [--long-fleet-duration 10]
-                             [--factory-duration 60] [--out benchmarks/results/rtf.md]
+                             [--factory-duration 60] [--repeat 1] [--out benchmarks/results/rtf.md]
 
 For each fleet size n (a generated scenario, benchmarks/fleet.py) it measures
 
@@ -24,7 +24,10 @@ A RuntimeError from the simulator (a SAP solver failure, say) is caught and
 reported with the simulated time it happened at.  It prints a markdown table
 and writes it, with the date, the machine and the command, to --out.
 Wall time covers Simulator.Initialize and AdvanceTo, not the diagram build
-(reported separately).  Run one benchmark process at a time.
+(reported separately).  Run one benchmark process at a time.  With --repeat N
+each case runs N times and the fastest run is reported (the runs are
+deterministic, so only the wall time differs: on a shared machine the fastest
+is the least disturbed).
 """
 
 from __future__ import annotations
@@ -267,6 +270,16 @@ def report(results: list[Measurement], argv: list[str], load: tuple[float, float
     ])
 
 
+def fastest(measure, repeat: int, *args) -> Measurement:
+    """The fastest of `repeat` runs of one case (a failed run only if every run failed)."""
+    runs = [measure(*args) for _ in range(max(1, repeat))]
+    ok = [m for m in runs if not m.failure] or runs
+    best = min(ok, key=lambda m: m.wall_s)
+    if repeat > 1:
+        best.notes.append(f"fastest of {len(runs)} (wall {', '.join(f'{m.wall_s:.2f}' for m in runs)} s)")
+    return best
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -276,6 +289,8 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"simulated s for fleets of more than {LONG_FLEET} robots")
     parser.add_argument("--factory-duration", type=float, default=60.0,
                         help="simulated s of (c); 0 skips it")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="runs per case; the fastest is reported (for a shared machine)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = parser.parse_args(argv)
 
@@ -286,12 +301,12 @@ def main(argv: list[str] | None = None) -> int:
         scenario = fleet_scenario(n, duration=duration)
         for measure in (measure_plant, measure_drivers,
                         lambda sc, d: measure_drivers(sc, d, senses=True)):
-            m = measure(scenario, duration)
+            m = fastest(measure, args.repeat, scenario, duration)
             print(f"{m.case:<28} n={n:<3} {m.sim_reached:6.1f} s sim in {m.wall_s:7.2f} s wall: "
                   f"RTF {m.rtf:6.1f}{'  FAILED: ' + m.failure if m.failure else ''}", flush=True)
             results.append(m)
     if args.factory_duration > 0:
-        m = measure_factory(args.factory_duration)
+        m = fastest(measure_factory, args.repeat, args.factory_duration)
         print(f"{m.case:<28} n={m.robots:<3} {m.sim_reached:6.1f} s sim in {m.wall_s:7.2f} s wall: "
               f"RTF {m.rtf:6.1f}{'  FAILED: ' + m.failure if m.failure else ''}", flush=True)
         results.append(m)

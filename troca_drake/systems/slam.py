@@ -55,7 +55,7 @@ import functools
 import hashlib
 import math
 import struct
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Callable, Collection, Optional, Sequence, Union
 
 import gtsam
@@ -913,8 +913,10 @@ def slam_step(graph: SlamGraph, state: SlamState, t: float, odometry,
         pose = graph.add_keyframe(KeyframeInput(t_kf, odo_kf, scans, tuple(tags)))
         state = SlamState(graph.keyframes, t_kf, odo_kf, pose, tuple(m.tag_id for m in tags),
                           scanned, last_scan_time, graph.digest, history)
-    else:
-        state = replace(state, last_scan_time=last_scan_time, odometry_history=history)
+    else:   # positional: cheaper than dataclasses.replace, and this runs every period
+        state = SlamState(state.keyframes, state.keyframe_time, state.keyframe_odometry,
+                          state.keyframe_pose, state.keyframe_tags, state.keyframe_scanned,
+                          last_scan_time, state.digest, history)
     pose = compose(state.keyframe_pose, between(state.keyframe_odometry, odometry_at(history, t)))
     return state, pose, t - last_scan_time > SCAN_TIMEOUT
 
@@ -1040,7 +1042,10 @@ class Slam(LeafSystem):
             odometry_delay=self._odometry_delay, more_scans=more_scans)
         state.get_mutable_abstract_state(int(self._state)).set_value(new_state)
         state.get_mutable_discrete_state(self._pose).set_value(np.array(pose))
-        state.get_mutable_discrete_state(self._degraded).set_value(np.array([1.0 if degraded else 0.0]))
+        # `state` starts as a copy of the context's: the flag is written only when it flips.
+        flag = 1.0 if degraded else 0.0
+        if context.get_discrete_state(self._degraded).GetAtIndex(0) != flag:
+            state.get_mutable_discrete_state(self._degraded).set_value(np.array([flag]))
 
     # Outputs of an initial state leave the graph alone: a context made only to
     # look at the ports must not reset the graph of a simulation in progress.
