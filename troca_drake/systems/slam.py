@@ -418,9 +418,11 @@ class ScanMatch:
 
 
 def _thin(points: np.ndarray, limit: int) -> np.ndarray:
-    if len(points) <= limit:
+    """`limit` of the points, evenly spread over their order (integer arithmetic: exact)."""
+    n = len(points)
+    if n <= limit:
         return points
-    return points[np.linspace(0, len(points) - 1, limit).astype(np.int64)]
+    return points[np.arange(limit, dtype=np.int64) * (n - 1) // max(limit - 1, 1)]
 
 
 def _beam_normals(rays: ScanRays) -> tuple[np.ndarray, np.ndarray]:
