@@ -72,6 +72,7 @@ class Measurement:
     sim_reached: float = 0.0
     build_s: float = 0.0
     wall_s: float = 0.0
+    cpu_s: float = 0.0     # this process's CPU time over the same span
     failure: str = ""
     notes: list[str] = field(default_factory=list)
 
@@ -79,11 +80,16 @@ class Measurement:
     def rtf(self) -> float:
         return self.sim_reached / self.wall_s if self.wall_s > 0 else math.nan
 
+    @property
+    def cpu_rtf(self) -> float:
+        """Simulated s per CPU s: what the wall RTF would be alone on a core."""
+        return self.sim_reached / self.cpu_s if self.cpu_s > 0 else math.nan
+
 
 def _advance(simulator: Simulator, m: Measurement, until: float, between=None) -> None:
     """Initialize and advance in CHUNK steps, timing it; record a RuntimeError."""
     context = simulator.get_context()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         simulator.Initialize()
         t = 0.0
@@ -95,6 +101,7 @@ def _advance(simulator: Simulator, m: Measurement, until: float, between=None) -
     except RuntimeError as error:
         m.failure = " ".join(str(error).split())[:300]
     m.wall_s = time.perf_counter() - t0
+    m.cpu_s = time.process_time() - c0
     m.sim_reached = context.get_time()
 
 
@@ -234,8 +241,9 @@ def _drake_version() -> str:
 
 def table(results: list[Measurement]) -> str:
     plant_rtf = {m.robots: m.rtf for m in results if m.case.startswith("(a)")}
-    rows = ["| case | robots | simulated s | build s | wall s | RTF | (b)/(a) | solver failure | notes |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- |"]
+    rows = ["| case | robots | simulated s | build s | wall s | RTF | CPU s | RTF (CPU) | (b)/(a) "
+            "| solver failure | notes |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- |"]
     for m in results:
         ratio = ""
         if m.case.startswith("(b)") and m.robots in plant_rtf:
@@ -243,7 +251,7 @@ def table(results: list[Measurement]) -> str:
         failure = f"yes, at t={m.sim_reached:.2f} s: {m.failure}" if m.failure else "no"
         sim = f"{m.sim_reached:.1f}" + ("" if m.failure else "")
         rows.append(f"| {m.case} | {m.robots} | {sim} | {m.build_s:.2f} | {m.wall_s:.2f} | {m.rtf:.1f} "
-                    f"| {ratio} | {failure} | {'; '.join(m.notes)} |")
+                    f"| {m.cpu_s:.2f} | {m.cpu_rtf:.1f} | {ratio} | {failure} | {'; '.join(m.notes)} |")
     return "\n".join(rows)
 
 
@@ -260,7 +268,9 @@ def report(results: list[Measurement], argv: list[str], load: tuple[float, float
         f"- 1-min load average before / after: {load[0]:.2f} / {load[1]:.2f} (this run adds about 1;",
         "  well above that, another process shared the 2 cores: rerun on a quiet machine)",
         "",
-        "RTF = simulated seconds / wall seconds of Simulator.Initialize + AdvanceTo (build excluded).",
+        "RTF = simulated seconds / wall seconds of Simulator.Initialize + AdvanceTo (build excluded);",
+        "RTF (CPU) the same over this process's CPU seconds, which other processes on a shared",
+        "machine inflate far less than the wall time (they still slow it through shared caches).",
         "(a) bare plant with constant desired states; (b) factory.build(controller=\"none\") with every",
         "robot shuttling 3 m ahead and back through its move_to_position input; (c) the scripted",
         "controller on scenarios/paper_factory.yaml.  Fleets: benchmarks/fleet.py.",
@@ -303,7 +313,8 @@ def main(argv: list[str] | None = None) -> int:
                         lambda sc, d: measure_drivers(sc, d, senses=True)):
             m = fastest(measure, args.repeat, scenario, duration)
             print(f"{m.case:<28} n={n:<3} {m.sim_reached:6.1f} s sim in {m.wall_s:7.2f} s wall: "
-                  f"RTF {m.rtf:6.1f}{'  FAILED: ' + m.failure if m.failure else ''}", flush=True)
+                  f"RTF {m.rtf:6.1f} (CPU {m.cpu_rtf:6.1f}){'  FAILED: ' + m.failure if m.failure else ''}",
+                  flush=True)
             results.append(m)
     if args.factory_duration > 0:
         m = fastest(measure_factory, args.repeat, args.factory_duration)
