@@ -16,6 +16,14 @@ world side of the robot interface (outside the mind):
 * the occupancy map: log-odds counts of the scans ray-traced at the optimised
   keyframe poses (the metric map), and the landmarks (the semantic map).
 
+Accuracy rests on two things (paper_factory, 3 robots and people, 600 s: ATE
+0.18 -> 0.02 m).  First, the map is anchored to the first scans at once, not to
+a keyframe the odometry placed.  Second, the scan-factor sigmas (3 mm, 0.5 mrad)
+match the measured accuracy of accepted matches, so the odometry's per-robot
+bias cannot pull the chain.  A sequential match must agree with the odometry
+within ICP_MAX_CORRECTION, and loop closures carry a Cauchy kernel, so a false
+closure has almost no pull.
+
 Ports:
   inputs   odometry (3: x, y, theta, the base driver's drifting odometry),
            scan_front, scan_back (abstract ``LaserScan``; ``ranges=()`` while the
@@ -25,6 +33,10 @@ Ports:
            degraded (1: 1.0 while running on odometry alone: no scan for more
            than SCAN_TIMEOUT), landmarks (abstract tuple of ``Landmark``),
            occupancy_map (abstract ``OccupancyMap``, computed on demand, memoised)
+
+Cost: a period without a keyframe reads the odometry and one scanner; the
+second scanner (they share a clock) and the camera are read only for a
+keyframe, or for the tags when they can decide one.
 
 Time alignment: a keyframe sits at its newest scan's stamp; the odometry is
 interpolated there from the last two readings (a reading at t is the pose at
