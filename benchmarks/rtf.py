@@ -1,7 +1,7 @@
 """Real-time factors of the factory simulation, measured in one run.
 
     python benchmarks/rtf.py [--robots 1 10 50] [--duration 20] [--long-fleet-duration 10]
-                             [--factory-duration 60] [--out benchmarks/results/rtf.md]
+                             [--factory-duration 60] [--repeat 1] [--out benchmarks/results/rtf.md]
 
 For each fleet size n (a generated scenario, benchmarks/fleet.py) it measures
 
@@ -24,7 +24,10 @@ A RuntimeError from the simulator (a SAP solver failure, say) is caught and
 reported with the simulated time it happened at.  It prints a markdown table
 and writes it, with the date, the machine and the command, to --out.
 Wall time covers Simulator.Initialize and AdvanceTo, not the diagram build
-(reported separately).  Run one benchmark process at a time.
+(reported separately).  Run one benchmark process at a time.  With --repeat N
+each case runs N times and the fastest run is reported (the runs are
+deterministic, so only the wall time differs: on a shared machine the fastest
+is the least disturbed).
 """
 
 from __future__ import annotations
@@ -69,6 +72,7 @@ class Measurement:
     sim_reached: float = 0.0
     build_s: float = 0.0
     wall_s: float = 0.0
+    cpu_s: float = 0.0     # this process's CPU time over the same span
     failure: str = ""
     notes: list[str] = field(default_factory=list)
 
@@ -76,11 +80,16 @@ class Measurement:
     def rtf(self) -> float:
         return self.sim_reached / self.wall_s if self.wall_s > 0 else math.nan
 
+    @property
+    def cpu_rtf(self) -> float:
+        """Simulated s per CPU s: what the wall RTF would be alone on a core."""
+        return self.sim_reached / self.cpu_s if self.cpu_s > 0 else math.nan
+
 
 def _advance(simulator: Simulator, m: Measurement, until: float, between=None) -> None:
     """Initialize and advance in CHUNK steps, timing it; record a RuntimeError."""
     context = simulator.get_context()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         simulator.Initialize()
         t = 0.0
@@ -92,6 +101,7 @@ def _advance(simulator: Simulator, m: Measurement, until: float, between=None) -
     except RuntimeError as error:
         m.failure = " ".join(str(error).split())[:300]
     m.wall_s = time.perf_counter() - t0
+    m.cpu_s = time.process_time() - c0
     m.sim_reached = context.get_time()
 
 
@@ -231,8 +241,9 @@ def _drake_version() -> str:
 
 def table(results: list[Measurement]) -> str:
     plant_rtf = {m.robots: m.rtf for m in results if m.case.startswith("(a)")}
-    rows = ["| case | robots | simulated s | build s | wall s | RTF | (b)/(a) | solver failure | notes |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- |"]
+    rows = ["| case | robots | simulated s | build s | wall s | RTF | CPU s | RTF (CPU) | (b)/(a) "
+            "| solver failure | notes |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- |"]
     for m in results:
         ratio = ""
         if m.case.startswith("(b)") and m.robots in plant_rtf:
@@ -240,7 +251,7 @@ def table(results: list[Measurement]) -> str:
         failure = f"yes, at t={m.sim_reached:.2f} s: {m.failure}" if m.failure else "no"
         sim = f"{m.sim_reached:.1f}" + ("" if m.failure else "")
         rows.append(f"| {m.case} | {m.robots} | {sim} | {m.build_s:.2f} | {m.wall_s:.2f} | {m.rtf:.1f} "
-                    f"| {ratio} | {failure} | {'; '.join(m.notes)} |")
+                    f"| {m.cpu_s:.2f} | {m.cpu_rtf:.1f} | {ratio} | {failure} | {'; '.join(m.notes)} |")
     return "\n".join(rows)
 
 
@@ -257,7 +268,9 @@ def report(results: list[Measurement], argv: list[str], load: tuple[float, float
         f"- 1-min load average before / after: {load[0]:.2f} / {load[1]:.2f} (this run adds about 1;",
         "  well above that, another process shared the 2 cores: rerun on a quiet machine)",
         "",
-        "RTF = simulated seconds / wall seconds of Simulator.Initialize + AdvanceTo (build excluded).",
+        "RTF = simulated seconds / wall seconds of Simulator.Initialize + AdvanceTo (build excluded);",
+        "RTF (CPU) the same over this process's CPU seconds, which other processes on a shared",
+        "machine inflate far less than the wall time (they still slow it through shared caches).",
         "(a) bare plant with constant desired states; (b) factory.build(controller=\"none\") with every",
         "robot shuttling 3 m ahead and back through its move_to_position input; (c) the scripted",
         "controller on scenarios/paper_factory.yaml.  Fleets: benchmarks/fleet.py.",
@@ -265,6 +278,16 @@ def report(results: list[Measurement], argv: list[str], load: tuple[float, float
         table(results),
         "",
     ])
+
+
+def fastest(measure, repeat: int, *args) -> Measurement:
+    """The fastest of `repeat` runs of one case (a failed run only if every run failed)."""
+    runs = [measure(*args) for _ in range(max(1, repeat))]
+    ok = [m for m in runs if not m.failure] or runs
+    best = min(ok, key=lambda m: m.wall_s)
+    if repeat > 1:
+        best.notes.append(f"fastest of {len(runs)} (wall {', '.join(f'{m.wall_s:.2f}' for m in runs)} s)")
+    return best
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -276,6 +299,8 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"simulated s for fleets of more than {LONG_FLEET} robots")
     parser.add_argument("--factory-duration", type=float, default=60.0,
                         help="simulated s of (c); 0 skips it")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="runs per case; the fastest is reported (for a shared machine)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = parser.parse_args(argv)
 
@@ -286,12 +311,13 @@ def main(argv: list[str] | None = None) -> int:
         scenario = fleet_scenario(n, duration=duration)
         for measure in (measure_plant, measure_drivers,
                         lambda sc, d: measure_drivers(sc, d, senses=True)):
-            m = measure(scenario, duration)
+            m = fastest(measure, args.repeat, scenario, duration)
             print(f"{m.case:<28} n={n:<3} {m.sim_reached:6.1f} s sim in {m.wall_s:7.2f} s wall: "
-                  f"RTF {m.rtf:6.1f}{'  FAILED: ' + m.failure if m.failure else ''}", flush=True)
+                  f"RTF {m.rtf:6.1f} (CPU {m.cpu_rtf:6.1f}){'  FAILED: ' + m.failure if m.failure else ''}",
+                  flush=True)
             results.append(m)
     if args.factory_duration > 0:
-        m = measure_factory(args.factory_duration)
+        m = fastest(measure_factory, args.repeat, args.factory_duration)
         print(f"{m.case:<28} n={m.robots:<3} {m.sim_reached:6.1f} s sim in {m.wall_s:7.2f} s wall: "
               f"RTF {m.rtf:6.1f}{'  FAILED: ' + m.failure if m.failure else ''}", flush=True)
         results.append(m)
