@@ -66,10 +66,12 @@ def test_missing_scenario_file_is_exit_code_2(tmp_path, capsys):
     assert cli.main(["diagram", str(missing), "--out", str(tmp_path / "z")]) == 2
 
 
-def test_unbuilt_controller_is_exit_code_2(one_cell_path, tmp_path, capsys):
-    code = cli.main(["run", str(one_cell_path), "--duration", "1", "--quiet", "--no-replay",
+def test_troca_controller_runs_from_the_command_line(one_cell_path, tmp_path):
+    code = cli.main(["run", str(one_cell_path), "--duration", "2", "--quiet", "--no-replay",
                      "--out", str(tmp_path / "b"), "--controller", "troca"])
-    assert code == 2 and "troca" in capsys.readouterr().err
+    assert code == 0
+    m = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert set(m["mind"]["troca_1"]["drives"]) >= {"Energy", "Transportation", "HumanCare"}
 
 
 def test_usage_errors_exit_through_argparse(capsys):

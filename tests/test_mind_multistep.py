@@ -318,7 +318,7 @@ def test_provide_transportation_asks_a_person_after_two_failed_picks(transport):
     kinds = []
     for attempt in range(ms.MAX_PICK_RETRIES + 1):
         out, memory = serve(transport, {"percept": pmo(time=attempt + 1.0, grants=(grant,)), "transportation_drive": weak,
-                                        "plan_progress": progress(memory.plan, FAILED_PLAN, "pick 70 failed: no package")},
+                                        "plan_progress": progress(memory.plan, FAILED_PLAN, "pick 70 failed: gripper slipped")},
                             memory)
         kinds.append(out["plan"].value.steps[-1].param("kind"))
     # The first failure is retried; after the second the robot asks an operator (paper: asking people).
@@ -335,6 +335,20 @@ def test_provide_transportation_asks_a_person_after_two_failed_picks(transport):
     out, _ = serve(transport, {"percept": pmo(time=5.0, grants=(grant,), help_answers=((8, "pick_failed", "retry"),)),
                                "transportation_drive": weak, "plan_progress": progress(ask, DONE)}, asked)
     assert [s.behavior for s in out["plan"].value.steps].count("Pick") == 1
+
+
+def test_a_pick_that_finds_no_package_reports_it_missing_and_asks(transport):
+    grant = Grant(8, 201, "shelf_1.L0S0", "a_out")
+    memory = replace(ms.ProvideTransportationCodelet.memory, extra=("claim", 8))
+    weak = drive_memory("Transportation", 0.1)
+    out, memory = serve(transport, {"percept": pmo(grants=(grant,)), "transportation_drive": weak}, memory)
+    out, memory = serve(transport, {"percept": pmo(time=1.0, grants=(grant,)), "transportation_drive": weak,
+                                    "plan_progress": progress(memory.plan, FAILED_PLAN,
+                                                              "pick 70 failed: no package within 3 cm")}, memory)
+    steps = out["plan"].value.steps
+    assert [s.param("kind") for s in steps] == ["inventory_report", "help_request", "failed"]
+    assert steps[0].param("checked") == ("shelf_1.L0S0",) and steps[0].param("seen") == ()
+    assert steps[1].param("situation") == "package_missing"
 
 
 def test_provide_transportation_does_not_reclaim_a_rejected_request(transport):

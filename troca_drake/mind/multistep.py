@@ -567,6 +567,24 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
     if status == FAILED_PLAN and kind == "serve" and grant is not None:
         why = _reason(inputs, memory)
         limit = MAX_PICK_RETRIES if "pick" in why else MAX_MOVE_RETRIES
+        if "no package" in why:
+            # The package is not where the GM says: tell it (an inventory report of the
+            # pickup, checked and empty), ask a person, and give the request back.
+            pickup = fmap.locations.get(grant.pickup)
+            steps = [PlanStep("Communication", (("kind", "inventory_report"), ("checked", (grant.pickup,)),
+                                                ("seen", ())), termination=("message_sent", "?")),
+                     PlanStep("Communication", (("kind", "help_request"), ("request_id", grant.request_id),
+                                                ("situation", "package_missing"),
+                                                ("question", f"{me}: package {grant.tag} is not at {grant.pickup}. "
+                                                             f"Wait for it or cancel?"),
+                                                ("options", ("wait", "cancel"))), termination=("message_sent", "?")),
+                     failure_step(grant.request_id, f"package {grant.tag} missing at {grant.pickup}")]
+            if pickup is None:
+                steps = steps[1:]
+            plan, memory = new_plan(memory, me, steps, COMMITTED_ACTIVATION, f"report {grant.tag} missing")
+            memory = replace(memory, plan=plan, extra=("fail", grant.request_id),
+                             avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0)
+            return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
         if "pick" in why and memory.retries >= limit and not memory.extra[2:]:
             # Paper: communication with human operators to solve problems.
             step = PlanStep("Communication", (("kind", "help_request"), ("request_id", grant.request_id),

@@ -63,10 +63,6 @@ SWEEP_STRIDE = 4           # beams used by the coverage sweep
 REGION = 3.0               # m, side of a visiting region
 VISIT_RADIUS = 1.5         # m, the robot visits the regions within this distance
 AT_LOCATION = 0.12         # m, a package tag this close to a location's grasp point stands there
-CHECK_DISTANCE = 1.5       # m, a location tag seen this close, in CHECK_VIEWS frames over at least
-CHECK_VIEWS = 3            # CHECK_SPAN s (within VIEW_WINDOW), counts as the location checked: a
-CHECK_SPAN = 0.5           # package standing there would be seen too (the GM takes "checked and
-VIEW_WINDOW = 5.0          # not seen" as missing)
 MISSING_AFTER = 2.0        # s, a checked location whose expected package has not been seen for this long
 RECENT = 24                # answers / rejections / sightings kept
 TAG_FRESH = 0.5            # s, a tag seen this recently is "visible"
@@ -158,7 +154,6 @@ class PerceptionMemory:
     checked: tuple = ()                   # (location, time) unreported
     reported: tuple = ()                  # keys of inventory reports already accepted
     frontiers: tuple = ()                 # as of the last coverage update
-    views: tuple = ()                     # (location, first seen, last seen, frames) of close looks
     peers: tuple = ()                     # traffic.PeerIntent by name
     operator_messages: tuple = ()         # (ref, user, text) received, newest last
     help_answers: tuple = ()              # (request_id, situation, choice), newest last
@@ -440,8 +435,10 @@ def _inventory(mem: PerceptionMemory, visible: tuple[PerceivedTag, ...], cargo: 
 
     Packages on board or granted to this robot are its own errand, not inventory."""
     sightings = [s for s in mem.sightings if t - s[2] <= 60.0]
+    # Locations are not reported "checked" from a look: the GM takes "checked and not seen"
+    # as missing, and a package tag can be out of view while its location's tag is in it.
+    # A missing package is reported by the pick that finds nothing (ProvideTransportation).
     checked = [c for c in mem.checked if t - c[1] <= 60.0]
-    views = {v[0]: v for v in mem.views if t - v[2] <= VIEW_WINDOW}
     mine = set(cargo) | {g.tag for g in mem.grants}
     for tag in visible:
         if tag.kind in ("package", "unknown") and tag.id not in mine:
@@ -449,14 +446,6 @@ def _inventory(mem: PerceptionMemory, visible: tuple[PerceivedTag, ...], cargo: 
             loc = _nearest_location(fmap, tag)
             if loc is not None:
                 sightings = [s for s in sightings if s[1] != tag.id] + [(loc, tag.id, t)]
-        elif tag.kind in ("spot", "shelf_slot") and tag.distance <= CHECK_DISTANCE:
-            # "Checked" tells the GM that whatever it registers there and we did not see is
-            # missing: only after a steady close look (several frames over half a second).
-            first, _, count = views.get(tag.name, (tag.name, t, t, 0))[1:]
-            views[tag.name] = (tag.name, first, t, count + 1)
-            if count + 1 >= CHECK_VIEWS and t - first >= CHECK_SPAN:
-                checked = [c for c in checked if c[0] != tag.name] + [(tag.name, t)]
-    mem = replace(mem, views=tuple(sorted(views.values())))
     expected = {}
     for tag, kind, _, location in mem.tag_info:
         if kind == "package" and location in fmap.locations and tag not in cargo:
