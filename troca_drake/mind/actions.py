@@ -83,14 +83,22 @@ def previous_move(plan: Plan) -> tuple[float, float, float] | None:
 
 
 def move_to_location_proc(inputs: dict, memory, params):
+    """A MoveToLocation step -> moveToPosition.  Memory: the plan id of the last move sent."""
     plan, step, evaluation = executive(inputs)
-    if step is None or step.behavior != "MoveToLocation":
+    if step is None:
+        return {"mir100": None}, memory
+    if step.behavior != "MoveToLocation":
+        if memory is not None and memory != plan.plan_id:
+            # Another plan took over while this one's move may still be driving: stop it
+            # (a non-motion step, such as a claim, must not leave the base turning).
+            cmd = MoveToPosition(step.command_id, 0.0, 0.0, 0.0, hold=True)
+            return {"mir100": MemoryObject("MoveToLocation", cmd, evaluation)}, plan.plan_id
         return {"mir100": None}, memory
     if step.param("hold"):
         cmd = MoveToPosition(step.command_id, 0.0, 0.0, 0.0, hold=True)
     else:
         cmd = MoveToPosition(step.command_id, step.param("x"), step.param("y"), step.param("theta"))
-    return {"mir100": MemoryObject("MoveToLocation", cmd, evaluation)}, memory
+    return {"mir100": MemoryObject("MoveToLocation", cmd, evaluation)}, plan.plan_id
 
 
 class MoveToLocationCodelet(Codelet):

@@ -108,6 +108,7 @@ class MultistepMemory:
     extra: tuple = ()             # codelet-specific small state
     request: PlanRequest | None = None   # the open request to System 2
     requested_at: float = 0.0
+    requested_from: tuple = ()    # the robot's (x, y) when it asked
     request_serial: int = 0
     system2: bool = False         # System 2 is wired to the global input (the agent sets it)
     traffic: object = None        # AvoidCollision: the negotiation with other robots (traffic.TrafficState)
@@ -223,6 +224,7 @@ def _global_plan(inputs: dict, requester: str) -> Plan | None:
 
 
 SYSTEM2_TIMEOUT = 5.0     # s, without an answer the codelet falls back on its static plan
+STALE_MOVE = 0.3          # m, a plan answering a request made farther from here is outdated
 WAITING = "waiting"
 
 
@@ -237,11 +239,18 @@ def ask_system2(inputs: dict, memory: MultistepMemory, requester: str, goal: str
     request = memory.request
     # A request stays open until answered or timed out, even when its params move on (new
     # frontiers every sweep): renewing it would restart the wait and could starve the codelet.
+    p = _percept(inputs)
+    here = (p.x, p.y) if p is not None else ()
     if request is None or request.goal != goal:
         request = PlanRequest(requester, goal, params, activation, memory.request_serial + 1)
-        memory = replace(memory, request=request, requested_at=t, request_serial=request.serial)
+        memory = replace(memory, request=request, requested_at=t, request_serial=request.serial,
+                         requested_from=here)
     plan = _global_plan(inputs, requester)
     if plan is not None and plan.request_serial == request.serial:
+        if here and memory.requested_from and \
+                math.hypot(here[0] - memory.requested_from[0], here[1] - memory.requested_from[1]) > STALE_MOVE:
+            # Planned from where the robot was: outdated now (its first leg starts elsewhere).
+            return WAITING, replace(memory, request=None)
         return plan, replace(memory, request=None)
     if t - memory.requested_at > SYSTEM2_TIMEOUT:
         return None, replace(memory, request=None)
