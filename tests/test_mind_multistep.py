@@ -271,7 +271,7 @@ def test_provide_transportation_serves_a_granted_request(transport, fmap):
     assert (before_pick.param("x"), before_pick.param("y"), before_pick.param("theta")) == pytest.approx(pickup.approach)
     before_place = plan.steps[place_i - 1]
     assert (before_place.param("x"), before_place.param("y"), before_place.param("theta")) == pytest.approx(dest.approach)
-    assert dict(pick.params) == {"tag": 201, "slot": 0, "location": "shelf_1.L0S0"}
+    assert dict(pick.params) == {"tag": 201, "slot": 0, "location": "shelf_1.L0S0", "retry": False}
     assert pick.precondition == ("slot_empty", 0) and pick.termination == ("arm_succeeded", pick.command_id)
     assert picked.param("kind") == "picked" and picked.termination == (
         "message_sent", ms.message_key("picked", 8, picked.command_id))
@@ -342,9 +342,14 @@ def test_a_pick_that_finds_no_package_reports_it_missing_and_asks(transport):
     memory = replace(ms.ProvideTransportationCodelet.memory, extra=("claim", 8))
     weak = drive_memory("Transportation", 0.1)
     out, memory = serve(transport, {"percept": pmo(grants=(grant,)), "transportation_drive": weak}, memory)
+    nothing = "pick 70 failed: no package within 3 cm"
+    # The first miss is tried again, at the map's grasp point.
     out, memory = serve(transport, {"percept": pmo(time=1.0, grants=(grant,)), "transportation_drive": weak,
-                                    "plan_progress": progress(memory.plan, FAILED_PLAN,
-                                                              "pick 70 failed: no package within 3 cm")}, memory)
+                                    "plan_progress": progress(memory.plan, FAILED_PLAN, nothing)}, memory)
+    retry = next(s for s in out["plan"].value.steps if s.behavior == "Pick")
+    assert retry.param("retry") is True
+    out, memory = serve(transport, {"percept": pmo(time=2.0, grants=(grant,)), "transportation_drive": weak,
+                                    "plan_progress": progress(memory.plan, FAILED_PLAN, nothing)}, memory)
     steps = out["plan"].value.steps
     assert [s.param("kind") for s in steps] == ["inventory_report", "help_request", "failed"]
     assert steps[0].param("checked") == ("shelf_1.L0S0",) and steps[0].param("seen") == ()

@@ -44,6 +44,7 @@ from troca_drake.systems.scripted import pose_in_robot
 
 TAG_FRESH_FOR_PICK = 60.0     # s, a sighting this recent can place the pick
 TAG_AT_LOCATION = 0.15        # m, ... if it lies this close to the location's grasp point
+TAG_TRUSTED_BEYOND = 0.04     # m, ... and farther than this from it (the sighting's own error is ~2 cm)
 STATUS_PERIOD = 2.0           # s, the GM reopens a silent robot's requests after 10 s
 QUERY_PERIOD = 15.0           # s, requests_query (the GM also broadcasts every change)
 INVENTORY_PERIOD = 10.0       # s, at most one inventory report this often
@@ -119,7 +120,10 @@ def pick_pose(p: Percept, plan: Plan, step: PlanStep, fmap: FactoryMap) -> tuple
     grasp = loc.grasp if loc is not None else None
     seen = p.known_tag(tag)
     if seen is not None and p.time - seen.seen_at <= TAG_FRESH_FOR_PICK and grasp is not None \
-            and math.hypot(seen.x - grasp[0], seen.y - grasp[1]) <= TAG_AT_LOCATION and not step.param("retry"):
+            and TAG_TRUSTED_BEYOND < math.hypot(seen.x - grasp[0], seen.y - grasp[1]) <= TAG_AT_LOCATION \
+            and not step.param("retry"):
+        # The tag shows the package standing off its place: pick where it is seen.  Closer
+        # than that, the map's grasp point from the reached pose is the more accurate.
         return pose_in_robot(p.pose, (seen.x, seen.y, seen.z, grasp[3])), "tag"
     at = previous_move(plan) or p.pose
     if grasp is None:

@@ -63,6 +63,9 @@ CHARGED_LEVEL = 0.9           # state of charge at which charging ends
 COMMITTED_ACTIVATION = 0.7    # a granted transport, whatever the Transportation drive says
 TRAFFIC_ACTIVATION = 0.95     # giving way to a robot subsumes every errand, below the safety stops
 ASK_AFTER = 60.0              # s of a human-care stop before asking an operator to clear the way
+RETREAT_AFTER = 15.0          # s of a stop with the person standing still before backing off from them
+RETREAT_STEP = 1.0            # m, at most
+STILL_SPEED = 0.1             # m/s
 SECURITY_DISTANCE = 1.0       # m, HumanCare: stop while a human is this close (scenario mind.security_distance)
 CLEAR_MARGIN = 0.3            # m, resume only once the human is this much farther
 CLEARANCE = geo.FOOTPRINT_RADIUS + 0.15   # m, AvoidCollision keeps obstacle points this far from the centre
@@ -433,6 +436,21 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
                                          ("human_clear", security_distance + CLEAR_MARGIN)))
             plan, memory = new_plan(memory, me, [step], 1.0, "waiting for a human to pass")
             memory = replace(memory, extra=("hold", errand), note="human", hold_since=p.time)
+        humans = [o for o in p.obstacles if o.kind == "human"]
+        still = all(math.hypot(o.vx, o.vy) < STILL_SPEED for o in humans)
+        if humans and still and memory.note == "human" and p.time - memory.hold_since >= RETREAT_AFTER \
+                and params.grid is not None:
+            # People give way to robots: one who stands and waits for us is waiting for us to
+            # move.  Back off, away from them, to beyond the security distance, and wait there.
+            rims = np.concatenate([obstacle_points(replace(p, obstacles=(o,))) for o in humans])
+            target = mg.clearance_correction(rims, p.pose[:2], security_distance + CLEAR_MARGIN + geo.BASE_LENGTH / 2,
+                                             max_step=RETREAT_STEP)
+            if target is not None and params.grid.is_free(params.grid.cell_of(*target)):
+                hold = PlanStep("MoveToLocation", (("hold", True), ("label", "waiting for a human")),
+                                termination=("human_clear", security_distance + CLEAR_MARGIN))
+                plan, memory = new_plan(memory, me, [move_step(target[0], target[1], p.theta, "making way"), hold],
+                                        1.0, "making way for a human")
+                memory = replace(memory, extra=("hold", errand), note="retreated")
         if params.robot and p.time - memory.hold_since >= ASK_AFTER and p.time - memory.asked_at >= ASK_AFTER:
             # A person keeps blocking the passage: ask an operator to clear it (the robot keeps waiting).
             rid = min((g.request_id for g in p.grants), default=0)
@@ -495,9 +513,10 @@ def reachable_locations(fmap: FactoryMap) -> frozenset:
     return frozenset(name for name, loc in fmap.locations.items() if arm_reaches(loc))
 
 
-def pick_steps(grant, slot: int, location) -> list[PlanStep]:
-    """Pick the granted package into `slot` at `location` (the robot at its approach), then say so."""
-    return [PlanStep("Pick", (("tag", grant.tag), ("slot", slot), ("location", location.name)),
+def pick_steps(grant, slot: int, location, retry: bool = False) -> list[PlanStep]:
+    """Pick the granted package into `slot` at `location` (the robot at its approach), then say so.
+    A retry picks at the map's grasp point whatever the camera saw."""
+    return [PlanStep("Pick", (("tag", grant.tag), ("slot", slot), ("location", location.name), ("retry", retry)),
                      precondition=("slot_empty", slot), termination=("arm_succeeded", "?")),
             PlanStep("Communication", (("kind", "picked"), ("request_id", grant.request_id), ("tag", grant.tag)),
                      termination=("message_sent", "?"))]
@@ -512,7 +531,7 @@ def place_steps(grant, slot: int, location) -> list[PlanStep]:
 
 
 def transport_steps(grid: OccupancyGrid, p: Percept, fmap: FactoryMap, grant, slot: int,
-                    carrying: bool) -> list[PlanStep] | None:
+                    carrying: bool, retry: bool = False) -> list[PlanStep] | None:
     pickup, dest = fmap.locations.get(grant.pickup), fmap.locations.get(grant.destination)
     if dest is None or (pickup is None and not carrying):
         return None
@@ -522,7 +541,7 @@ def transport_steps(grid: OccupancyGrid, p: Percept, fmap: FactoryMap, grant, sl
         to_pickup = route_steps(grid, here, pickup.approach, f"pickup {pickup.name}")
         if to_pickup is None:
             return None
-        steps += to_pickup + pick_steps(grant, slot, pickup)
+        steps += to_pickup + pick_steps(grant, slot, pickup, retry)
         here = pickup.approach
     to_dest = route_steps(grid, here, dest.approach, f"deliver {dest.name}")
     if to_dest is None:
@@ -576,7 +595,7 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
     if status == FAILED_PLAN and kind == "serve" and grant is not None:
         why = _reason(inputs, memory)
         limit = MAX_PICK_RETRIES if "pick" in why else MAX_MOVE_RETRIES
-        if "no package" in why:
+        if "no package" in why and memory.retries >= 1:
             # The package is not where the GM says: tell it (an inventory report of the
             # pickup, checked and empty), ask a person, and give the request back.
             pickup = fmap.locations.get(grant.pickup)
@@ -631,7 +650,7 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
         if plan is None:
             if slot < 0:
                 return _write(me, None, activation), memory
-            steps = transport_steps(grid, p, fmap, grant, slot, carrying)
+            steps = transport_steps(grid, p, fmap, grant, slot, carrying, retry=memory.retries > 0)
             if steps is None:
                 plan, memory = new_plan(memory, me, [failure_step(grant.request_id, "no route")],
                                         COMMITTED_ACTIVATION, f"give up request {grant.request_id}")
