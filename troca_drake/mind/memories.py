@@ -263,6 +263,8 @@ class Plan:
     activation: float = 0.0
     purpose: str = ""             # for the display and logs, e.g. "deliver 200 to shelf_1.L1S1"
     request_serial: int = -1      # the PlanRequest serial a System 2 plan answers (-1: a static plan)
+    origin: tuple = ()            # (x, y) the robot planned from: a plan not started by the time
+                                  # the robot is elsewhere is outdated (its first leg starts there)
 
     @property
     def step(self) -> PlanStep | None:

@@ -136,10 +136,24 @@ def number_plan(plan_id: int, requester: str, steps: list[PlanStep], activation:
 
 
 def new_plan(memory: MultistepMemory, requester: str, steps: list[PlanStep], activation: float,
-             purpose: str) -> tuple[Plan, MultistepMemory]:
+             purpose: str, origin: tuple = ()) -> tuple[Plan, MultistepMemory]:
     """A System 1 (static) plan: plan_id = serial * 8 + the codelet's index (System 2 uses 4 + index)."""
     plan = number_plan(memory.serial * 8 + CODELET_INDEX[requester], requester, steps, activation, purpose)
+    plan = replace(plan, origin=tuple(origin))
     return plan, replace(memory, serial=memory.serial + 1, plan=plan)
+
+
+def drop_outdated(inputs: dict, memory: MultistepMemory) -> MultistepMemory:
+    """Forget a plan that never started and was made where the robot no longer is (it waited in
+    its slot while stronger plans moved the robot): its first leg would start from there."""
+    plan, p = memory.plan, _percept(inputs)
+    if plan is None or p is None or not plan.origin:
+        return memory
+    if find_progress(inputs.get("plan_progress") or (), plan.plan_id) is not None:
+        return memory
+    if math.hypot(p.x - plan.origin[0], p.y - plan.origin[1]) > STALE_MOVE:
+        return replace(memory, plan=None)
+    return memory
 
 
 def _bind(condition: tuple, command_id: int) -> tuple:
@@ -298,6 +312,7 @@ def go_to_energy_spot_proc(inputs: dict, memory: MultistepMemory, params):
         return {}, memory
     activation = mean_activation(energy)
     charging = bool(memory.extra and memory.extra[0])
+    memory = drop_outdated(inputs, memory) if me != "AvoidCollision" else memory
     status = _status(inputs, memory)
     if charging:
         if p.battery >= CHARGED_LEVEL or status == DONE or \
@@ -324,7 +339,7 @@ def go_to_energy_spot_proc(inputs: dict, memory: MultistepMemory, params):
             route_steps(grid, p.pose, best[2], f"charger {best[1]}", ("battery_at_least", CHARGED_LEVEL))
         if steps is None:
             return _write(me, None, activation), replace(memory, note="no reachable charger")
-        plan, memory = new_plan(memory, me, steps, activation, f"charge at {best[1]}")
+        plan, memory = new_plan(memory, me, steps, activation, f"charge at {best[1]}", origin=(p.x, p.y))
         memory = replace(memory, note=best[1])
     return _write(me, memory.plan, activation), replace(memory, extra=(True,))
 
@@ -411,6 +426,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
         return {}, memory
     activation = mean_activation(danger, human)
     mode = memory.extra[0] if memory.extra else ""
+    memory = drop_outdated(inputs, memory) if me != "AvoidCollision" else memory
     status = _status(inputs, memory)
     decision = None
     if params.robot:
@@ -434,7 +450,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
             step = PlanStep("MoveToLocation", (("hold", True), ("label", "waiting for a human")),
                             termination=("all", ("move_succeeded", "?"),
                                          ("human_clear", security_distance + CLEAR_MARGIN)))
-            plan, memory = new_plan(memory, me, [step], 1.0, "waiting for a human to pass")
+            plan, memory = new_plan(memory, me, [step], 1.0, "waiting for a human to pass", origin=(p.x, p.y))
             memory = replace(memory, extra=("hold", errand), note="human", hold_since=p.time)
         humans = [o for o in p.obstacles if o.kind == "human"]
         still = all(math.hypot(o.vx, o.vy) < STILL_SPEED for o in humans)
@@ -449,7 +465,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
                 hold = PlanStep("MoveToLocation", (("hold", True), ("label", "waiting for a human")),
                                 termination=("human_clear", security_distance + CLEAR_MARGIN))
                 plan, memory = new_plan(memory, me, [move_step(target[0], target[1], p.theta, "making way"), hold],
-                                        1.0, "making way for a human")
+                                        1.0, "making way for a human", origin=(p.x, p.y))
                 memory = replace(memory, extra=("hold", errand), note="retreated")
         if params.robot and p.time - memory.hold_since >= ASK_AFTER and p.time - memory.asked_at >= ASK_AFTER:
             # A person keeps blocking the passage: ask an operator to clear it (the robot keeps waiting).
@@ -470,7 +486,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
         target = mg.clearance_correction(obstacle_points(p), p.pose[:2], CLEARANCE)
         if target is not None:
             step = move_step(target[0], target[1], p.theta, "clearance")
-            plan, memory = new_plan(memory, me, [step], 1.0, "keeping clear of an obstacle")
+            plan, memory = new_plan(memory, me, [step], 1.0, "keeping clear of an obstacle", origin=(p.x, p.y))
             return write(plan, 1.0), replace(memory, extra=("correct", errand), note="obstacle")
     # Other robots: wait, or step aside, as the negotiation decided (below the safety stops).
     if decision is not None and decision.action in ("wait", "step_aside"):
@@ -483,8 +499,13 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
                 tx, ty, tt = decision.target
                 steps = [move_step(x, y, math.atan2(y - p.y, x - p.x), "stepping aside") for x, y in decision.via]
                 steps += [move_step(tx, ty, tt, "stepping aside"), hold]
+                if params.grid is not None and not params.grid.is_free(params.grid.cell_of(p.x, p.y)):
+                    # At a station: back out first, then go round to the side-step pose.
+                    routed = route_steps(params.grid, p.pose, (tx, ty, tt), "stepping aside")
+                    if routed is not None:
+                        steps = routed + [hold]
             plan, memory = new_plan(memory, me, steps, TRAFFIC_ACTIVATION,
-                                    f"{decision.action.replace('_', ' ')} for {decision.peer}")
+                                    f"{decision.action.replace('_', ' ')} for {decision.peer}", origin=(p.x, p.y))
             memory = replace(memory, extra=("traffic", errand), note=repr(key))
         return write(memory.plan, TRAFFIC_ACTIVATION), memory
     return write(None, activation), replace(memory, plan=None, extra=("", errand), note="", hold_since=-1.0)
@@ -570,6 +591,7 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
     activation = mean_activation(drive)
     avoid = tuple(a for a in memory.avoid if a[1] > t)
     memory = replace(memory, avoid=avoid)
+    memory = drop_outdated(inputs, memory) if me != "AvoidCollision" else memory
     status = _status(inputs, memory)
     kind = memory.extra[0] if memory.extra else ""
     grant = next((g for g in p.grants if g.request_id == (memory.extra[1] if len(memory.extra) > 1 else -1)),
@@ -588,7 +610,7 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
             kind, status = "", ""
         else:
             plan, memory = new_plan(memory, me, [failure_step(grant.request_id, "pick failed twice; operator: skip")],
-                                    COMMITTED_ACTIVATION, f"give up request {grant.request_id}")
+                                    COMMITTED_ACTIVATION, f"give up request {grant.request_id}", origin=(p.x, p.y))
             memory = replace(memory, plan=plan, extra=("fail", grant.request_id),
                              avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0)
             return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
@@ -609,7 +631,7 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
                      failure_step(grant.request_id, f"package {grant.tag} missing at {grant.pickup}")]
             if pickup is None:
                 steps = steps[1:]
-            plan, memory = new_plan(memory, me, steps, COMMITTED_ACTIVATION, f"report {grant.tag} missing")
+            plan, memory = new_plan(memory, me, steps, COMMITTED_ACTIVATION, f"report {grant.tag} missing", origin=(p.x, p.y))
             memory = replace(memory, plan=plan, extra=("fail", grant.request_id),
                              avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0)
             return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
@@ -621,12 +643,12 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
                                                            f"{grant.pickup} failed twice ({why[:80]}). Retry?"),
                                               ("options", ("retry", "skip"))),
                             termination=("help_answered", grant.request_id, "pick_failed"))
-            plan, memory = new_plan(memory, me, [step], COMMITTED_ACTIVATION, f"ask for help with {grant.tag}")
+            plan, memory = new_plan(memory, me, [step], COMMITTED_ACTIVATION, f"ask for help with {grant.tag}", origin=(p.x, p.y))
             memory = replace(memory, plan=plan, extra=("ask", grant.request_id, "asked"))
             return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
         if memory.retries >= limit:
             plan, memory = new_plan(memory, me, [failure_step(grant.request_id, why)], COMMITTED_ACTIVATION,
-                                    f"give up request {grant.request_id}")
+                                    f"give up request {grant.request_id}", origin=(p.x, p.y))
             memory = replace(memory, plan=plan, extra=("fail", grant.request_id),
                              avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0)
             return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
@@ -653,11 +675,11 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
             steps = transport_steps(grid, p, fmap, grant, slot, carrying, retry=memory.retries > 0)
             if steps is None:
                 plan, memory = new_plan(memory, me, [failure_step(grant.request_id, "no route")],
-                                        COMMITTED_ACTIVATION, f"give up request {grant.request_id}")
+                                        COMMITTED_ACTIVATION, f"give up request {grant.request_id}", origin=(p.x, p.y))
                 memory = replace(memory, plan=plan, extra=("fail", grant.request_id))
                 return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
             plan, memory = new_plan(memory, me, steps, activation,
-                                    f"deliver {grant.tag} from {grant.pickup} to {grant.destination}")
+                                    f"deliver {grant.tag} from {grant.pickup} to {grant.destination}", origin=(p.x, p.y))
         else:
             memory = replace(memory, plan=plan)
         memory = replace(memory, extra=("serve", grant.request_id))
@@ -679,7 +701,7 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
     if best is None:
         return _write(me, None, activation), memory
     r = best[1]
-    plan, memory = new_plan(memory, me, [claim_step(r.request_id)], activation, f"claim request {r.request_id}")
+    plan, memory = new_plan(memory, me, [claim_step(r.request_id)], activation, f"claim request {r.request_id}", origin=(p.x, p.y))
     memory = replace(memory, extra=("claim", r.request_id))
     return _write(me, plan, activation), memory
 
@@ -735,6 +757,7 @@ def exploration_proc(inputs: dict, memory: MultistepMemory, params):
         return {}, memory
     t = p.time
     activation = mean_activation(curiosity, consistency)
+    memory = drop_outdated(inputs, memory) if me != "AvoidCollision" else memory
     status = _status(inputs, memory)
     last_pass = dict(memory.extra) if memory.extra else {}
     if status == RUNNING_PLAN and memory.plan is not None:
@@ -782,7 +805,7 @@ def exploration_proc(inputs: dict, memory: MultistepMemory, params):
         if steps is None:
             memory = replace(memory, avoid=(memory.avoid + ((note, t + 120.0),))[-16:])
             continue
-        plan, memory = new_plan(memory, me, steps, activation, f"explore: {note}")
+        plan, memory = new_plan(memory, me, steps, activation, f"explore: {note}", origin=(p.x, p.y))
         return _write(me, plan, activation), replace(memory, note=note)
     return _write(me, None, activation), memory
 

@@ -250,7 +250,7 @@ def planning_proc(inputs: dict, memory: PlanningMemory, params):
     plan_id = memory.serial * 8 + 4 + CODELET_INDEX[goal.requester]
     purpose = f"{goal.kind} (System 2): " + ", ".join(f"{s.action} {s.place.name}" for s in soar_plan.steps)
     plan = replace(number_plan(plan_id, goal.requester, steps, goal.activation, purpose[:160]),
-                   request_serial=goal.serial)
+                   request_serial=goal.serial, origin=(cp.x, cp.y))
     latencies = (memory.latencies + (soar_plan.decisions,))[-32:]
     memory = PlanningMemory(answered, memory.serial + 1, latencies)
     return {"plan": MemoryObject("Plans", plan, goal.activation)}, memory
