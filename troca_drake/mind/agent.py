@@ -1,4 +1,4 @@
-"""One TROCA agent: MECA's System 1 for one robot as a Drake Diagram (paper Fig. 3).
+"""One TROCA agent: MECA's System 1 and System 2 for one robot as a Drake Diagram (paper Fig. 3).
 
 ``troca_agent(scenario, index, grid)`` builds the Diagram named after the
 robot; ``add_troca_agent(builder, scenario, index, grid)`` adds it to the
@@ -8,8 +8,11 @@ controller).  The flow (DESIGN.md, "The mind"):
   sensory codelets -> Perception -> motivational codelets -> Drives memory
   Percept + drives -> multistep codelets -> Plan container -> ActivityTracking
   executive plan -> action codelets -> Motor Memory containers -> motor codelets
+  PlanRequest -> System 2 (attention, map, Soar planning, consciousness, 1 Hz)
+      -> the Global Workspace broadcast -> the multistep codelets' global inputs
 
-Pipelining.  Every System 1 codelet runs at 10 Hz, and outputs come from
+Pipelining.  The System 1 codelets run every ``mind.period`` (10 Hz; the
+slowly changing needs and errands every ``mind.slow_period``), and outputs come from
 state, so each stage sees what the stage before wrote in an earlier update.
 The stages are offset by one plant step, in flow order, so a sensation
 reaches the motors within the same 0.1 s period instead of eight later.  The

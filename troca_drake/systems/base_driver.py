@@ -90,7 +90,7 @@ class BaseDriverState:
 def plan_move(request: MoveToPosition, start: tuple[float, float, float], t0: float) -> MovePlan:
     """Rotate to face the goal, drive straight to it, rotate to the goal yaw.
 
-    A goal less than REVERSE_MAX behind the robot is reached backwards without
+    A goal at most REVERSE_MAX behind the robot is reached backwards without
     the first turn, as a MiR leaves a docking or service pose: turning on the
     spot there would sweep the footprint's corners into the station."""
     dx, dy = request.x - start[0], request.y - start[1]

@@ -167,7 +167,7 @@ class MapUpdaterCodelet(Codelet):
         super().__init__(robot, params=(route_grid, static_grid), **kwargs)
 
 
-# ---- Planning (Fig. 18) --------------------------------------------------------------------------
+# ---- Planning (Fig. 17) --------------------------------------------------------------------------
 
 
 def energy_per_metre(idle_power_w: float, drive_power_w: float, capacity_wh: float) -> float:
@@ -279,7 +279,7 @@ def planning_problem(goal: Goal, cp: CurrentPerception, fmap: FactoryMap, energy
 
 
 class PlanningCodelet(Codelet):
-    """Paper 4.2, Fig. 18: Soar makes the plan for the goal; A* expands its moves."""
+    """Paper 4.2, Fig. 17: Soar makes the plan for the goal; A* expands its moves."""
 
     inputs = {"goal": MemoryObject, "current_perception": MemoryObject, "visuo_spatial": MemoryObject}
     outputs = {"plan": None}
@@ -295,7 +295,7 @@ class PlanningCodelet(Codelet):
         super().__init__(robot, params=(fmap, planner, energy_per_m), **kwargs)
 
 
-# ---- Consciousness --------------------------------------------------------------------------------
+# ---- Consciousness (Fig. 18) --------------------------------------------------------------------------------
 
 
 def consciousness_proc(inputs: dict, memory, params):
@@ -307,7 +307,7 @@ def consciousness_proc(inputs: dict, memory, params):
 
 
 class ConsciousnessCodelet(Codelet):
-    """Paper 4.2: broadcasts the chosen plan through the Global Workspace to System 1."""
+    """Paper 4.2, Fig. 18: broadcasts the chosen plan through the Global Workspace to System 1."""
 
     inputs = {"plan": MemoryObject}
     outputs = {"broadcast": None}
