@@ -20,6 +20,9 @@ import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from report_header import cpu_name  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 OPERATORS = ("operators=[{user: ana, cell: cell_a}, {user: ben, cell: cell_b}, {user: cat, cell: cell_c}, "
              "{user: dan, cell: cell_d}, {user: sue, role: supervisor}]")
@@ -77,14 +80,7 @@ def main(argv=None) -> int:
         print(f"rate {rate:g}/h: {r['delivered']}/{r['created']} delivered, "
               f"{r['per_robot_hour']:.2f} per robot-hour, wall {r['wall_s']:.0f} s", flush=True)
         results.append(r)
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_name()
     import pydrake
     lines = [
         "# Baseline controller under Poisson transport demand", "",

@@ -36,7 +36,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report_header import header  # noqa: E402
+from report_header import cpu_name, header  # noqa: E402
 
 DEFAULT_SCENARIO = "scenarios/paper_factory.yaml"
 DEFAULT_OUT = ROOT / "benchmarks" / "results" / "mind_vs_baseline.md"
@@ -374,14 +374,7 @@ def main(argv=None) -> int:
     if drake is None:
         from importlib.metadata import version
         drake = version("drake")
-    cpu = platform.machine()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_name()
     load1 = os.getloadavg()
     lines = header("TROCA (MECA mind) vs the baseline AGV-fleet controller", "mind_vs_baseline.py", argv_list) + [
         f"- cpu: {cpu}; python {platform.python_version()}, drake {drake}",

@@ -15,3 +15,15 @@ def header(title: str, script: str, argv=None) -> list[str]:
             f"- date: {datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')}",
             f"- machine: {os.cpu_count()} cores, {platform.machine()}, {platform.platform()}",
             f"- command: `{f'python benchmarks/{script} {args}'.rstrip()}`"]
+
+
+def cpu_name() -> str:
+    """The CPU model from /proc/cpuinfo, or the machine type where it cannot be read."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()

@@ -42,6 +42,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from report_header import cpu_name  # noqa: E402
+
 import numpy as np
 import pydrake
 from pydrake.systems.analysis import Simulator
@@ -221,15 +224,7 @@ def measure_factory(duration: float) -> Measurement:
 
 
 def machine() -> dict:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"nproc": os.cpu_count(), "cpu": cpu, "python": platform.python_version(),
+    return {"nproc": os.cpu_count(), "cpu": cpu_name(), "python": platform.python_version(),
             "drake": pydrake.__version__ if hasattr(pydrake, "__version__") else _drake_version(),
             "platform": platform.platform()}
 
