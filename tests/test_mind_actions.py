@@ -78,10 +78,10 @@ def test_move_to_location_codelet_as_a_leaf_system():
 # ---- Pick and Place ---------------------------------------------------------------------------------
 
 
-def pick_plan(fmap, loc="a_in", tag=200, slot=1):
+def pick_plan(fmap, loc="a_in", tag=200, slot=1, retry=False):
     approach = fmap.locations[loc].approach
     return numbered(move_step(5.0, 5.0, 0.0), move_step(*approach),
-                    PlanStep("Pick", (("tag", tag), ("slot", slot), ("location", loc)),
+                    PlanStep("Pick", (("tag", tag), ("slot", slot), ("location", loc), ("retry", retry)),
                              precondition=("slot_empty", slot), termination=("arm_succeeded", "?")),
                     current=2)
 
@@ -106,12 +106,15 @@ def test_pick_pose_from_the_map_without_a_fresh_sighting(fmap):
 
 
 def test_pick_pose_from_a_fresh_tag_sighting_and_fixed_per_step(fmap):
-    plan = pick_plan(fmap)
+    # First at the map's grasp point, even with a sighting: a retry picks where the tag was seen.
+    plan = pick_plan(fmap, retry=True)
     loc = fmap.locations["a_in"]
     pose = (loc.approach[0] + 0.03, loc.approach[1] + 0.01, loc.approach[2] - 0.02)
     seen = PerceivedTag(200, loc.grasp[0] + 0.04, loc.grasp[1] - 0.02, 0.625, 0.3, 99.0, 1.1, "package")
     p = pmo(time=100.0, x=pose[0], y=pose[1], theta=pose[2], known_tags=(seen,))
     pick = ac.arm_proc("Pick")
+    first, _ = pick({"executive_plan": exe(pick_plan(fmap)), "percept": p}, (), fmap)
+    assert first["ur5"].value.command.pose7_in_robot == pytest.approx(pose_in_robot(loc.approach, loc.grasp))
     out, memory = pick({"executive_plan": exe(plan), "percept": p}, (), fmap)
     expected = pose_in_robot(pose, (seen.x, seen.y, seen.z, loc.grasp[3]))
     cmd = out["ur5"].value.command

@@ -19,11 +19,11 @@ Communication      Socket                     tuple of OutgoingMessage (plan ste
 DisplayWriting     Display                    DisplayText (paper 4.1.3's list)
 =================  =========================  =============================================
 
-Pick pose (robot frame).  From the package's AR tag as perceived (its
-world estimate from a recent sighting, moved into the robot frame with the
-current SLAM pose, so SLAM's drift cancels), when the sighting is fresh and
-at the location; otherwise from the map's grasp point relative to the pose
-the plan's previous move put the robot at (moveToPosition reached it).
+Pick pose (robot frame).  The map's grasp point relative to the pose the
+plan's previous move put the robot at (moveToPosition reached it).  A retry
+after a miss picks where the package's AR tag was last seen (its world
+estimate moved into the robot frame with the current SLAM pose, so SLAM's
+drift cancels): a package standing off its place.
 Place pose: the destination's grasp point relative to that pose.
 """
 
@@ -44,7 +44,6 @@ from troca_drake.systems.scripted import pose_in_robot
 
 TAG_FRESH_FOR_PICK = 60.0     # s, a sighting this recent can place the pick
 TAG_AT_LOCATION = 0.15        # m, ... if it lies this close to the location's grasp point
-TAG_TRUSTED_BEYOND = 0.04     # m, ... and farther than this from it (the sighting's own error is ~2 cm)
 STATUS_PERIOD = 2.0           # s, the GM reopens a silent robot's requests after 10 s
 QUERY_PERIOD = 15.0           # s, requests_query (the GM also broadcasts every change)
 INVENTORY_PERIOD = 10.0       # s, at most one inventory report this often
@@ -119,11 +118,11 @@ def pick_pose(p: Percept, plan: Plan, step: PlanStep, fmap: FactoryMap) -> tuple
     tag, loc = step.param("tag"), fmap.locations.get(step.param("location"))
     grasp = loc.grasp if loc is not None else None
     seen = p.known_tag(tag)
-    if seen is not None and p.time - seen.seen_at <= TAG_FRESH_FOR_PICK and grasp is not None \
-            and TAG_TRUSTED_BEYOND < math.hypot(seen.x - grasp[0], seen.y - grasp[1]) <= TAG_AT_LOCATION \
-            and not step.param("retry"):
-        # The tag shows the package standing off its place: pick where it is seen.  Closer
-        # than that, the map's grasp point from the reached pose is the more accurate.
+    if step.param("retry") and seen is not None and p.time - seen.seen_at <= TAG_FRESH_FOR_PICK \
+            and grasp is not None and math.hypot(seen.x - grasp[0], seen.y - grasp[1]) <= TAG_AT_LOCATION:
+        # A miss at the map's grasp point: the package stands off its place, so pick where its
+        # tag was seen.  First the map's point from the reached pose: a sighting from the side
+        # is off by several centimetres (geometric noise, front/top tag), more than a pick allows.
         return pose_in_robot(p.pose, (seen.x, seen.y, seen.z, grasp[3])), "tag"
     at = previous_move(plan) or p.pose
     if grasp is None:

@@ -681,6 +681,10 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
             plan, memory = new_plan(memory, me, steps, activation,
                                     f"deliver {grant.tag} from {grant.pickup} to {grant.destination}", origin=(p.x, p.y))
         else:
+            if memory.retries > 0:     # System 2 knows nothing of the miss: the retry flag is ours
+                plan = replace(plan, steps=tuple(
+                    replace(s, params=tuple((k, True if k == "retry" else v) for k, v in s.params))
+                    if s.behavior == "Pick" else s for s in plan.steps))
             memory = replace(memory, plan=plan)
         memory = replace(memory, extra=("serve", grant.request_id))
         return _write(me, memory.plan, act), memory
