@@ -195,7 +195,8 @@ def free_goal(grid: OccupancyGrid, goal: tuple[float, float, float]) -> tuple[fl
 def route_steps(grid: OccupancyGrid, start_xy, goal: tuple[float, float, float], label: str = "",
                 final_termination: tuple = (), snap: bool = False) -> list[PlanStep] | None:
     """MoveToLocation steps along an A* route to a point behind `goal`, then straight in.
-    With `snap`, a goal inside the inflated map moves to the nearest free cell."""
+    With `snap` (a floor target, not a station), a goal inside the inflated map moves to the
+    nearest free cell and the route goes straight to it."""
     if snap:
         goal = free_goal(grid, goal)
         if goal is None:
@@ -209,7 +210,9 @@ def route_steps(grid: OccupancyGrid, start_xy, goal: tuple[float, float, float],
         steps.append(move_step(out[0], out[1], syaw, label))
         start_xy = out
     gx, gy, gyaw = goal
-    pre = (gx - FINAL_APPROACH * math.cos(gyaw), gy - FINAL_APPROACH * math.sin(gyaw))
+    # A station is entered straight, from FINAL_APPROACH behind it; a floor target (snap) is
+    # reached by the route itself (a point behind it could lie in the inflated map).
+    pre = (gx, gy) if snap else (gx - FINAL_APPROACH * math.cos(gyaw), gy - FINAL_APPROACH * math.sin(gyaw))
     waypoints = plan_route(grid, tuple(start_xy[:2]), pre)
     if waypoints is None:
         return None
