@@ -739,6 +739,8 @@ def _on_inventory_report(w: _Work, m: Message) -> None:
     for name, tag in sorted((loc, int(tag)) for loc, tag in m.get("seen")):
         package = w.get("packages").get(tag)
         if package is not None:
+            if package.location == w.s.locations[name].owner:
+                continue    # acknowledged into the cell, still on its spot until the cell takes it in
             if package.location != name:
                 others = [t for t in at.get(name, []) if t != tag]
                 expected = f"; the registry expects package {others[0]} there" if others else ""
