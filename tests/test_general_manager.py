@@ -391,6 +391,11 @@ def _plausible(field_type):
     return PLAUSIBLE.get(field_type.name, st.just(((1, 200, "a_in", "a_out", 0.0),)))
 
 
+# The kinds of the GM's protocol (messages.py's own): robot-to-robot kinds registered by other
+# modules (the mind's traffic) would change the sample with the import order.
+GM_KINDS = sorted(M.CONSTRUCTORS)
+
+
 @st.composite
 def fuzz_message(draw):
     """Half well-addressed messages with plausible fields (they reach the handlers), half anything."""
@@ -398,7 +403,7 @@ def fuzz_message(draw):
     if choice == 0:
         return draw(st.one_of(st.none(), st.integers(), st.text(max_size=10), st.just(("seq", "msg"))))
     if choice <= 5:
-        kind = draw(st.sampled_from(sorted(SCHEMAS)))
+        kind = draw(st.sampled_from(GM_KINDS))
         fields = SCHEMAS[kind].fields
         body = tuple((f.name, draw(_plausible(f.type) if choice < 5 else st.just(_wrong(f.type))))
                      for f in fields if f.required or draw(st.booleans()))
@@ -407,7 +412,7 @@ def fuzz_message(draw):
                     ("password", operator_password(1, draw(st.sampled_from(["alice", "bob"])))))
         sender = draw(st.sampled_from(["troca_1", "troca_2", "phone.alice", "phone.bob", "stranger"]))
         return Message(draw(st.integers(0, 10 ** 6)), sender, "gm", kind, body, draw(st.floats(0, 100)))
-    kind = draw(st.one_of(st.sampled_from(sorted(SCHEMAS)), st.text(max_size=8)))
+    kind = draw(st.one_of(st.sampled_from(GM_KINDS), st.text(max_size=8)))
     body = tuple(draw(st.lists(st.tuples(KEYS, VALUES), max_size=5)))
     if draw(st.integers(0, 20)) == 0:
         body = draw(st.one_of(st.none(), st.text(max_size=5)))
