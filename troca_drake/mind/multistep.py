@@ -144,14 +144,22 @@ def new_plan(memory: MultistepMemory, requester: str, steps: list[PlanStep], act
 
 
 def drop_outdated(inputs: dict, memory: MultistepMemory) -> MultistepMemory:
-    """Forget a plan that never started and was made where the robot no longer is (it waited in
-    its slot while stronger plans moved the robot): its first leg would start from there."""
+    """Forget a plan whose next leg no longer starts where the robot is: one that never started
+    and was made elsewhere (it waited in its slot while stronger plans moved the robot), or one
+    that another errand pre-empted.  MoveToLocation is blind (paper 4.1.6): resuming a far leg
+    from somewhere else would drive a straight line the route never checked."""
     plan, p = memory.plan, _percept(inputs)
-    if plan is None or p is None or not plan.origin:
+    if plan is None or p is None:
         return memory
-    if find_progress(inputs.get("plan_progress") or (), plan.plan_id) is not None:
+    progress = inputs.get("plan_progress") or ()
+    record = find_progress(progress, plan.plan_id)
+    if record is None:
+        if plan.origin and math.hypot(p.x - plan.origin[0], p.y - plan.origin[1]) > STALE_MOVE:
+            return replace(memory, plan=None)
         return memory
-    if math.hypot(p.x - plan.origin[0], p.y - plan.origin[1]) > STALE_MOVE:
+    if record.status == RUNNING_PLAN and any(
+            r.requester not in (plan.requester, "AvoidCollision") and r.step_since > record.step_since
+            for r in progress):
         return replace(memory, plan=None)
     return memory
 
@@ -202,13 +210,17 @@ def route_steps(grid: OccupancyGrid, start_xy, goal: tuple[float, float, float],
         if goal is None:
             return None
     steps: list[PlanStep] = []
-    if len(start_xy) > 2 and not grid.is_free(grid.cell_of(start_xy[0], start_xy[1])):
-        # At a service or docking pose: back straight out first (moveToPosition reverses to a
-        # goal close behind), so the base never turns on the spot next to the station.
+    if len(start_xy) > 2:
         sx, sy, syaw = start_xy[:3]
+        ahead = (sx + FINAL_APPROACH * math.cos(syaw), sy + FINAL_APPROACH * math.sin(syaw))
         out = (sx - FINAL_APPROACH * math.cos(syaw), sy - FINAL_APPROACH * math.sin(syaw))
-        steps.append(move_step(out[0], out[1], syaw, label))
-        start_xy = out
+        if (not grid.is_free(grid.cell_of(sx, sy)) or not grid.is_free(grid.cell_of(*ahead))) \
+                and grid.is_free(grid.cell_of(*out)):
+            # At a service or docking pose (in the inflated map, or facing it closely): back
+            # straight out first (moveToPosition reverses to a goal close behind), so the base
+            # never turns on the spot next to the station.
+            steps.append(move_step(out[0], out[1], syaw, label))
+            start_xy = out
     gx, gy, gyaw = goal
     # A station is entered straight, from FINAL_APPROACH behind it; a floor target (snap) is
     # reached by the route itself (a point behind it could lie in the inflated map).
@@ -492,7 +504,9 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
             plan, memory = new_plan(memory, me, [step], 1.0, "keeping clear of an obstacle", origin=(p.x, p.y))
             return write(plan, 1.0), replace(memory, extra=("correct", errand), note="obstacle")
     # Other robots: wait, or step aside, as the negotiation decided (below the safety stops).
-    if decision is not None and decision.action in ("wait", "step_aside"):
+    # Crossing paths are left to the protective fields and the danger correction: waiting
+    # for every crossing within the horizon kept the fleet standing (paper_factory, 600 s).
+    if decision is not None and decision.action in ("wait", "step_aside") and decision.conflict != "crossing":
         key = ("traffic", decision.action, decision.peer, decision.target)
         if memory.note != repr(key) or memory.plan is None:
             hold = PlanStep("MoveToLocation", (("hold", True), ("label", f"giving way to {decision.peer}")),
