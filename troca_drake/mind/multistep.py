@@ -516,9 +516,9 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
                 tx, ty, tt = decision.target
                 steps = [move_step(x, y, math.atan2(y - p.y, x - p.x), "stepping aside") for x, y in decision.via]
                 steps += [move_step(tx, ty, tt, "stepping aside"), hold]
-                if params.grid is not None and not params.grid.is_free(params.grid.cell_of(p.x, p.y)):
-                    # At a station: back out first, then go round to the side-step pose.
-                    routed = route_steps(params.grid, p.pose, (tx, ty, tt), "stepping aside")
+                if params.grid is not None:
+                    # A routed side step (backing out of a station first): the direct moves are blind.
+                    routed = route_steps(params.grid, p.pose, (tx, ty, tt), "stepping aside", snap=True)
                     if routed is not None:
                         steps = routed + [hold]
             plan, memory = new_plan(memory, me, steps, TRAFFIC_ACTIVATION,
