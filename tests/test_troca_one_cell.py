@@ -85,3 +85,17 @@ def test_low_battery_goes_to_charge_and_never_below_five_percent(one_cell_text, 
     assert robot["final_battery"] > 0.15            # it reached the charger and charged
     assert m["mind"]["troca_1"]["plan_time_s"]["GoToEnergySpot"] > 100.0
     assert m["mind"]["troca_1"]["drives"]["Energy"]["max"] == pytest.approx(0.9)
+
+
+def test_troca_runs_are_byte_identical(one_cell_text, tmp_path):
+    """Same scenario and seed, the TROCA mind (with Soar's System 2): identical files."""
+    text = troca_variant(one_cell_text, duration=40.0)
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"run{k}"
+        simulation.run(load_scenario(data=text), out_dir=out, progress=False, replay=False)
+        outs.append(out)
+    for name in ("metrics.json", "log.mcap"):
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
+    m = json.loads((outs[0] / "metrics.json").read_text())
+    assert m["mind"]["troca_1"]["plan_time_s"]["ProvideTransportation"] > 0
