@@ -49,6 +49,9 @@ from troca_drake.navigation import OccupancyGrid
 
 MONITOR_PORTS = ("mind.drives", "mind.plan")
 FAST_DRIVES = ("HumanCare", "DangerAvoidance", "Transportation")   # at the full System 1 rate
+# Passages are negotiated only for conflicts this close ahead, and a robot with the right of
+# way holds only while the other is really in its way (a 4 m horizon kept the fleet waiting).
+TRAFFIC = TrafficParams(horizon=2.5, hold_margin=0.5)
 # Plan container slots: AvoidCollision first, so it wins an evaluation tie.
 PLAN_SLOTS = ("AvoidCollision", "GoToEnergySpot", "ProvideTransportation", "Exploration")
 MOTOR_MEMORY = {"MIR100": ("MoveToLocation",), "UR5": ("Pick", "Place"), "Socket": ("Communication",),
@@ -185,7 +188,7 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
         return replace(cls.memory, system2=s2)
     multistep = {
         "AvoidCollision": add(AvoidCollisionCodelet(
-            robot, params=AvoidParams(scenario.mind.security_distance, grid, TrafficParams(), robot),
+            robot, params=AvoidParams(scenario.mind.security_distance, grid, TRAFFIC, robot),
             period=period, offset=stage(3))),
         "GoToEnergySpot": add(GoToEnergySpotCodelet(robot, fmap, grid, memory=with_system2(GoToEnergySpotCodelet),
                                                     period=slow, offset=stage(3))),
