@@ -21,7 +21,7 @@ name: paper_factory
 seed: 7
 duration: 180.0
 time_step: 0.01
-controller: scripted
+controller: troca
 
 floor:
   size: [40.0, 25.0]

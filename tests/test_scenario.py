@@ -40,7 +40,7 @@ def test_paper_factory_loads_with_the_issue_counts():
     assert len(s.chargers) >= 2
     assert len(s.packages) >= 12
     assert len(s.robots) >= 3
-    assert s.controller == "scripted" and s.duration == 180.0
+    assert s.controller == "troca" and s.duration == 180.0     # the TROCA mind is the default
     tags = sc.all_tags(s)
     assert max(tags) < 250 and min(tags) >= 0
 

@@ -206,7 +206,7 @@ class Scenario:
     seed: int = 0
     duration: float = 60.0        # simulated seconds
     time_step: float = 0.01       # plant step, s
-    controller: str = "scripted"  # default controller of every robot
+    controller: str = "troca"     # default controller of every robot: the TROCA mind
     floor: Floor = dc.field(default_factory=Floor)
     cells: list[Cell] = dc.field(default_factory=list)
     warehouse: Warehouse = dc.field(default_factory=Warehouse)
