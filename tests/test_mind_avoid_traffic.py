@@ -19,7 +19,7 @@ from troca_drake.messages import BROADCAST, GM, Window
 from troca_drake.mind import actions as ac
 from troca_drake.mind import motor as mt
 from troca_drake.mind import multistep as ms
-from troca_drake.mind.memories import Grant, OutgoingMessage, Percept, Plan
+from troca_drake.mind.memories import Grant, OutgoingMessage, Percept
 from troca_drake.mind.memory import MemoryObject
 from troca_drake.mind.motivation import drive_memory
 

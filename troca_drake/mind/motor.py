@@ -19,7 +19,6 @@ DisplayMotor   DisplayText        display_text
 
 from __future__ import annotations
 
-from dataclasses import replace
 
 from troca_drake import messages as msgs
 from troca_drake.interfaces import DisplayText, MoveToPosition, PickCommand, value_type

@@ -56,7 +56,6 @@ from troca_drake.mind.memory import MemoryObject
 from troca_drake.mind.perception import FactoryMap
 from troca_drake.mind.plans import SYSTEM1_PERIOD, find_progress
 from troca_drake.navigation import OccupancyGrid, plan_route, snap_to_free
-from troca_drake.systems.robot import wrap_angle
 
 CHARGING_ACTIVATION = 0.9     # while GoToEnergySpot's plan runs after an urgent start
 CHARGED_LEVEL = 0.9           # state of charge at which charging ends
