@@ -71,6 +71,8 @@ def test_plan_times_and_drive_statistics_are_recorded(twenty_minutes):
     assert set(mind["drives"]) == {"HumanCare", "DangerAvoidance", "Energy", "Transportation", "Communication",
                                    "Consistency", "Curiosity", "SelfCriticism"}
     assert (out / "drives_troca_1.png").stat().st_size > 10_000
+    # 20 minutes of exploring between errands sweep nearly all of the open floor.
+    assert 0.9 <= m["map"]["coverage"] <= 1.0 and m["mind"]["troca_1"]["map_coverage"] == m["map"]["coverage"]
 
 
 def test_low_battery_goes_to_charge_and_never_below_five_percent(one_cell_text, tmp_path):

@@ -190,13 +190,22 @@ def inventory_metrics(perturbations, discrepancies, t_end: float) -> dict:
 
 
 def mind_metrics(factory: Factory, context) -> dict:
-    """Per TROCA agent: time under each winning plan, and each drive's mean and max."""
+    """Per TROCA agent: time under each winning plan, each drive's mean and max, its own
+    benchmark and traffic counts, and the share of the open floor its lasers swept
+    (`map.coverage`: the fleet's union of those sweeps)."""
     from troca_drake.mind.agent import PLAN_SLOTS
     from troca_drake.mind.motivation import MOTIVATIONAL_CODELETS
     out = {}
+    swept, open_mask = None, None
     for name in factory.robots:
         if f"{name}.mind.plan" not in factory.traces:
             continue
+        perception = factory.controllers[name].GetSubsystemByName(f"{name}.PerceptionCodelet")
+        memory = perception.memory_value(perception.GetMyContextFromRoot(context))
+        open_mask = perception.params.open_mask
+        mine = memory.coverage & open_mask
+        out[f"mind.{name}.map_coverage"] = float(mine.sum() / max(1, open_mask.sum()))
+        swept = mine if swept is None else (swept | mine)
         plan = factory.traces[f"{name}.mind.plan"].FindLog(context).data()[0]
         for k, slot in enumerate(PLAN_SLOTS):
             out[f"mind.{name}.plan_time_s.{slot}"] = float(np.sum(plan == k) * TRACE_PERIOD)
@@ -216,6 +225,8 @@ def mind_metrics(factory: Factory, context) -> dict:
             row = drives[k] if drives.shape[1] else np.zeros(1)
             out[f"mind.{name}.drives.{cls.drive_name}.mean"] = float(np.mean(row))
             out[f"mind.{name}.drives.{cls.drive_name}.max"] = float(np.max(row))
+    if swept is not None:
+        out["map.coverage"] = float(swept.sum() / max(1, open_mask.sum()))
     return out
 
 
