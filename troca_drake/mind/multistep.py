@@ -326,7 +326,7 @@ def go_to_energy_spot_proc(inputs: dict, memory: MultistepMemory, params):
         return {}, memory
     activation = mean_activation(energy)
     charging = bool(memory.extra and memory.extra[0])
-    memory = drop_outdated(inputs, memory) if me != "AvoidCollision" else memory
+    memory = drop_outdated(inputs, memory)
     status = _status(inputs, memory)
     if charging:
         if p.battery >= CHARGED_LEVEL or status == DONE or \
@@ -440,7 +440,6 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
         return {}, memory
     activation = mean_activation(danger, human)
     mode = memory.extra[0] if memory.extra else ""
-    memory = drop_outdated(inputs, memory) if me != "AvoidCollision" else memory
     status = _status(inputs, memory)
     decision = None
     if params.robot:
@@ -607,7 +606,7 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
     activation = mean_activation(drive)
     avoid = tuple(a for a in memory.avoid if a[1] > t)
     memory = replace(memory, avoid=avoid)
-    memory = drop_outdated(inputs, memory) if me != "AvoidCollision" else memory
+    memory = drop_outdated(inputs, memory)
     status = _status(inputs, memory)
     kind = memory.extra[0] if memory.extra else ""
     grant = next((g for g in p.grants if g.request_id == (memory.extra[1] if len(memory.extra) > 1 else -1)),
@@ -647,7 +646,8 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
                      failure_step(grant.request_id, f"package {grant.tag} missing at {grant.pickup}")]
             if pickup is None:
                 steps = steps[1:]
-            plan, memory = new_plan(memory, me, steps, COMMITTED_ACTIVATION, f"report {grant.tag} missing", origin=(p.x, p.y))
+            plan, memory = new_plan(memory, me, steps, COMMITTED_ACTIVATION, f"report {grant.tag} missing",
+                                    origin=(p.x, p.y))
             memory = replace(memory, plan=plan, extra=("fail", grant.request_id),
                              avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0)
             return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
@@ -659,7 +659,8 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
                                                            f"{grant.pickup} failed twice ({why[:80]}). Retry?"),
                                               ("options", ("retry", "skip"))),
                             termination=("help_answered", grant.request_id, "pick_failed"))
-            plan, memory = new_plan(memory, me, [step], COMMITTED_ACTIVATION, f"ask for help with {grant.tag}", origin=(p.x, p.y))
+            plan, memory = new_plan(memory, me, [step], COMMITTED_ACTIVATION, f"ask for help with {grant.tag}",
+                                    origin=(p.x, p.y))
             memory = replace(memory, plan=plan, extra=("ask", grant.request_id, "asked"))
             return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
         if memory.retries >= limit:
@@ -695,7 +696,8 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
                 memory = replace(memory, plan=plan, extra=("fail", grant.request_id))
                 return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
             plan, memory = new_plan(memory, me, steps, activation,
-                                    f"deliver {grant.tag} from {grant.pickup} to {grant.destination}", origin=(p.x, p.y))
+                                    f"deliver {grant.tag} from {grant.pickup} to {grant.destination}",
+                                    origin=(p.x, p.y))
         else:
             if memory.retries > 0:     # System 2 knows nothing of the miss: the retry flag is ours
                 plan = replace(plan, steps=tuple(
@@ -721,7 +723,8 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
     if best is None:
         return _write(me, None, activation), memory
     r = best[1]
-    plan, memory = new_plan(memory, me, [claim_step(r.request_id)], activation, f"claim request {r.request_id}", origin=(p.x, p.y))
+    plan, memory = new_plan(memory, me, [claim_step(r.request_id)], activation, f"claim request {r.request_id}",
+                            origin=(p.x, p.y))
     memory = replace(memory, extra=("claim", r.request_id))
     return _write(me, plan, activation), memory
 
@@ -777,7 +780,7 @@ def exploration_proc(inputs: dict, memory: MultistepMemory, params):
         return {}, memory
     t = p.time
     activation = mean_activation(curiosity, consistency)
-    memory = drop_outdated(inputs, memory) if me != "AvoidCollision" else memory
+    memory = drop_outdated(inputs, memory)
     status = _status(inputs, memory)
     last_pass = dict(memory.extra) if memory.extra else {}
     if status == RUNNING_PLAN and memory.plan is not None:

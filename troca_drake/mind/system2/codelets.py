@@ -272,7 +272,8 @@ def planning_problem(goal: Goal, cp: CurrentPerception, fmap: FactoryMap, energy
             pickups.append(sp.Pickup(g.request_id, g.tag, place(g.pickup), place(g.destination)))
     chargers = tuple(sp.Place(name, dock[0], dock[1]) for name, _, dock in fmap.chargers)
     # Exploration's candidates: (name, x, y, unknown, age, pass end or None).
-    targets = [sp.Target(name, x, y, age, unknown) for name, x, y, unknown, age, _ in dict(goal.params).get("targets", ())]
+    targets = [sp.Target(name, x, y, age, unknown)
+               for name, x, y, unknown, age, _ in dict(goal.params).get("targets", ())]
     kind = goal.kind if goal.kind in ("transport", "charge", "explore") else "transport"
     return sp.PlanningProblem(kind, cp.x, cp.y, cp.battery, energy_per_m, RESERVE, tuple(cp.free_slots),
                               tuple(deliveries), tuple(pickups), chargers, tuple(targets))
