@@ -276,6 +276,12 @@ def test_lifecycle_notifies_the_destination_cell(d):
     # Robots may not report for requests that are not theirs.
     d.step(d.msg(M.picked, "troca_2", 1))
     assert "is open, not claimed by troca_2" in d.to("troca_2", "rejected")[0].get("reason")
+    # Acknowledged into cell_a, the package still stands on a_out until the cell takes it in:
+    # a robot that sees it there reports no discrepancy, and the registry keeps it in the cell.
+    assert d.state.packages[201].location == "cell_a"
+    before = len(d.state.discrepancies)
+    d.step(d.msg(M.inventory_report, "troca_1", (), (("a_out", 201),)))
+    assert len(d.state.discrepancies) == before and d.state.packages[201].location == "cell_a"
 
 
 def test_silent_robot_reopens_its_request(d):
