@@ -195,6 +195,19 @@ def make_aruco_detector(dictionary_name: str) -> cv2.aruco.ArucoDetector:
     return cv2.aruco.ArucoDetector(tags.aruco_dictionary(dictionary_name), params)
 
 
+_UNREFINED: dict[int, cv2.aruco.ArucoDetector] = {}
+
+
+def _unrefined(detector: cv2.aruco.ArucoDetector) -> cv2.aruco.ArucoDetector:
+    """The same detector without corner refinement (built once per detector)."""
+    key = id(detector)
+    if key not in _UNREFINED:
+        params = detector.getDetectorParameters()
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
+        _UNREFINED[key] = cv2.aruco.ArucoDetector(detector.getDictionary(), params)
+    return _UNREFINED[key]
+
+
 def expand_corners(corners: np.ndarray, offset_px: float) -> np.ndarray:
     """A quad's 4 corners (4x2), each moved ``offset_px`` outward along both of its edges."""
     c = np.asarray(corners, dtype=np.float64).reshape(4, 2)
@@ -227,7 +240,12 @@ def decode_image(image: np.ndarray, detector: cv2.aruco.ArucoDetector, K: np.nda
     by id, so the result is independent of the detector's order.
     """
     img = to_gray(image)
-    corners, ids, _ = detector.detectMarkers(img)
+    try:
+        corners, ids, _ = detector.detectMarkers(img)
+    except cv2.error:
+        # OpenCV's contour corner refinement asserts on some degenerate outlines
+        # (seen once on a 600 s tour): decode that frame without refinement.
+        corners, ids, _ = _unrefined(detector).detectMarkers(img)
     if ids is None:
         return ()
     largest: dict[int, np.ndarray] = {}
