@@ -51,7 +51,7 @@ MONITOR_PORTS = ("mind.drives", "mind.plan")
 FAST_DRIVES = ("HumanCare", "DangerAvoidance", "Transportation")   # at the full System 1 rate
 # Passages are negotiated only for conflicts this close ahead, and a robot with the right of
 # way holds only while the other is really in its way (a 4 m horizon kept the fleet waiting).
-TRAFFIC = TrafficParams(horizon=2.5, hold_margin=0.5)
+TRAFFIC = TrafficParams(horizon=2.5, hold_margin=0.05, pass_clearance=0.05)
 # Plan container slots: AvoidCollision first, so it wins an evaluation tie.
 PLAN_SLOTS = ("AvoidCollision", "GoToEnergySpot", "ProvideTransportation", "Exploration")
 MOTOR_MEMORY = {"MIR100": ("MoveToLocation",), "UR5": ("Pick", "Place"), "Socket": ("Communication",),

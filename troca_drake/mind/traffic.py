@@ -405,6 +405,8 @@ class TrafficParams:
     back_max: float = 3.0          # m, how far back along my heading a side step may start
     hold_margin: float = 1.5       # m beyond the threshold: a winner holds for a peer on its path this near
     aside_tolerance: float = 0.1   # m, a side-step target counts as reached (targets keep this much extra room)
+    pass_clearance: float = -1.0   # m, gap kept from the peer's path by a side step (< 0: `clearance`); a
+                                   # smaller one lets robots pass in a corridor only a little wider than two
 
 
 @value_type
@@ -465,6 +467,11 @@ def _sight(grid: OccupancyGrid | None, a, b) -> bool:
     return grid is None or line_of_sight(grid, (float(a[0]), float(a[1])), (float(b[0]), float(b[1])))
 
 
+def passing_clearance(params: TrafficParams) -> float:
+    """The gap kept between two robots passing each other (a side step's room, the winner's hold)."""
+    return params.pass_clearance if params.pass_clearance >= 0 else params.clearance
+
+
 def side_step_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = TrafficParams(),
                      grid: OccupancyGrid | None = None) -> Decision | None:
     """A pose off my path, ~side_step m to one side, clear of the peer and its path: the cheapest found.
@@ -479,7 +486,7 @@ def side_step_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = T
     target must be free and in line of sight.  None when nothing fits.
     """
     thr = threshold(params.clearance)
-    room = thr + params.aside_tolerance          # the target keeps clear even if stopped short of it
+    room = threshold(passing_clearance(params)) + params.aside_tolerance   # the target keeps clear even if stopped short of it
     inc = max(0.05, params.side_step_increment)
     mine = _path(me, params.horizon)
     theirs = _path(peer)
@@ -623,7 +630,7 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
             act = GO if (n.yielded or not p.moving) else WAIT
             note = "has right of way" if act == GO else f"awaiting {p.name}'s answer"
             if act == GO and on_my_path(me, p, params.clearance, params.horizon,
-                                        threshold(params.clearance) + params.hold_margin):
+                                        threshold(passing_clearance(params)) + params.hold_margin):
                 act, note = WAIT, f"{p.name} still on my path"
         elif n.aside:
             if n.aside_reached or math.hypot(me.x - n.aside[0], me.y - n.aside[1]) <= params.aside_tolerance:
