@@ -165,6 +165,24 @@ def test_avoid_collision_does_not_release_while_the_human_is_just_outside():
     assert out["plan"].value.plan_id == plan.plan_id
 
 
+def test_a_person_closing_in_fast_stops_the_robot_before_the_security_distance():
+    """The stop anticipates HUMAN_LOOKAHEAD s of closing: a person 1.6 m from the outline
+    is far enough for a robot at rest, too close for one driving at them at 1.5 m/s."""
+    person = PerceivedObstacle(x=0.445 + 0.25 + 1.6, y=0.0, radius=0.25, kind="human")
+    still = Percept(obstacles=(person,), closest_human_distance=1.6)
+    assert not ms.human_too_close(still, ms.SECURITY_DISTANCE)
+    towards = replace(still, vx=1.5)                              # gap 1.6 - 1.5 * 0.5 = 0.85
+    assert ms.human_too_close(towards, ms.SECURITY_DISTANCE)
+    away = replace(still, vx=-1.5)
+    assert not ms.human_too_close(away, ms.SECURITY_DISTANCE)
+    walking_at_us = replace(still, obstacles=(replace(person, vx=-1.2),))   # 1.6 - 0.6 = 1.0
+    assert ms.human_too_close(walking_at_us, ms.SECURITY_DISTANCE)
+    crossing = replace(still, obstacles=(replace(person, vy=1.2),))         # no closing speed
+    assert not ms.human_too_close(crossing, ms.SECURITY_DISTANCE)
+    out, _ = avoid({**CALM, "percept": MemoryObject("Percept", towards)})
+    assert out["plan"].value.steps[0].param("hold") is True
+
+
 def test_avoid_collision_writes_nothing_when_calm():
     out, memory = avoid({**CALM, "percept": pmo()})
     assert out["plan"] is None and memory.plan is None

@@ -210,10 +210,13 @@ def test_a_quarter_metre_cluster_is_a_human_at_the_right_distance(fmap):
     (o,) = p.obstacles
     assert o.kind == "human"
     assert o.radius == pytest.approx(0.25, abs=0.01)
-    # Percept.closest_human_distance is "body edge to base centre": the person's edge is d - 0.25 away.
-    # The lasers see only the half of the person facing the robot (as here), so the cluster's
-    # centroid lies 2r/pi in front of the person's centre.
-    assert p.closest_human_distance == pytest.approx(d - 0.25, abs=0.05)
+    # Percept.closest_human_distance is "body edge to the robot's outline": from the footprint
+    # (0.89 x 0.58 m) to the person's centre, less the 0.25 m body radius (0.81 m here, where the
+    # base centre is d - 0.25 = 1.30 m from the body).  The lasers see only the half of the
+    # person facing the robot, whose nearest point is the body's edge.
+    edge = float(geo.outline_distance([centre_b], (0.0, 0.0, 0.0))[0]) - 0.25
+    assert edge < d - 0.25 - 0.4
+    assert p.closest_human_distance == pytest.approx(edge, abs=0.02)
     assert out["humans"] == HumanCareInput(p.closest_human_distance)
 
 

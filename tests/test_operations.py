@@ -84,13 +84,18 @@ def test_perturbation_times_are_seeded_poisson():
 
 def test_a_person_walks_at_their_speed_and_yields_to_a_robot_ahead():
     p = hu.Person(0.0, 0.0, 0.0, route=((10.0, 0.0),), mode="walking")
-    moved = hu.walk(p, 1.2, 0.5, np.zeros((0, 2)))
+    moved = hu.walk(p, 1.2, 0.5, np.zeros((0, 3)))
     assert math.isclose(moved.x, 0.6) and moved.y == 0.0
-    blocked = hu.walk(p, 1.2, 0.5, np.array([[1.0, 0.1]]))
+    # A robot side-on 2 m ahead: its outline is 1.71 m from the person's centre, 1.46 m
+    # from their body's edge, beyond KEEP_CLEAR; end-on, 1.305 m from the edge, still beyond.
+    assert math.isclose(hu.walk(p, 1.2, 0.5, np.array([[2.0, 0.0, math.pi / 2]])).x, 0.6)
+    blocked = hu.walk(p, 1.2, 0.5, np.array([[1.8, 0.0, 0.0]]))     # end-on, 1.105 m from the edge
     assert (blocked.x, blocked.y) == (0.0, 0.0)
-    behind = hu.walk(p, 1.2, 0.5, np.array([[-1.0, 0.0]]))
+    beside = hu.walk(p, 1.2, 0.5, np.array([[0.2, 1.0, 0.0]]))      # abeam, 0.46 m away: still ahead
+    assert (beside.x, beside.y) == (0.0, 0.0)
+    behind = hu.walk(p, 1.2, 0.5, np.array([[-1.0, 0.0, 0.0]]))
     assert math.isclose(behind.x, 0.6)
-    arrived = hu.walk(hu.Person(9.9, 0.0, 0.0, route=((10.0, 0.0),)), 1.2, 0.5, np.zeros((0, 2)))
+    arrived = hu.walk(hu.Person(9.9, 0.0, 0.0, route=((10.0, 0.0),)), 1.2, 0.5, np.zeros((0, 3)))
     assert (arrived.x, arrived.route) == (10.0, ())
 
 
@@ -152,11 +157,11 @@ def test_perturbations_are_recorded(operations_run):
 
 def test_a_person_kept_waiting_counts_the_time():
     p = hu.Person(0.0, 0.0, 0.0, route=((10.0, 0.0),), mode="walking")
-    robot_ahead = np.array([[1.0, 0.0]])
+    robot_ahead = np.array([[1.0, 0.0, 0.0]])
     for _ in range(5):
         p = hu.walk(p, 1.2, 1.0, robot_ahead)
     assert p.blocked_for == 5.0 > hu.YIELD_PATIENCE and p.x == 0.0
-    assert hu.walk(p, 1.2, 1.0, np.zeros((0, 2))).blocked_for == 0.0
+    assert hu.walk(p, 1.2, 1.0, np.zeros((0, 3))).blocked_for == 0.0
 
 
 # ---- operators' phones: help questions and operator messages ---------------------------

@@ -28,7 +28,7 @@ from troca_drake.systems.battery import Battery, BatteryParams
 from troca_drake.systems.display import RobotDisplay
 from troca_drake.systems.metrics import FleetMetrics, TagMetrics
 from troca_drake.systems.packages import PackageCustody
-from troca_drake.systems.humans import HUMAN_RADIUS, HumanOperators
+from troca_drake.systems.humans import HUMAN_RADIUS, HumanOperators, person_name
 from troca_drake.systems.camera import add_cameras
 from troca_drake.systems.demand import TransportDemand
 from troca_drake.systems.general_manager import GeneralManager, add_general_manager
@@ -360,7 +360,7 @@ def add_traces(builder, plant, robots: dict[str, RobotHardware]) -> dict[str, Ve
 
 
 def add_mcap_log(builder, plant, scenario: Scenario, robots: dict[str, RobotHardware],
-                 custody: PackageCustody, path: str) -> mcap_log.McapLogger:
+                 custody: PackageCustody, path: str, humans=None) -> mcap_log.McapLogger:
     """log.mcap: poses, odometry, battery, commands, feedback and custody, named like ROS topics."""
     logger = builder.AddSystem(mcap_log.McapLogger(path, 1.0 / scenario.output.log_rate_hz))
     logger.set_name("mcap_logger")
@@ -428,6 +428,12 @@ def add_mcap_log(builder, plant, scenario: Scenario, robots: dict[str, RobotHard
                                            {"tag": info.tag, "kind": c.kind, "holder": c.holder, "slot": c.slot}
                                            for info, c in zip(custody.package_info, v.packages)]})
     builder.Connect(custody.GetOutputPort("custody"), logger.add_abstract_topic(custody_spec, None, only_on_change=True))
+    if humans is not None:
+        people = [person_name(k) for k in range(scenario.humans.count)]
+        spec = mcap_log.json_topic("/humans", "troca.People", {"people": [{"name": "x", "x": 0.0, "y": 0.0}]},
+                                   lambda v, t: {"people": [{"name": n, "x": float(v[2 * k]), "y": float(v[2 * k + 1])}
+                                                            for k, n in enumerate(people)]})
+        builder.Connect(humans.GetOutputPort("human_poses"), logger.add_vector_topic(spec, 2 * len(people)))
     return logger
 
 
@@ -478,7 +484,7 @@ def build(scenario: Scenario, *, controller: str | None = None, meshcat: Meshcat
             port = controller.get_output_port(k)
             if port.get_name().startswith(MONITOR_PREFIX):
                 traces[f"{name}.{port.get_name()}"] = LogVectorOutput(port, builder, TRACE_PERIOD)
-    logger = add_mcap_log(builder, plant, scenario, robots, custody, log_path) if log_path else None
+    logger = add_mcap_log(builder, plant, scenario, robots, custody, log_path, humans) if log_path else None
     visualizer = None
     if meshcat is not None:
         visualizer = MeshcatVisualizer.AddToBuilder(

@@ -8,6 +8,8 @@ the footprint, +x forward, +z up.
 
 import math
 
+import numpy as np
+
 # MiR100 base (published footprint 890 x 580 mm, deck at 352 mm, ~67 kg).
 BASE_LENGTH = 0.89
 BASE_WIDTH = 0.58
@@ -65,6 +67,16 @@ MOVE_TOLERANCE = 0.02
 MOVE_YAW_TOLERANCE = math.radians(1.0)
 # A pick succeeds only if a package lies within this distance of the commanded pose.
 PICK_TOLERANCE = 0.03
+
+
+def outline_distance(points_xy, pose) -> np.ndarray:
+    """Distance of each world point (N x 2) from the footprint of a base at pose (x, y, theta); 0 inside."""
+    p = np.asarray(points_xy, dtype=float).reshape(-1, 2)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    dx, dy = p[:, 0] - pose[0], p[:, 1] - pose[1]
+    ex = np.maximum(np.abs(c * dx + s * dy) - BASE_LENGTH / 2, 0.0)
+    ey = np.maximum(np.abs(-s * dx + c * dy) - BASE_WIDTH / 2, 0.0)
+    return np.hypot(ex, ey)
 
 
 def slot_pose_in_base(slot: int) -> tuple[float, float, float]:

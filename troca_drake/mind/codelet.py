@@ -97,6 +97,12 @@ def _is_vector_size(model) -> bool:
     return isinstance(model, int) and not isinstance(model, bool)
 
 
+def _shared(value):
+    """A plain tuple is stored as a Window: Drake deep-copies abstract state before every
+    update, and a tuple of immutable values would be walked element by element for nothing."""
+    return Window(value) if type(value) is tuple else value
+
+
 class Codelet(LeafSystem):
     """The LeafSystem shell of one codelet (see module doc for the contract)."""
 
@@ -222,10 +228,10 @@ class Codelet(LeafSystem):
                     continue
                 if isinstance(value, MemoryObject):
                     value = replace(value, timestamp=context.get_time())
-                state.get_mutable_abstract_state(int(self._outputs[name])).set_value(value)
+                state.get_mutable_abstract_state(int(self._outputs[name])).set_value(_shared(value))
                 changed = True
             if not same(new_memory, memory):
-                state.get_mutable_abstract_state(int(self._memory)).set_value(new_memory)
+                state.get_mutable_abstract_state(int(self._memory)).set_value(_shared(new_memory))
                 changed = True
         if self.skip_unchanged:
             state.get_mutable_abstract_state(int(self._last_inputs)).set_value(None if changed else key)

@@ -179,7 +179,7 @@ class Percept:
     vy: float = 0.0
     battery: float = 1.0
     obstacles: tuple[PerceivedObstacle, ...] = ()
-    closest_human_distance: float = math.inf  # m, body edge to base centre
+    closest_human_distance: float = math.inf  # m, body edge to the robot's outline
     free_distance: float = math.inf           # m, laser distance along the velocity (DangerAvoidance)
     visible_tags: tuple[PerceivedTag, ...] = ()
     known_tags: tuple[PerceivedTag, ...] = ()  # every tag seen so far, latest estimate, by id

@@ -67,6 +67,10 @@ RETREAT_STEP = 1.0            # m, at most
 STILL_SPEED = 0.1             # m/s
 SECURITY_DISTANCE = 1.0       # m, HumanCare: stop while a human is this close (scenario mind.security_distance)
 CLEAR_MARGIN = 0.3            # m, resume only once the human is this much farther
+# The stop comes this long before a person would reach the security distance at the
+# present closing speed: a laser scan, a mind cycle and a driver tick pass before the
+# base brakes, and the base needs a moment to stop.
+HUMAN_LOOKAHEAD = 0.5         # s
 CLEARANCE = geo.FOOTPRINT_RADIUS + 0.15   # m, AvoidCollision keeps obstacle points this far from the centre
 FINAL_APPROACH = 0.6          # m, straight in to a service pose
 MAX_MOVE_RETRIES = 3
@@ -430,6 +434,24 @@ def negotiate_with_robots(inputs: dict, memory: MultistepMemory, p: Percept, par
     return decision, replace(memory, traffic=state, outgoing=Window((memory.outgoing + fresh)[-16:]))
 
 
+def human_too_close(p: Percept, security_distance: float) -> bool:
+    """Whether a perceived person is within the security distance of the robot's outline,
+    or would be within HUMAN_LOOKAHEAD s at the speed robot and person close in on each other."""
+    if p.closest_human_distance <= security_distance:
+        return True
+    for o in p.obstacles:
+        if o.kind != "human":
+            continue
+        gap = float(geo.outline_distance(((o.x, o.y),), p.pose)[0]) - o.radius
+        d = math.hypot(o.x - p.x, o.y - p.y)
+        if d < 1e-9:
+            return True
+        closing = ((p.vx - o.vx) * (o.x - p.x) + (p.vy - o.vy) * (o.y - p.y)) / d
+        if gap - max(0.0, closing) * HUMAN_LOOKAHEAD <= security_distance:
+            return True
+    return False
+
+
 def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
     me = "AvoidCollision"
     params = params if isinstance(params, AvoidParams) else AvoidParams(float(params))
@@ -457,7 +479,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
         return {**_write(me, plan, act), **out_traffic}
     # Human care (its drive is urgent within the security distance): stop and wait
     # until the closest human is beyond the security limit.
-    if drive_urgent(human) or p.closest_human_distance <= security_distance \
+    if drive_urgent(human) or human_too_close(p, security_distance) \
             or (mode == "hold" and status == RUNNING_PLAN):
         if mode != "hold" or memory.plan is None:
             step = PlanStep("MoveToLocation", (("hold", True), ("label", "waiting for a human")),
@@ -472,7 +494,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
             # People give way to robots: one who stands and waits for us is waiting for us to
             # move.  Back off, away from them, to beyond the security distance, and wait there.
             rims = np.concatenate([obstacle_points(replace(p, obstacles=(o,))) for o in humans])
-            target = mg.clearance_correction(rims, p.pose[:2], security_distance + CLEAR_MARGIN + geo.BASE_LENGTH / 2,
+            target = mg.clearance_correction(rims, p.pose[:2], security_distance + CLEAR_MARGIN + geo.FOOTPRINT_RADIUS,
                                              max_step=RETREAT_STEP)
             if target is not None and params.grid.is_free(params.grid.cell_of(*target)):
                 hold = PlanStep("MoveToLocation", (("hold", True), ("label", "waiting for a human")),

@@ -282,16 +282,18 @@ def perceive_obstacles(laser, pose, previous: tuple, dt: float, fmap: FactoryMap
 
 
 def nearest_edge(points: np.ndarray, centre, radius: float, pose) -> float:
-    """Distance from the base centre to the nearest laser point of the obstacle at `centre`.
+    """Distance from the robot's outline to the nearest laser point of the obstacle at `centre`.
 
     The scanners see only a body's near side, so the cluster's centroid lies in
-    front of its centre: the nearest point measures the body's edge directly."""
+    front of its centre: the nearest point measures the body's edge directly.
+    Measured from the footprint, not the base centre, as a protective field is:
+    a person beside the robot is as close as one ahead at the same gap."""
     if len(points) == 0:
         return math.inf
     mine = np.hypot(points[:, 0] - centre[0], points[:, 1] - centre[1]) <= radius + 0.05
     if not mine.any():
         return math.inf
-    return float(np.min(np.hypot(points[mine, 0] - pose[0], points[mine, 1] - pose[1])))
+    return float(np.min(geo.outline_distance(points[mine], pose)))
 
 
 def _apply_messages(memory: PerceptionMemory, socket, sent: dict, t: float) -> PerceptionMemory:

@@ -237,10 +237,15 @@ def peers_from_messages(previous: tuple, messages: Iterable, t: float, timeout: 
     """
     latest: dict[str, PeerIntent] = {p.name: p for p in previous if isinstance(p, PeerIntent)}
     for entry in messages:
-        intent = intent_from_message(_message_of(entry))
-        if intent is None or intent.name == me:
+        m = _message_of(entry)
+        if m is None or m.kind != INTENT or not isinstance(m.sender, str) or m.sender == me:
             continue
-        old = latest.get(intent.name)
+        old = latest.get(m.sender)
+        if old is not None and isinstance(m.sent_at, float) and m.sent_at < old.heard_at:
+            continue       # older than what was heard: the window re-read, no need to validate again
+        intent = intent_from_message(m)
+        if intent is None:
+            continue
         if old is None or intent.heard_at >= old.heard_at:
             latest[intent.name] = intent
     return tuple(p for _, p in sorted(latest.items()) if t - p.heard_at <= timeout and p.name != me)

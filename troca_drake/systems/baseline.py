@@ -59,6 +59,7 @@ Ports:
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import replace
 
@@ -220,9 +221,16 @@ class Config:
 
 def arm_reaches(location) -> bool:
     """Whether the UR5 can pick at (and so place at) `location` from its approach pose."""
+    return _arm_reaches(tuple(location.approach), tuple(location.grasp))
+
+
+@functools.lru_cache(maxsize=4096)
+def _arm_reaches(approach, grasp) -> bool:
+    # A pure function of the geometry: every robot's mind and the baseline ask it of the
+    # same locations, and each answer costs a few dozen IK solutions.
     from troca_drake.systems.arm_driver import plan_pick
     from troca_drake.systems.ur5_kinematics import Q_HOME
-    cmd = PickCommand(1, pose_in_robot(location.approach, location.grasp), 0)
+    cmd = PickCommand(1, pose_in_robot(approach, grasp), 0)
     return not plan_pick(cmd, Q_HOME, (0.0,), Q_HOME)[1]
 
 

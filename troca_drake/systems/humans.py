@@ -5,8 +5,8 @@ now and then take a package off a shelf or move it to another slot without
 telling the General Manager — the perturbations the robots' inventory task must
 discover.  Their bodies are a SceneGraph source (upright cylinders), so the
 lasers and cameras see them; the truth of every perturbation is recorded for
-the metrics.  People give way: a person stands still while a robot is close
-ahead of them.
+the metrics.  People keep clear of the robots: a walking person stands while a
+robot's outline is within KEEP_CLEAR ahead of them.
 
 Ports:
   inputs   body_poses (the plant's, for where robots are), custody (abstract
@@ -28,6 +28,7 @@ from pydrake.geometry import (Cylinder, FramePoseVector, GeometryFrame, SceneGra
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
+from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import value_type, abstract_value
 from troca_drake.navigation import grid_from_polygons, inflate, plan_route
 from troca_drake.noise import rng_for
@@ -37,9 +38,11 @@ from troca_drake.systems.world import solid_instance
 HUMAN_RADIUS = 0.25        # m, body cylinder
 HUMAN_HEIGHT = 1.70        # m
 HUMAN_COLOR = [0.95, 0.45, 0.1, 1.0]   # high-visibility vest orange
-# A person yields while a robot's centre is this close ahead of them.
-YIELD_DISTANCE = 1.4       # m
-YIELD_HALF_ANGLE = math.radians(70)
+# People keep clear of the robots, as a factory floor's rules ask: a walking person
+# stands while a robot's outline is this close (from their body's edge) anywhere ahead
+# of them, a little beyond the robots' 1 m security distance.
+KEEP_CLEAR = 1.2           # m
+YIELD_HALF_ANGLE = math.radians(90)
 # A person kept waiting this long by a robot (itself stopped for them) turns away
 # and goes somewhere else, which breaks the standoff.
 YIELD_PATIENCE = 4.0       # s
@@ -121,18 +124,18 @@ def perturbation_times(rate_per_hour: float, duration: float, seed: int) -> tupl
         times.append(round(t, 3))
 
 
-def walk(person: Person, speed: float, dt: float, robots_xy: np.ndarray) -> Person:
-    """Advance along the route by speed*dt, unless a robot is close ahead."""
+def walk(person: Person, speed: float, dt: float, robot_poses: np.ndarray) -> Person:
+    """Advance along the route by speed*dt, unless a robot (N x 3 base poses) is close ahead."""
     if not person.route:
         return person
     tx, ty = person.route[0]
     dx, dy = tx - person.x, ty - person.y
     dist = math.hypot(dx, dy)
     heading = math.atan2(dy, dx) if dist > 1e-9 else person.yaw
-    for rx, ry in robots_xy:
-        ox, oy = rx - person.x, ry - person.y
-        d = math.hypot(ox, oy)
-        if d < YIELD_DISTANCE and abs(math.remainder(math.atan2(oy, ox) - heading, 2 * math.pi)) < YIELD_HALF_ANGLE:
+    for pose in robot_poses:
+        ox, oy = pose[0] - person.x, pose[1] - person.y
+        gap = float(geo.outline_distance(((person.x, person.y),), pose)[0]) - HUMAN_RADIUS
+        if gap < KEEP_CLEAR and abs(math.remainder(math.atan2(oy, ox) - heading, 2 * math.pi)) < YIELD_HALF_ANGLE:
             return replace(person, yaw=heading, blocked_for=person.blocked_for + dt)
     step = speed * dt
     if step >= dist:
@@ -259,7 +262,8 @@ class HumanOperators(LeafSystem):
         t = context.get_time()
         state = self._humans(context)
         poses = self._body_poses.Eval(context)
-        robots_xy = np.array([poses[i].translation()[:2] for i in self._robots]).reshape(-1, 2)
+        robot_poses = np.array([(*poses[i].translation()[:2], poses[i].rotation().ToRollPitchYaw().yaw_angle())
+                                for i in self._robots]).reshape(-1, 3)
         custody = self._custody.Eval(context)
         status = self._status.Eval(context)
         people = list(state.people)
@@ -290,7 +294,7 @@ class HumanOperators(LeafSystem):
                 if t >= person.until:
                     person = replace(person, mode="deciding")
             elif person.mode == "walking":
-                person = walk(person, self._speed, self._period, robots_xy)
+                person = walk(person, self._speed, self._period, robot_poses)
                 if person.blocked_for > YIELD_PATIENCE:
                     person = replace(person, route=(), errand=(), mode="deciding", blocked_for=0.0)
                 elif not person.route:
