@@ -2,7 +2,7 @@
 
     python benchmarks/mind_vs_baseline.py [--scenario scenarios/paper_factory.yaml] [--duration 1800]
                                           [--seeds 1] [--first-seed N] [--set KEY=VALUE ...]
-                                          [--out benchmarks/results/mind_vs_baseline.md]
+                                          [--out benchmarks/results/mind_vs_baseline.md] [--keep DIR]
 
 For every scenario and seed it runs, one after the other in this one process
 (2 shared cores: one simulation at a time), the scenario with every robot on
@@ -26,6 +26,7 @@ deterministic for a seed.  Writes a markdown report to stdout and to --out.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import platform
@@ -49,13 +50,15 @@ IDLE_DISTANCE_M = 5.0           # a robot that drove less than this in a run is 
 # ---- one run ---------------------------------------------------------------------------------
 
 
-def one_run(scenario_path: Path, controller: str, duration: float, seed: int | None, sets: list[str]) -> dict:
+def one_run(scenario_path: Path, controller: str, duration: float, seed: int | None, sets: list[str],
+            keep: Path | None = None) -> dict:
     from troca_drake.gm_store import read_table
     from troca_drake.simulation import load, run
     overrides = [f"duration={duration}"] + ([f"seed={seed}"] if seed is not None else []) + list(sets)
     scenario = load(scenario_path, overrides=overrides)
     load_before = os.getloadavg()[0]
-    with tempfile.TemporaryDirectory() as out:
+    kept = keep / f"{scenario.name}_{scenario.seed}_{controller}" if keep is not None else None
+    with (contextlib.nullcontext(str(kept)) if kept is not None else tempfile.TemporaryDirectory()) as out:
         wall = time.perf_counter()
         result = run(scenario, out_dir=out, controller=controller, progress=False, replay=False)
         wall = time.perf_counter() - wall
@@ -327,6 +330,8 @@ def main(argv=None) -> int:
     ap.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                     help="scenario override applied identically to both controllers (repeatable)")
     ap.add_argument("--out", default=str(DEFAULT_OUT))
+    ap.add_argument("--keep", type=Path, default=None, metavar="DIR",
+                    help="keep each run's output (metrics.json, log.mcap, gm.sqlite, plots) in DIR/<scenario>_<seed>_<controller>")
     args = ap.parse_args(argv)
     argv_list = list(argv if argv is not None else sys.argv[1:])
 
@@ -341,7 +346,7 @@ def main(argv=None) -> int:
             runs = {}
             for c in CONTROLLERS:
                 print(f"# {path.name} seed {seed}: {c} for {args.duration:g} s ...", file=sys.stderr, flush=True)
-                r = one_run(path, c, args.duration, seed, args.sets)
+                r = one_run(path, c, args.duration, seed, args.sets, args.keep)
                 runs[c] = (r, figures(r))
                 f = runs[c][1]
                 print(f"#   {f['delivered']}/{f['created']} delivered, {f['per_robot_hour']:.2f} per robot-hour, "

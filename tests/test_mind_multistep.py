@@ -232,6 +232,28 @@ def test_qp_correction_keeping_the_clearance(theta):
     assert out["plan"].value.plan_id == mo.value.plan_id and out["plan"].evaluation == 1.0
 
 
+def test_a_correction_that_would_push_the_robot_into_a_shelf_is_refused():
+    """The QP sees only obstacles the map does not explain; a shelf 0.45 m to the robot's right
+    (static structure) with a box closing in on its left: the step to the right is refused."""
+    from troca_drake.navigation import OccupancyGrid
+    x, y = 6.0, 5.0
+    occupied = np.zeros((100, 120), dtype=bool)
+    occupied[:int((y - 0.45) / 0.1), :] = True                      # structure everywhere below y = 4.55
+    static = OccupancyGrid((0.0, 0.0), 0.1, occupied)
+    box = PerceivedObstacle(x, y + geo.BASE_WIDTH / 2 + 0.2 + 0.1, 0.1)
+    inputs = {"danger_avoidance_drive": drive_memory("DangerAvoidance", 0.95, True),
+              "human_care_drive": drive_memory("HumanCare", 0.0),
+              "percept": pmo(x=x, y=y, theta=0.0, obstacles=(box,))}
+    free, _ = avoid(inputs)                                         # no map: the correction steps right
+    assert free["plan"] is not None and free["plan"].value.steps[0].param("y") < y
+    blind_target = (free["plan"].value.steps[0].param("x"), free["plan"].value.steps[0].param("y"))
+    assert not ms.keeps_off_structure(static, (x, y), blind_target)
+    assert ms.keeps_off_structure(static, (x, y), (x, y + 0.2))     # away from the shelf is fine
+    out, _ = ms.avoid_collision_proc(inputs, ms.AvoidCollisionCodelet.memory,
+                                     ms.AvoidParams(ms.SECURITY_DISTANCE, static=static))
+    assert out["plan"] is None
+
+
 def test_avoid_collision_codelet_as_a_leaf_system():
     c = ms.AvoidCollisionCodelet(ROBOT)
     ctx = run_once(c, {"percept": pmo(closest_human_distance=0.4),

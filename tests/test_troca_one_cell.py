@@ -56,10 +56,12 @@ def test_no_collision_and_stops_for_the_person(twenty_minutes):
     m, _ = twenty_minutes
     assert m["safety"]["collisions"] == 0
     mind = m["mind"]["troca_1"]
-    # The person came within the security distance at least once, and the
-    # AvoidCollision plan (the human-care stop) then held the robot.
+    # The person came within the security distance as the robot perceived it (laser points,
+    # with noise), and the AvoidCollision plan (the human-care stop) then held the robot:
+    # the true gap, outline to body, never fell below the security distance.
     assert mind["drives"]["HumanCare"]["max"] == pytest.approx(1.0)
     assert mind["plan_time_s"]["AvoidCollision"] > 0.0
+    assert m["safety"]["min_human_distance_m"] >= 1.0
 
 
 def test_plan_times_and_drive_statistics_are_recorded(twenty_minutes):

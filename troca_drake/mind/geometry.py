@@ -289,6 +289,20 @@ def _step_away(pose: np.ndarray, nearest: np.ndarray, dist: float, clearance: fl
     return (float(pose[0] + step * n[0]), float(pose[1] + step * n[1]))
 
 
+def occupied_points_near(grid, xy, radius: float) -> np.ndarray:
+    """Centres (N x 2) of the grid's occupied cells within `radius` of world point `xy`."""
+    r0, c0 = grid.cell_of(xy[0] - radius, xy[1] - radius)
+    r1, c1 = grid.cell_of(xy[0] + radius, xy[1] + radius)
+    rows, cols = grid.occupied.shape
+    r0, c0, r1, c1 = max(r0, 0), max(c0, 0), min(r1, rows - 1), min(c1, cols - 1)
+    if r0 > r1 or c0 > c1:
+        return np.zeros((0, 2))
+    rr, cc = np.nonzero(grid.occupied[r0:r1 + 1, c0:c1 + 1])
+    ox, oy = grid.origin_xy
+    pts = np.column_stack([ox + (cc + c0 + 0.5) * grid.resolution, oy + (rr + r0 + 0.5) * grid.resolution])
+    return pts[np.hypot(pts[:, 0] - xy[0], pts[:, 1] - xy[1]) <= radius]
+
+
 def clearance_correction(points_world: np.ndarray, pose_xy: Sequence[float], clearance: float,
                          max_step: float = 0.5) -> tuple[float, float] | None:
     """AvoidCollision's one-step correction (paper 4.1.6): a corrected world (x, y), or None.

@@ -398,6 +398,7 @@ class AvoidParams:
     grid: object = None
     traffic: object = None
     robot: str = ""
+    static: object = None      # the uninflated map of static structure (corrections keep off it)
 
 
 def my_intent(p: Percept, plan: Plan | None, robot: str):
@@ -432,6 +433,21 @@ def negotiate_with_robots(inputs: dict, memory: MultistepMemory, p: Percept, par
     serial = memory.outgoing[-1][0] if memory.outgoing else 0
     fresh = tuple((serial + i + 1, kind, recipient, fields) for i, (kind, recipient, fields) in enumerate(out))
     return decision, replace(memory, traffic=state, outgoing=Window((memory.outgoing + fresh)[-16:]))
+
+
+def keeps_off_structure(static, here, target, radius: float = CLEARANCE) -> bool:
+    """Whether a correction from `here` to `target` comes no nearer static structure (the
+    uninflated map's occupied cells) than the robot is now, where that is within `radius`.
+    The correction's QP sees only the obstacles the map does not explain."""
+    if static is None:
+        return True
+    pts = mg.occupied_points_near(static, target, radius)
+    if len(pts) == 0:
+        return True
+    near_target = float(np.min(np.hypot(pts[:, 0] - target[0], pts[:, 1] - target[1])))
+    now = mg.occupied_points_near(static, here, radius + RETREAT_STEP)
+    near_here = float(np.min(np.hypot(now[:, 0] - here[0], now[:, 1] - here[1]))) if len(now) else math.inf
+    return near_target >= min(near_here, radius) - 1e-9
 
 
 def human_too_close(p: Percept, security_distance: float) -> bool:
@@ -519,6 +535,8 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
         return write(memory.plan, 1.0), memory
     if drive_urgent(danger):
         target = mg.clearance_correction(obstacle_points(p), p.pose[:2], CLEARANCE)
+        if target is not None and not keeps_off_structure(params.static, p.pose[:2], target):
+            target = None      # the correction would push the robot into a shelf or a wall: hold on instead
         if target is not None:
             step = move_step(target[0], target[1], p.theta, "clearance")
             plan, memory = new_plan(memory, me, [step], 1.0, "keeping clear of an obstacle", origin=(p.x, p.y))

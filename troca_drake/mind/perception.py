@@ -456,7 +456,9 @@ def _inventory(mem: PerceptionMemory, visible: tuple[PerceivedTag, ...], cargo: 
     found = []
     for loc, tag, when in sightings:
         gm_loc = next((x[3] for x in mem.tag_info if x[0] == tag), None)
-        if gm_loc is None or gm_loc == loc:
+        if gm_loc is None or gm_loc == loc or gm_loc not in fmap.locations:
+            # Registered on board a robot: it is in transit, and one just placed is seen before
+            # its "delivered" has reached the GM (or our copy of the registry).
             continue
         want = expected.get(loc, 0)
         found.append(Discrepancy("wrong" if want else "unexpected", loc, want, tag, when))
