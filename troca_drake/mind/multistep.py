@@ -441,13 +441,11 @@ def keeps_off_structure(static, here, target, radius: float = CLEARANCE) -> bool
     The correction's QP sees only the obstacles the map does not explain."""
     if static is None:
         return True
-    pts = mg.occupied_points_near(static, target, radius)
-    if len(pts) == 0:
-        return True
-    near_target = float(np.min(np.hypot(pts[:, 0] - target[0], pts[:, 1] - target[1])))
-    now = mg.occupied_points_near(static, here, radius + RETREAT_STEP)
-    near_here = float(np.min(np.hypot(now[:, 0] - here[0], now[:, 1] - here[1]))) if len(now) else math.inf
-    return near_target >= min(near_here, radius) - 1e-9
+
+    def nearest(xy) -> float:          # inf beyond `radius`
+        pts = mg.occupied_points_near(static, xy, radius)
+        return float(np.min(np.hypot(pts[:, 0] - xy[0], pts[:, 1] - xy[1]))) if len(pts) else math.inf
+    return nearest(target) >= min(nearest(here), radius) - 1e-9
 
 
 def human_too_close(p: Percept, security_distance: float) -> bool:

@@ -143,8 +143,8 @@ class FleetMetrics(LeafSystem):
         state.get_mutable_discrete_state(self._robots).set_value(robots)
         people = self._human_poses.Eval(context).reshape(-1, 2) if self._people else np.zeros((0, 2))
         if len(people):
-            closest = min(footprint_distance(robot_footprint(*p), hx, hy) - self._person_radius
-                          for p in poses for hx, hy in people)
+            # The same outline-to-body gap the mind's HumanCare measures.
+            closest = min(float(np.min(geo.outline_distance(people, p))) for p in poses) - self._person_radius
             previous_min = context.get_discrete_state(self._min_human).get_value()[0]
             state.get_mutable_discrete_state(self._min_human).set_value([min(previous_min, closest)])
         active = frozenset(contacts(poses, self._obstacles, self._floor, people, self._person_radius,
