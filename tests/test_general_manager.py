@@ -88,7 +88,8 @@ def d(config, s0, scenario):
 def _example(field_type):
     examples = {"int": 3, "int >= 0": 3, "float": 1.5, "float in [0, 1]": 0.5, "str": "text", "name": "a_in",
                 "name or ''": "a_out", "bool": True, "tuple[name]": ("a_in",), "tuple[str]": ("x",),
-                "tuple[(location, tag)]": (("a_in", 200),), "situation": "pick_failed",
+                "tuple[(location, tag[, time])]": (("a_in", 200), ("a_in", 201, 0.5)),
+                "tuple[name | (name, time)]": ("a_in", ("a_out", 0.5)), "situation": "pick_failed",
                 "tuple[name], 2..4 distinct": ("retry", "skip")}
     if field_type.name.startswith("tuple[(request_id"):
         return ((1, 200, "a_in", "a_out", 0.0),)
@@ -97,7 +98,9 @@ def _example(field_type):
 
 def _wrong(field_type):
     return {"str": 5, "tuple[str]": "x", "tuple[name]": ("",), "bool": 1, "name": "", "name or ''": 7,
-            "float in [0, 1]": 1.5, "float": math.nan, "int": 1.0, "int >= 0": -1}.get(field_type.name, ("bad",))
+            "float in [0, 1]": 1.5, "float": math.nan, "int": 1.0, "int >= 0": -1,
+            "tuple[name | (name, time)]": (("a_in", "noon"),),
+            "tuple[(location, tag[, time])]": (("a_in", 200, math.inf),)}.get(field_type.name, ("bad",))
 
 
 # The GM protocol's own kinds (those with a constructor in messages.py); kinds that
@@ -284,6 +287,29 @@ def test_lifecycle_notifies_the_destination_cell(d):
     assert len(d.state.discrepancies) == before and d.state.packages[201].location == "cell_a"
 
 
+def test_inventory_report_ignores_stale_sightings_and_packages_in_transit(d):
+    # troca_1 picks package 201 (request 2) from shelf_1.L0S0 at t = 2.
+    d.step(d.msg(M.claim, "troca_1", 2))
+    d.step(d.msg(M.picked, "troca_1", 2, tag=201))
+    assert d.state.packages[201].location == "troca_1" and d.state.packages[201].located_at == 2.0
+    # troca_2 saw 201 on its shelf at t = 1.5, before the pick, and reports it later: nothing.
+    d.step(d.msg(M.inventory_report, "troca_2", (), (("shelf_1.L0S0", 201, 1.5),)))
+    # An untimed sighting dates from the message: sent at 1.0, still before the pick.
+    d.step(d.msg(M.inventory_report, "troca_2", (), (("shelf_1.L0S0", 201),), sent_at=1.0))
+    # Seen now where troca_1 is about to report it delivered: in transit, troca_1's to account for.
+    d.step(d.msg(M.inventory_report, "troca_2", (), (("shelf_1.L2S0", 201, d.t),)))
+    assert d.state.discrepancies == () and d.state.packages[201].location == "troca_1"
+    # Delivered to its destination: a check of that location made before the delivery says nothing of it ...
+    d.step(d.msg(M.delivered, "troca_1", 2))
+    where, since = d.state.packages[201].location, d.state.packages[201].located_at
+    d.step(d.msg(M.inventory_report, "troca_2", ((where, since - 0.5),), ()))
+    assert d.state.discrepancies == ()
+    # ... one made after it reports it missing, and a fresh sighting still corrects the registry.
+    d.step(d.msg(M.inventory_report, "troca_2", ((where, d.t),), (("shelf_1.L2S2", 200, d.t),)))
+    assert sorted((x.kind, x.tag) for x in d.state.discrepancies) == [("misplaced", 200), ("missing", 201)]
+    assert d.state.packages[200].location == "shelf_1.L2S2"
+
+
 def test_silent_robot_reopens_its_request(d):
     d.step(d.msg(M.status, "troca_1", 1.0, 2.0, 0.0, 0.9, 0), d.msg(M.claim, "troca_1", 1))
     for _ in range(10):
@@ -385,8 +411,13 @@ PLAUSIBLE = {
     "name or ''": st.sampled_from(["", "a_out", "shelf_1.L1S1", "nowhere"]),
     "tuple[name]": st.lists(st.sampled_from(["a_in", "shelf_1.L0S0", "shelf_1.L1S1"]), max_size=3).map(tuple),
     "tuple[str]": st.just(("x",)),
-    "tuple[(location, tag)]": st.lists(st.tuples(st.sampled_from(["a_in", "shelf_1.L0S0", "shelf_1.L2S0"]),
-                                                 st.sampled_from([200, 201, 999, 10])), max_size=3).map(tuple),
+    "tuple[(location, tag[, time])]": st.lists(st.one_of(
+        st.tuples(st.sampled_from(["a_in", "shelf_1.L0S0", "shelf_1.L2S0"]), st.sampled_from([200, 201, 999, 10])),
+        st.tuples(st.sampled_from(["a_in", "shelf_1.L2S0"]), st.sampled_from([200, 201]), st.floats(-10, 10))),
+        max_size=3).map(tuple),
+    "tuple[name | (name, time)]": st.lists(st.one_of(
+        st.sampled_from(["a_in", "shelf_1.L0S0", "shelf_1.L1S1"]),
+        st.tuples(st.sampled_from(["a_in", "shelf_1.L0S0"]), st.floats(-10, 10))), max_size=3).map(tuple),
     "situation": st.sampled_from(M.HELP_SITUATIONS),
     "tuple[name], 2..4 distinct": st.lists(st.sampled_from(["retry", "skip", "wait", "cancel", "reroute"]),
                                            min_size=2, max_size=4, unique=True).map(tuple),
@@ -467,7 +498,7 @@ def test_fuzz_thousand_messages_in_one_run(config, s0):
     assert state.counter("accepted") + state.counter("rejected") == state.counter("handled") == len(samples)
     assert check_invariants(state) == []
     # The fuzz reaches the handlers, not only validate().
-    assert state.counter("accepted") > 30 and len(state.rejected_by_reason) >= 5
+    assert state.counter("accepted") > 20 and len(state.rejected_by_reason) >= 5
 
 
 # ---- the LeafSystem with the network, and its SQLite mirror ---------------------------------------

@@ -248,3 +248,11 @@ def test_clearance_deterministic(monkeypatch):
     (x, y), = runs
     assert x < 0.0
     assert np.hypot(pts[:, 0] - x, pts[:, 1] - y).min() >= 0.45 - 1e-6
+
+
+def test_segments_hit_box_with_a_turned_box():
+    # A 1 x 0.2 x 0.2 box at (2, 0, 0.5) turned 90 degrees: it spans y in [-0.5, 0.5], x in [1.9, 2.1].
+    box = ((2.0, 0.0, 0.5, math.pi / 2), (1.0, 0.2, 0.2))
+    p0 = np.array([[0.0, 0.4, 0.5], [0.0, 0.7, 0.5], [0.0, 0.0, 0.5], [0.0, 0.0, 0.7], [2.0, 0.0, 0.5]])
+    p1 = np.array([[4.0, 0.4, 0.5], [4.0, 0.7, 0.5], [1.8, 0.0, 0.5], [4.0, 0.0, 0.7], [2.0, 0.0, 0.55]])
+    assert geometry.segments_hit_box(p0, p1, *box).tolist() == [True, False, False, False, True]

@@ -95,6 +95,64 @@ def test_a_detected_tag_lands_at_its_world_position(fmap):
     assert percept.known_tag(14) == tag
 
 
+def location_tag_seen(fmap, name, pose, side=0, stamp=0.0, package=0):
+    """The detection of location `name`'s tag by camera `side` of a robot at `pose`, from the map's
+    geometry, and of the front tag of `package` standing there (0: none)."""
+    from pydrake.math import RotationMatrix as R_
+    from troca_drake.systems.packages import front_tag_point
+    from troca_drake.systems.world import facing_tag_pose, location_tag_point
+    loc = fmap.locations[name]
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    R_WB = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    mount = (geo.CAMERA_LEFT, geo.CAMERA_RIGHT)[side]
+    R_WC = R_WB @ expected_camera_rotation(mount)
+    p_WC = np.array([pose[0], pose[1], 0.0]) + R_WB @ np.array(mount[:3])
+    dets = []
+    for tag, point in ((loc.tag, location_tag_point(loc)), (package, front_tag_point(loc.grasp))):
+        if tag:
+            X_WT = facing_tag_pose(*point)
+            p_C = R_WC.T @ (X_WT.translation() - p_WC)
+            q = R_(R_WC.T @ X_WT.rotation().matrix()).ToQuaternion()
+            dets.append(TagDetection(tag, (*p_C, q.x(), q.y(), q.z(), q.w())))
+    return camera(left=dets if side == 0 else [], right=dets if side == 1 else [], stamp=stamp)
+
+
+def test_a_location_in_close_view_for_three_frames_is_checked(fmap):
+    name = "shelf_1.L1S1"
+    gx, gy = fmap.locations[name].grasp[:2]
+    # The left camera looks 60 degrees left of the heading: a robot heading 30 degrees looks north at the shelf.
+    near, far = (gx - 0.5, gy - 2.4, math.radians(30)), (gx - 0.5, gy - 4.5, math.radians(30))
+    assert pc.locations_viewed(location_tag_seen(fmap, name, near).value, near, fmap) == ((name, 0),)
+    assert pc.locations_viewed(location_tag_seen(fmap, name, far).value, far, fmap) == ()
+    # From 1.3 m the lip of the level above hides the top of a package's front tag (the
+    # geometric camera does not detect it there either): no check.
+    close = (gx - 0.5, gy - 1.3, math.radians(30))
+    assert pc.locations_viewed(location_tag_seen(fmap, name, close).value, close, fmap) == ()
+    # A package standing there is matched to the location from the two tags of one frame, even
+    # when SLAM's position is off by 30 cm (the association from world positions would fail).
+    seen = location_tag_seen(fmap, name, near, package=300).value
+    off = (near[0] + 0.3, near[1], near[2])
+    assert pc.locations_viewed(seen, off, fmap) == ((name, 300),)
+    assert pc.locations_viewed(location_tag_seen(fmap, name, far, package=300).value, far, fmap) == ((name, 300),)
+    # Seen side-on the package's face would be too oblique.
+    oblique = (gx - 1.8, gy - 0.8, math.radians(-20))
+    assert pc.locations_viewed(location_tag_seen(fmap, name, oblique).value, oblique, fmap) == ()
+    mem = None
+    for k, t in enumerate((1.0, 1.1, 1.2, 1.4)):      # frames at 1.0, 1.2, 1.4 (1.1 repeats the 1.0 frame)
+        stamp = {1.0: 1.0, 1.1: 1.0, 1.2: 1.2, 1.4: 1.4}[t]
+        out, mem = perceive(fmap, mem, t=t, pose=near, camera=location_tag_seen(fmap, name, near, stamp=stamp))
+        assert out["percept"].value.checked == (((name, 1.4),) if t == 1.4 else ())
+    # Package 201 belongs at shelf_1.L0S0, not here: nothing is missing at shelf_1.L1S1.
+    assert out["percept"].value.discrepancies == ()
+    # With a package in view there, each frame is a sighting and the location is not checked empty.
+    mem = None
+    for stamp in (1.0, 1.2, 1.4):
+        out, mem = perceive(fmap, mem, t=stamp, pose=near,
+                            camera=location_tag_seen(fmap, name, near, stamp=stamp, package=300))
+    percept = out["percept"].value
+    assert percept.checked == () and percept.sightings == ((name, 300, 1.4),)
+
+
 def test_unknown_tags_are_unresolved_until_the_gm_explains_them(fmap):
     det = TagDetection(777, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0))
     out, mem = perceive(fmap, t=0.0, camera=camera(left=[det]))

@@ -25,7 +25,7 @@ CREATE TABLE locations (name TEXT PRIMARY KEY, kind TEXT NOT NULL, tag INTEGER N
 CREATE TABLE tags (tag INTEGER PRIMARY KEY, object_kind TEXT NOT NULL, name TEXT NOT NULL, location TEXT NOT NULL);
 CREATE TABLE packages (tag INTEGER PRIMARY KEY, contents TEXT NOT NULL, location TEXT NOT NULL,
                        destination TEXT NOT NULL, registered_by TEXT NOT NULL, registered_at REAL NOT NULL,
-                       request_id INTEGER NOT NULL);
+                       request_id INTEGER NOT NULL, located_at REAL NOT NULL);
 CREATE TABLE persons (user TEXT PRIMARY KEY, role TEXT NOT NULL, contact TEXT NOT NULL, cell TEXT NOT NULL,
                       password_hash TEXT NOT NULL, salt TEXT NOT NULL, presence TEXT NOT NULL,
                       session TEXT NOT NULL, last_ping REAL, logins INTEGER NOT NULL,
@@ -51,7 +51,7 @@ CREATE INDEX journal_kind ON journal (kind);
 # Registry map -> (table, columns in order).  Rows are the record's fields in this order.
 TABLES = {
     "packages": ("packages", ("tag", "contents", "location", "destination", "registered_by", "registered_at",
-                              "request_id")),
+                              "request_id", "located_at")),
     "persons": ("persons", ("user", "role", "contact", "cell", "password_hash", "salt", "presence", "session",
                             "last_ping", "logins", "failed_logins", "failed_streak", "locked_until")),
     "requests": ("requests", ("request_id", "tag", "pickup", "destination", "status", "created_at", "created_by",

@@ -220,9 +220,29 @@ NAMES = FieldType("tuple[name]", _tuple_of(_name_problem, "names"))
 SITUATION = FieldType("situation", _situation_problem)
 OPTIONS = FieldType("tuple[name], 2..4 distinct", _options_problem)
 TEXTS = FieldType("tuple[str]", _tuple_of(_text_problem, "strings"))
-SIGHTINGS = FieldType("tuple[(location, tag)]",
-                      _tuple_of(_record(("location", _name_problem), ("tag", _nonneg_int_problem)),
-                                "(location, tag) pairs"))
+
+
+def _observation(*checks: tuple[str, Callable[[Any], str | None]]) -> Callable[[Any], str | None]:
+    """A record of `checks`, optionally followed by the time it was observed (s): a
+    report may carry observations some seconds old, and the GM must not let one
+    overrule a registry change made after it."""
+    short, timed = _record(*checks), _record(*checks, ("time", _float_problem))
+    bare = len(checks) == 1 and checks[0][1]
+
+    def check(v) -> str | None:
+        if isinstance(v, tuple) and len(v) == len(checks) + 1:
+            return timed(v)
+        if bare and not isinstance(v, tuple):
+            return bare(v)
+        return short(v)
+    return check
+
+
+CHECKS = FieldType("tuple[name | (name, time)]", _tuple_of(_observation(("location", _name_problem)),
+                                                          "location names or (location, time) pairs"))
+SIGHTINGS = FieldType("tuple[(location, tag[, time])]",
+                      _tuple_of(_observation(("location", _name_problem), ("tag", _nonneg_int_problem)),
+                                "(location, tag) pairs or (location, tag, time) triples"))
 # One open request as the GM lists it: (request_id, tag, pickup, destination, created_at).
 REQUEST_RECORD = ("request_id", "tag", "pickup", "destination", "created_at")
 REQUEST_LIST = FieldType("tuple[(request_id, tag, pickup, destination, created_at)]",
@@ -296,8 +316,8 @@ _kind("failed", R, G, "The robot gives the request up; the GM reopens it.",
       Field("request_id", COUNT), Field("reason", TEXT),
       Field("location", OPT_NAME, required=False, doc="where the package now stands, '' if unchanged"))
 _kind("inventory_report", R, G, "What the robot saw at the locations it checked (paper 3, Warehouse Inventory).",
-      Field("checked", NAMES, doc="locations looked at"),
-      Field("seen", SIGHTINGS, doc="(location, tag) of each package tag seen"))
+      Field("checked", CHECKS, doc="locations looked at, each optionally with the time it was looked at"),
+      Field("seen", SIGHTINGS, doc="(location, tag) of each package tag seen, optionally with the time seen"))
 _kind("tag_query", RP, G, "What does this AR tag mark?", Field("tag", COUNT))
 _kind("tag_info", G, RP, "The object an AR tag marks.",
       Field("tag", COUNT), Field("known", BOOL), Field("object_kind", TEXT),
@@ -463,7 +483,7 @@ def failed(sender, recipient, msg_id, sent_at, request_id, reason, location=None
 
 def inventory_report(sender, recipient, msg_id, sent_at, checked, seen):
     return make("inventory_report", sender, recipient, msg_id, sent_at, checked=tuple(checked),
-                seen=tuple((loc, int(tag)) for loc, tag in seen))
+                seen=tuple((s[0], int(s[1])) + tuple(float(x) for x in s[2:]) for s in seen))
 
 
 def tag_query(sender, recipient, msg_id, sent_at, tag):

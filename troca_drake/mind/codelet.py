@@ -89,7 +89,7 @@ def codelet_cycle(proc: Proc, activation: Activation, threshold: float, inputs: 
 def _same_output(new, old) -> bool:
     """Equal as outputs: a MemoryObject's timestamp is the shell's to set, so it is not compared."""
     if isinstance(new, MemoryObject) and isinstance(old, MemoryObject):
-        return same(replace(new, timestamp=old.timestamp), old)
+        return new.name == old.name and same(new.value, old.value) and same(new.evaluation, old.evaluation)
     return same(new, old)
 
 

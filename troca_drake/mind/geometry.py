@@ -137,6 +137,27 @@ def unexplained(points_world: np.ndarray, grid: OccupancyGrid, margin: float) ->
     return ~_inflated(grid, margin).occupied_at(pts) & inside
 
 
+# ---- lines of sight ---------------------------------------------------------------------
+
+
+def segments_hit_box(p0: np.ndarray, p1: np.ndarray, centre, size) -> np.ndarray:
+    """Bool per segment p0[i] -> p1[i] (N, 3): does it cross the box?  `centre` is
+    (x, y, z, yaw), `size` the box's extents along its own x, y, z (a slab test in the
+    box frame)."""
+    x, y, z, yaw = centre
+    c, s = math.cos(yaw), math.sin(yaw)
+    R = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])     # world -> box
+    a = (np.asarray(p0, float).reshape(-1, 3) - (x, y, z)) @ R.T
+    d = (np.asarray(p1, float).reshape(-1, 3) - (x, y, z)) @ R.T - a
+    half = np.asarray(size, float) / 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (-half - a) / d, (half - a) / d
+    lo = np.where(d == 0, np.where(np.abs(a) <= half, -np.inf, np.inf), np.minimum(t0, t1))
+    hi = np.where(d == 0, np.where(np.abs(a) <= half, np.inf, -np.inf), np.maximum(t0, t1))
+    enter, leave = np.maximum(lo.max(axis=1), 0.0), np.minimum(hi.min(axis=1), 1.0)
+    return enter <= leave
+
+
 # ---- clustering -----------------------------------------------------------------------
 
 

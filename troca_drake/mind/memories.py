@@ -196,8 +196,8 @@ class Percept:
     move_feedback: ActionFeedback = ActionFeedback("move")
     arm_feedback: ActionFeedback = ActionFeedback("pick")
     discrepancies: tuple[Discrepancy, ...] = ()
-    checked: tuple[str, ...] = ()             # locations looked at closely and not yet reported
-    sightings: tuple[tuple[str, int], ...] = ()   # (location, package tag) seen there, not yet reported
+    checked: tuple[tuple[str, float], ...] = ()   # (location, time) looked at closely lately
+    sightings: tuple[tuple[str, int, float], ...] = ()   # (location, package tag, time) seen there lately
     unresolved_tags: tuple[int, ...] = ()     # tags seen that neither the map nor the GM explained yet
     peers: tuple = ()                         # traffic.PeerIntent of the robots heard recently
     negotiations: tuple = ()                  # ((seq, Message), ...) `negotiate` messages received

@@ -49,7 +49,11 @@ from troca_drake.mind.motivation import (CommunicationInput, ConsistencyInput, C
                                          TransportationInput)
 from troca_drake.mind.plans import SYSTEM1_PERIOD
 from troca_drake.navigation import OccupancyGrid
+from troca_drake.systems.camera import IMAGE_HEIGHT, IMAGE_WIDTH, camera_info, intrinsic_matrix
+from troca_drake.systems.packages import PACKAGE_TAG_SIDE, front_tag_point
 from troca_drake.systems.robot import wrap_angle
+from troca_drake.systems.tags import tag_marker_side
+from troca_drake.systems.world import location_tag_point, shelf_boxes
 
 MAP_MARGIN = 0.15          # m, laser points this close to mapped structure are "explained"...
 FAR_MARGIN = 0.30          # m, ... beyond FAR_RANGE, where a small heading error moves points more
@@ -63,7 +67,18 @@ SWEEP_STRIDE = 4           # beams used by the coverage sweep
 REGION = 3.0               # m, side of a visiting region
 VISIT_RADIUS = 1.5         # m, the robot visits the regions within this distance
 AT_LOCATION = 0.12         # m, a package tag this close to a location's grasp point stands there
-MISSING_AFTER = 2.0        # s, a checked location whose expected package has not been seen for this long
+# A location is "checked" when the cameras had it in close view in CHECK_VIEWS frames within
+# CHECK_WINDOW: its own tag detected, and a package standing there would have shown its
+# front tag within CHECK_RANGE, turned at most CHECK_INCIDENCE from the camera, its centre
+# CHECK_MARGIN_PX inside the image, its marker CHECK_WIDTH_PX wide, in clear view past the
+# shelf's boards and lips.  What the cameras did not see there is missing.
+CHECK_RANGE = 3.5          # m
+CHECK_WIDTH_PX = 14.0      # px, the package marker's narrow side (the camera's model needs 10)
+CHECK_INCIDENCE = math.radians(50.0)
+CHECK_MARGIN_PX = 40.0
+CHECK_VIEWS = 3
+CHECK_MATCH = 0.15         # m, a package tag this near where the map puts one stands at the location
+CHECK_WINDOW = 3.0         # s
 RECENT = 24                # answers / rejections / sightings kept
 TAG_FRESH = 0.5            # s, a tag seen this recently is "visible"
 FRONTIERS = 6              # unswept cells offered to Exploration
@@ -87,6 +102,7 @@ class FactoryMap:
     open_regions: np.ndarray = None                      # bool, visiting regions with open floor
     open_cells: int = 0
     slots: int = geo.DEFAULT_SLOTS
+    structure: dict = field(default_factory=dict)        # shelf name -> its boxes (world.shelf_boxes)
 
     @staticmethod
     def from_scenario(scenario, robot: str, grid: OccupancyGrid) -> "FactoryMap":
@@ -99,8 +115,10 @@ class FactoryMap:
         slots = next(r.slots for r in scenario.robots if r.name == robot)
         mask = _open_mask(grid)
         mask.flags.writeable = False
+        structure = {shelf.name: tuple((centre, size) for _, centre, size in shelf_boxes(shelf))
+                     for shelf in scenario.warehouse.shelves}
         return FactoryMap(robot, grid, locs, chargers, kinds, mask, _open_regions(grid, mask), int(mask.sum()),
-                          slots)
+                          slots, structure)
 
 
 def _coverage_shape(grid: OccupancyGrid) -> tuple[int, int]:
@@ -151,7 +169,9 @@ class PerceptionMemory:
     coverage: np.ndarray = None           # bool, swept cells of the coverage grid
     visits: np.ndarray = None             # float, last visit time per region (-inf never)
     sightings: tuple = ()                 # (location, tag, time) recent, unreported
-    checked: tuple = ()                   # (location, time) unreported
+    checked: tuple = ()                   # (location, time) recent, the latest check of each
+    views: tuple = ()                     # (location, time) close views within CHECK_WINDOW
+    camera_stamp: float = -1.0            # stamp of the last camera frame counted
     reported: tuple = ()                  # keys of inventory reports already accepted
     frontiers: tuple = ()                 # as of the last coverage update
     peers: tuple = ()                     # traffic.PeerIntent by name
@@ -231,6 +251,102 @@ def package_grasp_in_base(p_BT: np.ndarray, R_BT: np.ndarray) -> tuple[np.ndarra
     n /= max(np.linalg.norm(n), 1e-9)
     w, _, h = geo.PACKAGE_SIZE
     return p_BT - n * (w / 2) + np.array([0.0, 0.0, h / 2]), math.atan2(n[1], n[0])
+
+
+_K = intrinsic_matrix(camera_info())
+_IMAGE = (IMAGE_WIDTH, IMAGE_HEIGHT)
+_MARKER = tag_marker_side(PACKAGE_TAG_SIDE)
+
+
+def locations_viewed(camera, pose, fmap: FactoryMap) -> tuple[tuple[str, int], ...]:
+    """(location, package tag or 0) for each location this camera frame had in close view
+    (see CHECK_RANGE), with the package tag seen standing there, 0 for none.
+
+    Where a package there would show its tags comes from the map (the location's
+    tag, a package's front tag and its top tag stand at known offsets), placed
+    relative to the location tag as detected in the same frame, so a SLAM pose
+    error moves neither the prediction nor the match; the robot's heading turns
+    the offsets into the camera frame."""
+    if camera is None:
+        return ()
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    R_WB = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    out = {}
+    for side, dets in enumerate((camera.left, camera.right)):
+        R_CW = (R_WB @ CAMERA_R_BC[side]).T
+        packages = [d for d in dets if d.id not in fmap.tag_kinds]     # the map's tags are all known
+        for d in dets:
+            kind, name = fmap.tag_kinds.get(d.id, ("", ""))
+            loc = fmap.locations.get(name) if kind in ("spot", "shelf_slot") else None
+            if loc is None:
+                continue
+            tx, ty, tz, _ = location_tag_point(loc)
+            p_CL = np.asarray(d.pose[:3], float)
+            px, py, pz, yaw = front_tag_point(loc.grasp)
+            p_CP = p_CL + R_CW @ np.array([px - tx, py - ty, pz - tz])
+            p_CG = p_CL + R_CW @ np.array([loc.grasp[0] - tx, loc.grasp[1] - ty, loc.grasp[2] - tz])
+            here = [q.id for q in packages if min(np.linalg.norm(np.asarray(q.pose[:3]) - p_CP),
+                                                 np.linalg.norm(np.asarray(q.pose[:3]) - p_CG)) <= CHECK_MATCH]
+            if here:
+                out[name] = min(here)
+                continue
+            dist = float(np.linalg.norm(p_CP))
+            if p_CP[2] < 0.3 or dist > CHECK_RANGE:
+                continue
+            facing = R_CW @ np.array([math.cos(yaw), math.sin(yaw), 0.0])
+            cos_incidence = float(-facing @ p_CP) / dist
+            if cos_incidence < math.cos(CHECK_INCIDENCE) or \
+                    _K[0, 0] * _MARKER / dist * cos_incidence < CHECK_WIDTH_PX:
+                continue
+            u, v, _ = _K @ (p_CP / p_CP[2])
+            if min(u, v, _IMAGE[0] - u, _IMAGE[1] - v) < CHECK_MARGIN_PX:
+                continue
+            # The tag and its white border in clear view of the camera past the shelf's boards
+            # and lips (the lip of the level above hides it from close by).
+            p_WC = np.array([tx, ty, tz]) - R_CW.T @ p_CL
+            if _structure_hides(p_WC, (px, py, pz, yaw), fmap.structure.get(loc.owner, ())):
+                continue
+            out.setdefault(name, 0)
+    return tuple(sorted(out.items()))
+
+
+_TAG_SAMPLES = np.array([(u, v) for u in (-1.0, 0.0, 1.0) for v in (-1.0, 0.0, 1.0)])
+
+
+def _structure_hides(p_WC: np.ndarray, tag, boxes) -> bool:
+    """Does a box of `boxes` cross a line of sight from the camera at p_WC to the centre,
+    corners or edge midpoints of the upright tag at (x, y, z, facing yaw)?"""
+    if not boxes:
+        return False
+    x, y, z, yaw = tag
+    half = PACKAGE_TAG_SIDE / 2
+    across = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+    points = np.array([x, y, z]) + half * (_TAG_SAMPLES[:, :1] * across + _TAG_SAMPLES[:, 1:] * (0.0, 0.0, 1.0))
+    # Stop 5 mm short: the tag stands proud of the package face, and the lip of its own
+    # level is just below it.
+    ends = points + 0.005 * (p_WC - points) / np.linalg.norm(p_WC - points, axis=1, keepdims=True)
+    starts = np.broadcast_to(p_WC, ends.shape)
+    return any(bool(mg.segments_hit_box(starts, ends, centre, size).any()) for centre, size in boxes)
+
+
+def _look(mem: PerceptionMemory, camera, pose, fmap: FactoryMap, t: float) -> PerceptionMemory:
+    """A new camera frame's close views: a package seen standing at a location is a sighting
+    there; a location in close view without one CHECK_VIEWS times is checked (empty) now."""
+    if camera is None or camera.stamp == mem.camera_stamp:
+        return mem
+    viewed = locations_viewed(camera, pose, fmap)
+    mine = set(mem.cargo) | {g.tag for g in mem.grants}
+    sightings = mem.sightings
+    for name, tag in viewed:
+        if tag and tag not in mine:
+            sightings = tuple(x for x in sightings if x[1] != tag) + ((name, tag, t),)
+    empty = tuple(name for name, tag in viewed if not tag)
+    views = tuple(v for v in mem.views if t - v[1] <= CHECK_WINDOW) + tuple((name, t) for name in empty)
+    checked = mem.checked
+    for name in empty:
+        if sum(1 for v in views if v[0] == name) >= CHECK_VIEWS:
+            checked = tuple(x for x in checked if x[0] != name) + ((name, t),)
+    return replace(mem, views=views, checked=checked, sightings=sightings[-RECENT:], camera_stamp=camera.stamp)
 
 
 def _base_to_world(pose, p_B: np.ndarray, yaw_B: float = 0.0) -> tuple[float, float, float, float]:
@@ -437,9 +553,8 @@ def _inventory(mem: PerceptionMemory, visible: tuple[PerceivedTag, ...], cargo: 
 
     Packages on board or granted to this robot are its own errand, not inventory."""
     sightings = [s for s in mem.sightings if t - s[2] <= 60.0]
-    # Locations are not reported "checked" from a look: the GM takes "checked and not seen"
-    # as missing, and a package tag can be out of view while its location's tag is in it.
-    # A missing package is reported by the pick that finds nothing (ProvideTransportation).
+    # The GM takes a location checked and its package not seen as missing: a check needs a
+    # close view (_look), and a pick that finds nothing reports it too (ProvideTransportation).
     checked = [c for c in mem.checked if t - c[1] <= 60.0]
     mine = set(cargo) | {g.tag for g in mem.grants}
     for tag in visible:
@@ -464,12 +579,10 @@ def _inventory(mem: PerceptionMemory, visible: tuple[PerceivedTag, ...], cargo: 
         found.append(Discrepancy("wrong" if want else "unexpected", loc, want, tag, when))
     for loc, when in checked:
         want = expected.get(loc)
-        if want and where.get(want) != loc and t - when <= MISSING_AFTER \
-                and not any(s[0] == loc and s[1] == want and t - s[2] <= MISSING_AFTER for s in sightings):
-            # Only once the location has been in view a while without its package.
-            first = min((c[1] for c in mem.checked if c[0] == loc), default=t)
-            if t - first >= MISSING_AFTER:
-                found.append(Discrepancy("missing", loc, want, 0, when))
+        # Checked just now (in view a while, see CHECK_VIEWS) and its package not seen there meanwhile.
+        if want and when == t and not any(s[0] == loc and s[1] == want and when - s[2] <= CHECK_WINDOW
+                                          for s in sightings):
+            found.append(Discrepancy("missing", loc, want, 0, when))
     found.sort(key=lambda d: (d.location, d.kind, d.seen))
     return replace(mem, sightings=tuple(sightings)[-RECENT:], checked=tuple(checked)[-RECENT:]), tuple(found)
 
@@ -531,6 +644,7 @@ def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
                                                         for q in peers) else o for o in tracked)
     before = {k.id for k in mem.known_tags}
     visible, known = perceive_tags(camera, pose, t, fmap, mem.tag_info, mem.known_tags)
+    mem = _look(mem, camera, pose, fmap, t)
     n, total, low, high = mem.identified
     for tag in visible:
         if tag.id not in before:      # first identified now: the paper's distance-to-identification
@@ -573,7 +687,7 @@ def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
         move_feedback=feedback.move if feedback else ActionFeedback("move"),
         arm_feedback=feedback.arm if feedback else ActionFeedback("pick"),
         discrepancies=discrepancies,
-        checked=tuple(c[0] for c in mem.checked), sightings=tuple((s[0], s[1]) for s in mem.sightings),
+        checked=tuple(mem.checked), sightings=tuple(mem.sightings),
         unresolved_tags=unresolved, peers=peers, negotiations=negotiations,
         unknown_fraction=unknown, oldest_visit_age=age, stale_region=stale, frontiers=frontier, attended=mem.attended,
         mean_attend_time=mem.attend_total / mem.attended if mem.attended else 0.0,

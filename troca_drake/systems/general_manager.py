@@ -156,6 +156,7 @@ class PackageRec:
     registered_by: str
     registered_at: float
     request_id: int = 0  # its latest request, 0 for none
+    located_at: float = 0.0   # s, when the registry last changed where it is
 
 
 @dataclass(frozen=True)
@@ -505,7 +506,7 @@ def _listing(w: _Work) -> tuple[tuple, ...]:
 def _move_package(w: _Work, tag: int, location: str) -> None:
     """The package stands (or is carried) at `location`; its live request follows it."""
     package = w.get("packages")[tag]
-    w.put("packages", tag, replace(package, location=location))
+    w.put("packages", tag, replace(package, location=location, located_at=w.t))
     request = w.get("requests").get(package.request_id)
     if request is not None and request.status in (OPEN, CLAIMED) and location in w.s.locations:
         w.put("requests", request.request_id, replace(request, pickup=location))
@@ -689,7 +690,7 @@ def _on_delivered(w: _Work, m: Message) -> None:
     w.put("requests", request.request_id, request)
     _close_advice(w, request.request_id, f"delivered by {m.sender}")
     package = w.get("packages")[request.tag]
-    w.put("packages", request.tag, replace(package, location=request.destination, destination=""))
+    w.put("packages", request.tag, replace(package, location=request.destination, destination="", located_at=w.t))
     w.count("delivered")
     w.event("delivered", m.sender, f"request {request.request_id}", f"package {request.tag} at {location}")
     w.send("accepted", m.sender, ref_msg_id=m.msg_id, about="delivered")
@@ -710,13 +711,31 @@ def _on_failed(w: _Work, m: Message) -> None:
     w.send("accepted", m.sender, ref_msg_id=m.msg_id, about="failed")
 
 
+def _observations(m: Message) -> tuple[dict[str, float], list[tuple[str, int, float]]]:
+    """The report's checks {location: time of the latest look} and sightings [(location, tag,
+    time)].  An observation without a time is as old as the message; a location a package
+    was seen at was looked at then."""
+    checked: dict[str, float] = {}
+    for c in m.get("checked"):
+        name, when = (c, m.sent_at) if isinstance(c, str) else (c[0], float(c[1]))
+        checked[name] = max(when, checked.get(name, -math.inf))
+    seen = [(s[0], int(s[1]), float(s[2]) if len(s) > 2 else m.sent_at) for s in m.get("seen")]
+    for name, _, when in seen:
+        checked[name] = max(when, checked.get(name, -math.inf))
+    return checked, seen
+
+
 def _on_inventory_report(w: _Work, m: Message) -> None:
+    """Compare what the robot saw with the registry.  An observation older than the
+    registry's last change of a package says nothing about that package (it was
+    picked, delivered or reported since), and a package the registry has on board a
+    robot is that robot's to account for: it reports the delivery or the failure."""
     _need(w, m, "robot")
-    checked = set(m.get("checked")) | {loc for loc, _ in m.get("seen")}
+    checked, seen = _observations(m)
     for name in sorted(checked):
         if name not in w.s.locations:
             raise _Reject("unknown location", f"inventory_report: unknown location '{name}'")
-    seen_tags = {int(tag) for _, tag in m.get("seen")}
+    seen_tags = {tag for _, tag, _ in seen}
     at: dict[str, list[int]] = {}
     for package in w.get("packages").values():
         at.setdefault(package.location, []).append(package.tag)
@@ -729,18 +748,20 @@ def _on_inventory_report(w: _Work, m: Message) -> None:
 
     for name in sorted(checked):
         for tag in sorted(at.get(name, [])):
-            if tag not in seen_tags:
+            if tag not in seen_tags and w.get("packages")[tag].located_at <= checked[name]:
                 discrepancy(MISSING, name, tag, f"package {tag} expected at {name} is not there")
                 _move_package(w, tag, "")
                 request = w.get("requests").get(w.get("packages")[tag].request_id)
                 if request is not None and request.status == OPEN:
                     _ask_advice(w, request, f"package {tag} of request {request.request_id} is missing from "
                                             f"{name}. Wait for it or cancel?", ("wait", "cancel"))
-    for name, tag in sorted((loc, int(tag)) for loc, tag in m.get("seen")):
+    for name, tag, when in sorted(seen):
         package = w.get("packages").get(tag)
         if package is not None:
             if package.location == w.s.locations[name].owner:
                 continue    # acknowledged into the cell, still on its spot until the cell takes it in
+            if package.located_at > when or package.location in w.cfg.robots:
+                continue    # a sighting from before its last move, or one in a robot's hands
             if package.location != name:
                 others = [t for t in at.get(name, []) if t != tag]
                 expected = f"; the registry expects package {others[0]} there" if others else ""
@@ -875,10 +896,11 @@ def _on_register_package(w: _Work, m: Message) -> None:
         if request is not None and request.status in ACTIVE:
             raise _Reject("active request", f"register_package: package {tag} already has {request.status} "
                                             f"request {request.request_id}")
-        w.put("packages", tag, replace(existing, contents=contents, location=location, destination=destination))
+        w.put("packages", tag, replace(existing, contents=contents, location=location, destination=destination,
+                                       located_at=w.t))
         w.event("package_updated", user, f"package {tag}", f"{contents} at {location} -> {destination or '-'}")
     else:
-        w.put("packages", tag, PackageRec(tag, contents, location, destination, user, w.t))
+        w.put("packages", tag, PackageRec(tag, contents, location, destination, user, w.t, located_at=w.t))
         w.event("package_registered", user, f"package {tag}", f"{contents} at {location} -> {destination or '-'}")
     if tag in w.get("unknown_tags"):
         w.delete("unknown_tags", tag)

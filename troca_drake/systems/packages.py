@@ -39,6 +39,15 @@ from troca_drake.systems.robot import RobotHandles
 
 PACKAGE_COLOR = [0.72, 0.55, 0.35, 1.0]
 PACKAGE_TAG_SIDE = 0.12
+# The front tag's centre in the package's grasp frame (top-face centre); it faces +x.
+FRONT_TAG = (geo.PACKAGE_SIZE[0] / 2 + 0.001, 0.0, -geo.PACKAGE_SIZE[2] / 2)
+
+
+def front_tag_point(grasp) -> tuple[float, float, float, float]:
+    """(x, y, z, facing yaw) of the front tag of a package standing at grasp pose (x, y, z, yaw)."""
+    x, y, z, yaw = grasp
+    c, s = math.cos(yaw), math.sin(yaw)
+    return x + c * FRONT_TAG[0] - s * FRONT_TAG[1], y + s * FRONT_TAG[0] + c * FRONT_TAG[1], z + FRONT_TAG[2], yaw
 CARRY_HEIGHT = 1.1  # m, top of a package a person carries
 # Packages off the floor (waiting to be brought in, or gone) are kept out of sight.
 OFFSTAGE_POSE = RigidTransform([0.0, 0.0, -50.0])
@@ -337,7 +346,7 @@ class PackageCustody(LeafSystem):
             # Tags on the top face and on the face toward the robot: a package's +x
             # is its location's yaw, which points at the robot serving it.
             for side, X in (("top", RigidTransform([0, 0, 0.001])),
-                            ("front", facing_tag_pose(w / 2 + 0.001, 0.0, -h / 2, 0.0))):
+                            ("front", facing_tag_pose(*FRONT_TAG, 0.0))):
                 tag = GeometryInstance(X, mesh, tags.tag_geometry_name(f"package_{p.tag}", p.tag, side))
                 tag.set_illustration_properties(IllustrationProperties())
                 tag.set_perception_properties(PerceptionProperties())

@@ -136,6 +136,40 @@ def solid_instance(X: RigidTransform, shape, name: str, color) -> GeometryInstan
     return instance
 
 
+def shelf_boxes(shelf) -> list[tuple[str, tuple[float, float, float, float], tuple[float, float, float]]]:
+    """The boxes a shelf is built of: (name, centre (x, y, z, yaw), size along the shelf's
+    depth, length and height).  Each level is a board with a lip on the face side that
+    carries the slot tags; four posts and a back panel frame them."""
+    x, y, yaw_deg = shelf.pose
+    yaw = math.radians(yaw_deg)
+    top = max(shelf.levels) + 0.45
+    c, s = math.cos(yaw), math.sin(yaw)
+    boxes = []
+    for level, z in enumerate(shelf.levels):
+        boxes.append((f"shelf_{shelf.name}_board{level}", (x, y, z - SHELF_BOARD / 2, yaw),
+                      (shelf.depth, shelf.length, SHELF_BOARD)))
+        fx, fy = x + c * (shelf.depth / 2 - 0.01), y + s * (shelf.depth / 2 - 0.01)
+        boxes.append((f"shelf_{shelf.name}_lip{level}", (fx, fy, z - SHELF_LIP / 2, yaw),
+                      (0.02, shelf.length, SHELF_LIP)))
+    for k, offset in enumerate((-shelf.length / 2, shelf.length / 2)):
+        for j, depth in enumerate((-shelf.depth / 2, shelf.depth / 2)):
+            boxes.append((f"shelf_{shelf.name}_post{k}{j}", (x + c * depth - s * offset, y + s * depth + c * offset,
+                                                              top / 2, yaw), (0.05, 0.05, top)))
+    boxes.append((f"shelf_{shelf.name}_back", (x - c * (shelf.depth / 2), y - s * (shelf.depth / 2), top / 2, yaw),
+                  (0.02, shelf.length, top)))
+    return boxes
+
+
+def location_tag_point(loc) -> tuple[float, float, float, float]:
+    """(x, y, z, facing yaw) of a location's own tag: on the side of a spot's table, or on
+    the board lip in front of a shelf slot.  A location's yaw points from it to the robot
+    that serves it, and its tag faces that way."""
+    gx, gy, gz, yaw = loc.grasp
+    top = gz - geo.PACKAGE_SIZE[2]
+    d, z = (SPOT_TABLE / 2 + 0.002, top - 0.08) if loc.kind == "spot" else (0.15 + 0.002, top - SHELF_LIP / 2)
+    return gx + math.cos(yaw) * d, gy + math.sin(yaw) * d, z, yaw
+
+
 def facing_tag_pose(x: float, y: float, z: float, yaw: float) -> RigidTransform:
     """A tag standing upright at (x, y, z) whose face looks along yaw."""
     # Quad +z -> horizontal direction yaw; quad +y -> world up (so it reads upright).
@@ -172,42 +206,16 @@ def add_world(plant: MultibodyPlant, scenario: Scenario, cache_dir: str | None =
     locs = locations(scenario)
     for loc in locs:
         gx, gy, gz, gyaw = loc.grasp
-        # A location's yaw points from it to the robot that serves it: its tag faces that way.
-        out = gyaw
-        ox, oy = math.cos(out), math.sin(out)
         top = gz - geo.PACKAGE_SIZE[2]
         if loc.kind == "spot":
             reg.box(f"spot_{loc.name}", _X(gx, gy, top / 2, gyaw), (SPOT_TABLE, SPOT_TABLE, top), SPOT_COLOR)
-            d = SPOT_TABLE / 2 + 0.002
-            reg.tag(f"spot_{loc.name}", loc.tag, facing_tag_pose(gx + ox * d, gy + oy * d, top - 0.08, out),
-                    TAG_SIDE_LOCATION)
-        else:
-            # The slot's tag sits on the board lip in front of the slot.
-            reg.tag(f"slot_{loc.name}", loc.tag,
-                    facing_tag_pose(gx + ox * (0.15 + 0.002), gy + oy * (0.15 + 0.002),
-                                    top - SHELF_LIP / 2, out), TAG_SIDE_LOCATION)
+        owner = "spot" if loc.kind == "spot" else "slot"
+        reg.tag(f"{owner}_{loc.name}", loc.tag, facing_tag_pose(*location_tag_point(loc)), TAG_SIDE_LOCATION)
 
     for shelf in scenario.warehouse.shelves:
-        x, y, yaw_deg = shelf.pose
-        yaw = math.radians(yaw_deg)
-        top = max(shelf.levels) + 0.45
-        c, s = math.cos(yaw), math.sin(yaw)
-        for level, z in enumerate(shelf.levels):
-            # Board with a lip on the face side to carry the slot tags.
-            reg.box(f"shelf_{shelf.name}_board{level}", _X(x, y, z - SHELF_BOARD / 2, yaw),
-                    (shelf.depth, shelf.length, SHELF_BOARD), SHELF_BOARD_COLOR)
-            fx, fy = x + c * (shelf.depth / 2 - 0.01), y + s * (shelf.depth / 2 - 0.01)
-            reg.box(f"shelf_{shelf.name}_lip{level}", _X(fx, fy, z - SHELF_LIP / 2, yaw),
-                    (0.02, shelf.length, SHELF_LIP), SHELF_BOARD_COLOR)
-        for k, offset in enumerate((-shelf.length / 2, shelf.length / 2)):
-            for j, depth in enumerate((-shelf.depth / 2, shelf.depth / 2)):
-                px = x + c * depth - s * offset
-                py = y + s * depth + c * offset
-                reg.box(f"shelf_{shelf.name}_post{k}{j}", _X(px, py, top / 2, yaw), (0.05, 0.05, top),
-                        SHELF_FRAME_COLOR)
-        bx, by = x - c * (shelf.depth / 2), y - s * (shelf.depth / 2)
-        reg.box(f"shelf_{shelf.name}_back", _X(bx, by, top / 2, yaw), (0.02, shelf.length, top),
-                SHELF_FRAME_COLOR)
+        for name, (x, y, z, yaw), size in shelf_boxes(shelf):
+            color = SHELF_BOARD_COLOR if "_board" in name or "_lip" in name else SHELF_FRAME_COLOR
+            reg.box(name, _X(x, y, z, yaw), size, color)
 
     for charger in scenario.chargers:
         x, y, yaw_deg = charger.pose
