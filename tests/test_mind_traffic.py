@@ -302,6 +302,28 @@ def test_side_step_without_and_with_grid():
     assert tr.side_step_target(me, peer, grid=OccupancyGrid(closed.origin_xy, closed.resolution, occ)) is None
 
 
+def test_back_off_when_no_side_step_fits():
+    # Stopped 1.3 m apart, each on the other's way: b (mine, heading +x) backs straight off
+    # to the nearest point clear of a and of a's path north.
+    me = _i("b", (0.0, 0.0, 0.0), [(3.0, 0.0)], moving=False)
+    peer = _i("a", (1.2, 0.4, math.pi / 2), [(1.2, 5.0)], moving=False)
+    d = tr.back_off_target(me, peer)
+    assert d.action == tr.STEP_ASIDE and d.target == (-0.25, 0.0, 0.0) and d.rejoin == (0.0, 0.0) and d.reverse
+    # Farther back, in steps the base drives backwards (no more than 1 m each).
+    far = _i("a", (0.6, 0.3, math.pi / 2), [(0.6, 5.0)], moving=False)
+    d = tr.back_off_target(me, far)
+    assert d.target[0] < -0.75 and d.via and all(b[0] - a[0] <= 0 for a, b in zip(((0.0, 0.0),) + d.via, d.via))
+    steps = ((0.0, 0.0),) + d.via + (d.target[:2],)
+    assert max(math.dist(a, b) for a, b in zip(steps, steps[1:])) <= tr.BACK_OFF_STEP + 1e-9
+    room = tr.threshold(0.3) + tr.TrafficParams().aside_tolerance
+    assert math.hypot(d.target[0] - 1.2, d.target[1] - 0.4) >= room
+    # Walled in behind: nowhere to back off to.
+    res, origin = 0.1, (-3.0, -3.0)
+    cx = origin[0] + (np.arange(60) + 0.5) * res
+    X, _ = np.meshgrid(cx, cx)
+    assert tr.back_off_target(me, peer, grid=OccupancyGrid(origin, res, X < -0.1)) is None
+
+
 # ---- messages --------------------------------------------------------------------------------
 
 def _intent(**over):

@@ -47,7 +47,9 @@ Protocol (``step``, one robot, one call per mind cycle)
   * waiting longer than ``forfeit_after`` s: send ``forfeit``, decision "replan";
   * both robots stopped with a path for ``deadlock_timeout`` s while one waits for
     the other: a deadlock, counted once per conflict in ``TrafficState.deadlocks``;
-    the lower-priority robot breaks it by stepping aside.
+    the lower-priority robot breaks it by backing straight off (``back_off_target``: no
+    turn, which the other robot this close would block) or, with no room behind, by
+    stepping aside, and tries again every ``deadlock_timeout`` while it lasts.
 
 The decision for the mind is one of "go", "wait", "step_aside" (with the
 target pose, the points to drive through, and where to rejoin the path) and
@@ -76,6 +78,7 @@ MAX_WAYPOINTS = 4
 R = geo.FOOTPRINT_RADIUS
 NO_REQUEST = math.inf            # created_at of a robot without a request
 
+BACK_OFF_STEP = 0.75             # m between the points of a retreat (the base reverses up to 1 m)
 HEAD_ON_COS = -0.7               # segments at least this opposed run against each other
 CROSSING_COS = 0.9               # |cos| up to this: an angle, not a lane shared
 FOLLOW_COS = 0.7                 # a peer moving this much along my direction is followed, not blocking
@@ -445,6 +448,7 @@ class Decision:
     peer: str = ""                 # the robot it concerns
     conflict: str = ""
     note: str = ""
+    reverse: bool = False          # step_aside: drive there backwards, keeping the heading (back_off_target)
 
 
 @value_type
@@ -553,6 +557,39 @@ def side_step_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = T
     return None
 
 
+def back_off_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = TrafficParams(),
+                    grid: OccupancyGrid | None = None) -> Decision | None:
+    """Where to back off to break a deadlock (two robots stopped close, each on the
+    other's way): straight back along my heading, keeping it, to the nearest point (every
+    side_step_increment m, up to back_max) that is free, in line of sight, and as clear of
+    the peer and its path as a side step's target.  None if none.
+
+    Straight back, because the base then drives backwards without turning: a turn in
+    place sweeps a circle that the other robot, this close, is inside of, and the
+    protective field would stop it.  The base reaches goals up to 1 m behind it that way,
+    so the retreat goes through points BACK_OFF_STEP apart."""
+    room = threshold(passing_clearance(params)) + params.aside_tolerance
+    inc = max(0.05, params.side_step_increment)
+    theirs = _path(peer)
+    ux, uy = -math.cos(me.theta), -math.sin(me.theta)
+    k = 1
+    while k * inc <= params.back_max + _EPS:
+        d = k * inc
+        target = (me.x + ux * d, me.y + uy * d)
+        k += 1
+        if math.hypot(target[0] - peer.x, target[1] - peer.y) < room:
+            continue
+        if len(theirs) > 1 and _polyline_distance(target, theirs)[0] < room:
+            continue
+        if not _free(grid, target) or not _sight(grid, (me.x, me.y), target):
+            continue
+        n = math.ceil(d / BACK_OFF_STEP - _EPS)
+        via = tuple((float(me.x + ux * d * i / n), float(me.y + uy * d * i / n)) for i in range(1, n))
+        return Decision(STEP_ASIDE, (float(target[0]), float(target[1]), float(me.theta)), via,
+                        (float(me.x), float(me.y)), 0, peer.name, "", f"backing off for {peer.name}", reverse=True)
+    return None
+
+
 # ---- the state machine ------------------------------------------------------------------------------
 
 def _negotiations_in(messages: Iterable, me: str, heard: dict) -> tuple[dict, dict]:
@@ -657,12 +694,17 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
         # Deadlock: both stopped with somewhere to go, one waiting for the other.
         stopped = act == WAIT and not me.moving and not p.moving and bool(me.waypoints) and bool(p.waypoints)
         n = replace(n, stopped_since=(n.stopped_since if n.stopped_since >= 0 else t) if stopped else -1.0)
-        if stopped and not n.deadlock and t - n.stopped_since >= params.deadlock_timeout:
-            n = replace(n, deadlock=True)
-            deadlocks += 1
+        # Counted once per conflict; broken again every deadlock_timeout while it lasts (a
+        # robot that found no room may find some once the other has moved or turned).
+        if stopped and t - n.stopped_since >= params.deadlock_timeout:
+            if not n.deadlock:
+                deadlocks += 1
+            n = replace(n, deadlock=True, stopped_since=t)
             note = f"deadlock with {p.name}"
             if not wins:
-                target = side_step_target(me, p, params, grid)
+                # Backing straight off first: stopped this close, a side step's turn in place
+                # would sweep into the other robot, and the protective field would hold it.
+                target = back_off_target(me, p, params, grid) or side_step_target(me, p, params, grid)
                 if target is not None:
                     n = replace(n, aside=target.target, aside_reached=False, wait_since=-1.0)
                     aside = replace(target, conflict=kind, note=f"deadlock with {p.name}: stepping aside")
