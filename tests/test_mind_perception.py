@@ -134,6 +134,13 @@ def test_a_location_in_close_view_for_three_frames_is_checked(fmap):
     off = (near[0] + 0.3, near[1], near[2])
     assert pc.locations_viewed(seen, off, fmap) == ((name, 300),)
     assert pc.locations_viewed(location_tag_seen(fmap, name, far, package=300).value, far, fmap) == ((name, 300),)
+    # A spot is never checked empty (its package is still matched when seen).
+    spot = fmap.locations["a_in"]
+    sx, sy, _, syaw = spot.grasp
+    facing_spot = (sx + 2.0 * math.cos(syaw), sy + 2.0 * math.sin(syaw), syaw + math.pi - math.radians(60))
+    assert pc.locations_viewed(location_tag_seen(fmap, "a_in", facing_spot).value, facing_spot, fmap) == ()
+    seen = location_tag_seen(fmap, "a_in", facing_spot, package=300).value
+    assert pc.locations_viewed(seen, facing_spot, fmap) == (("a_in", 300),)
     # Seen side-on the package's face would be too oblique.
     oblique = (gx - 1.8, gy - 0.8, math.radians(-20))
     assert pc.locations_viewed(location_tag_seen(fmap, name, oblique).value, oblique, fmap) == ()

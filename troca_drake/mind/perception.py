@@ -290,6 +290,12 @@ def locations_viewed(camera, pose, fmap: FactoryMap) -> tuple[tuple[str, int], .
             if here:
                 out[name] = min(here)
                 continue
+            if loc.kind != "shelf_slot":
+                # Only the warehouse's slots are checked empty: spot tables stand inside the
+                # cells' see-through volumes, whose dimming this does not model (a package
+                # just brought onto b_out was reported missing), and the cells' own flow of
+                # arrivals and departures moves their packages.
+                continue
             dist = float(np.linalg.norm(p_CP))
             if p_CP[2] < 0.3 or dist > CHECK_RANGE:
                 continue
