@@ -335,13 +335,18 @@ def _structure_hides(p_WC: np.ndarray, tag, boxes) -> bool:
     return any(bool(mg.segments_hit_box(starts, ends, centre, size).any()) for centre, size in boxes)
 
 
+def _own_packages(mem: PerceptionMemory, cargo: tuple) -> set[int]:
+    """Tags on board or granted to this robot: its own errand, not inventory."""
+    return set(cargo) | {g.tag for g in mem.grants}
+
+
 def _look(mem: PerceptionMemory, camera, pose, fmap: FactoryMap, t: float) -> PerceptionMemory:
     """A new camera frame's close views: a package seen standing at a location is a sighting
     there; a location in close view without one CHECK_VIEWS times is checked (empty) now."""
     if camera is None or camera.stamp == mem.camera_stamp:
         return mem
     viewed = locations_viewed(camera, pose, fmap)
-    mine = set(mem.cargo) | {g.tag for g in mem.grants}
+    mine = _own_packages(mem, mem.cargo)
     sightings = mem.sightings
     for name, tag in viewed:
         if tag and tag not in mine:
@@ -562,7 +567,7 @@ def _inventory(mem: PerceptionMemory, visible: tuple[PerceivedTag, ...], cargo: 
     # The GM takes a location checked and its package not seen as missing: a check needs a
     # close view (_look), and a pick that finds nothing reports it too (ProvideTransportation).
     checked = [c for c in mem.checked if t - c[1] <= 60.0]
-    mine = set(cargo) | {g.tag for g in mem.grants}
+    mine = _own_packages(mem, cargo)
     for tag in visible:
         if tag.kind in ("package", "unknown") and tag.id not in mine:
             # Every tag that is not the map's is a package's (one the GM may not have told us of).
@@ -573,7 +578,6 @@ def _inventory(mem: PerceptionMemory, visible: tuple[PerceivedTag, ...], cargo: 
     for tag, kind, _, location in mem.tag_info:
         if kind == "package" and location in fmap.locations and tag not in cargo:
             expected[location] = tag
-    where = {tag: loc for loc, tag, _ in sightings}
     found = []
     for loc, tag, when in sightings:
         gm_loc = next((x[3] for x in mem.tag_info if x[0] == tag), None)

@@ -41,6 +41,9 @@ PACKAGE_COLOR = [0.72, 0.55, 0.35, 1.0]
 PACKAGE_TAG_SIDE = 0.12
 # The front tag's centre in the package's grasp frame (top-face centre); it faces +x.
 FRONT_TAG = (geo.PACKAGE_SIZE[0] / 2 + 0.001, 0.0, -geo.PACKAGE_SIZE[2] / 2)
+CARRY_HEIGHT = 1.1  # m, top of a package a person carries
+# Packages off the floor (waiting to be brought in, or gone) are kept out of sight.
+OFFSTAGE_POSE = RigidTransform([0.0, 0.0, -50.0])
 
 
 def front_tag_point(grasp) -> tuple[float, float, float, float]:
@@ -48,9 +51,8 @@ def front_tag_point(grasp) -> tuple[float, float, float, float]:
     x, y, z, yaw = grasp
     c, s = math.cos(yaw), math.sin(yaw)
     return x + c * FRONT_TAG[0] - s * FRONT_TAG[1], y + s * FRONT_TAG[0] + c * FRONT_TAG[1], z + FRONT_TAG[2], yaw
-CARRY_HEIGHT = 1.1  # m, top of a package a person carries
-# Packages off the floor (waiting to be brought in, or gone) are kept out of sight.
-OFFSTAGE_POSE = RigidTransform([0.0, 0.0, -50.0])
+
+
 # Custody kinds whose package moves with its holder.
 MOVING = ("slot", "gripper", "carrier")
 
