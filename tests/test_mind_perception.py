@@ -134,6 +134,22 @@ def test_a_location_in_close_view_for_three_frames_is_checked(fmap):
     off = (near[0] + 0.3, near[1], near[2])
     assert pc.locations_viewed(seen, off, fmap) == ((name, 300),)
     assert pc.locations_viewed(location_tag_seen(fmap, name, far, package=300).value, far, fmap) == ((name, 300),)
+    # The package tag's detection is off along the line of sight by a depth error of 0.3 m
+    # (still matched); off across it by 0.12 m (inconclusive: no view); or by the 0.25 m to
+    # the level above (another package's: the slot is in view and empty).
+    def shifted(along=0.0, across=0.0):
+        loc_det, pkg_det = seen.left
+        p = np.asarray(pkg_det.pose[:3])
+        ray = p / np.linalg.norm(p)
+        side = np.cross(ray, (0.0, 1.0, 0.0))
+        q = p + along * ray + across * side / np.linalg.norm(side)
+        return camera(left=[loc_det, TagDetection(300, (*q, *pkg_det.pose[3:]))]).value
+    seen = location_tag_seen(fmap, name, near, package=300).value
+    assert pc.locations_viewed(shifted(along=0.3), near, fmap) == ((name, 300),)
+    assert pc.locations_viewed(shifted(along=-0.3), near, fmap) == ((name, 300),)
+    assert pc.locations_viewed(shifted(across=0.12), near, fmap) == ()
+    assert pc.locations_viewed(shifted(along=0.6), near, fmap) == ()
+    assert pc.locations_viewed(shifted(across=0.25), near, fmap) == ((name, 0),)
     # A spot is never checked empty (its package is still matched when seen).
     spot = fmap.locations["a_in"]
     sx, sy, _, syaw = spot.grasp

@@ -86,9 +86,11 @@ def test_a_person_walks_at_their_speed_and_yields_to_a_robot_ahead():
     p = hu.Person(0.0, 0.0, 0.0, route=((10.0, 0.0),), mode="walking")
     moved = hu.walk(p, 1.2, 0.5, np.zeros((0, 3)))
     assert math.isclose(moved.x, 0.6) and moved.y == 0.0
-    # A robot side-on 2 m ahead: its outline is 1.71 m from the person's centre, 1.46 m
-    # from their body's edge, beyond KEEP_CLEAR; end-on, 1.305 m from the edge, still beyond.
-    assert math.isclose(hu.walk(p, 1.2, 0.5, np.array([[2.0, 0.0, math.pi / 2]])).x, 0.6)
+    # A robot side-on 2.6 m ahead: its outline is 2.31 m from the person's centre, 2.06 m
+    # from their body's edge, and 1.46 m after the 0.6 m step, beyond KEEP_CLEAR: a step.
+    assert math.isclose(hu.walk(p, 1.2, 0.5, np.array([[2.6, 0.0, math.pi / 2]])).x, 0.6)
+    # End-on 2.4 m ahead: 1.705 m from the edge now, but the step would end 1.105 m away.
+    assert hu.walk(p, 1.2, 0.5, np.array([[2.4, 0.0, 0.0]])).x == 0.0
     blocked = hu.walk(p, 1.2, 0.5, np.array([[1.8, 0.0, 0.0]]))     # end-on, 1.105 m from the edge
     assert (blocked.x, blocked.y) == (0.0, 0.0)
     beside = hu.walk(p, 1.2, 0.5, np.array([[0.2, 1.0, 0.0]]))      # abeam, 0.46 m away: still ahead
@@ -97,6 +99,23 @@ def test_a_person_walks_at_their_speed_and_yields_to_a_robot_ahead():
     assert math.isclose(behind.x, 0.6)
     arrived = hu.walk(hu.Person(9.9, 0.0, 0.0, route=((10.0, 0.0),)), 1.2, 0.5, np.zeros((0, 3)))
     assert (arrived.x, arrived.route) == (10.0, ())
+
+
+def test_a_person_takes_no_step_towards_a_robot_within_keep_clear():
+    """Not only ahead: a robot at rest behind and to the side is not approached closer than
+    KEEP_CLEAR (at 964 s of a run a person walked up beside a standing robot to 0.97 m)."""
+    robot = np.array([[0.0, -1.6, 0.0]])      # side-on below the path, beyond YIELD_HALF_ANGLE
+    p = hu.Person(-3.0, 0.0, 0.0, route=((0.0, -0.2),), mode="walking")
+    gaps = []
+    for _ in range(60):
+        p = hu.walk(p, 1.2, 0.1, robot)
+        gaps.append(float(hu.geo.outline_distance(((p.x, p.y),), robot[0])[0]) - hu.HUMAN_RADIUS)
+    assert min(gaps) >= hu.KEEP_CLEAR - 1e-9
+    assert p.route and p.blocked_for > 0           # it stands short of its goal, waiting
+    # Stepping away from a robot already too close is allowed.
+    close = hu.Person(0.0, -0.6, 0.0, route=((0.0, 3.0),), mode="walking")
+    away = hu.walk(close, 1.2, 0.5, robot)
+    assert away.y > close.y and away.blocked_for == 0.0
 
 
 # ---- demand ---------------------------------------------------------------------------
@@ -153,6 +172,26 @@ def test_people_phones_and_demand_reach_the_general_manager(operations_run):
 def test_perturbations_are_recorded(operations_run):
     # At 200 an hour over 90 s some person takes or moves a package off the shelf.
     assert operations_run.metrics["inventory"]["perturbations"] >= 1
+
+
+def test_a_package_carried_away_is_put_back_after_keep_s(one_cell_path):
+    """A person who keeps a package puts it on a free shelf slot after humans.keep_s, and
+    so is free to make the next perturbation (they used to keep it to the end)."""
+    from pydrake.systems.analysis import Simulator
+    scenario = load_scenario(str(one_cell_path), overrides=[
+        "duration=240", "humans.count=1", "humans.perturbations_per_hour=300", "humans.keep_s=20"])
+    factory = simulation.build(scenario, controller="scripted")
+    simulator = Simulator(factory.diagram)
+    simulator.AdvanceTo(scenario.duration)
+    humans = factory.humans
+    records = humans.GetOutputPort("humans").Eval(humans.GetMyContextFromRoot(simulator.get_context())).perturbations
+    returned = [r for r in records if r.kind == "returned"]
+    assert returned and any(r.kind == "removed" for r in records)
+    for r in returned:
+        taken = [q for q in records if q.kind == "removed" and q.package == r.package and q.time < r.time][-1]
+        assert r.time - taken.time >= 20.0 and r.source == taken.source != r.target
+    # After putting a package back the person went on to perturb the inventory again.
+    assert any(q.time > returned[0].time for q in records)
 
 
 def test_a_person_kept_waiting_counts_the_time():

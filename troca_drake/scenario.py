@@ -153,6 +153,7 @@ class Humans:
     speed: float = 1.2            # walking speed, m/s
     perturbations_per_hour: float = 0.0  # packages taken off or moved between shelf slots, fleet-wide
     pause_s: float = 5.0          # how long a person lingers at each destination, s
+    keep_s: float = 600.0         # how long a person keeps a package they carried away, s
 
 
 @dc.dataclass
@@ -905,6 +906,8 @@ def _check_people_and_network(s: Scenario) -> None:
         _fail("humans.perturbations_per_hour", f"must be >= 0, got {s.humans.perturbations_per_hour}")
     if not (_number(s.humans.pause_s) and s.humans.pause_s >= 0):
         _fail("humans.pause_s", f"must be >= 0 s, got {s.humans.pause_s}")
+    if not (_number(s.humans.keep_s) and s.humans.keep_s >= 0):
+        _fail("humans.keep_s", f"must be >= 0 s, got {s.humans.keep_s}")
     if not (_number(s.network.latency_s) and s.network.latency_s >= 0):
         _fail("network.latency_s", f"must be >= 0 s, got {s.network.latency_s}")
     if not (_number(s.network.loss) and 0 <= s.network.loss < 1):

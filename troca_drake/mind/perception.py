@@ -77,7 +77,13 @@ CHECK_WIDTH_PX = 14.0      # px, the package marker's narrow side (the camera's 
 CHECK_INCIDENCE = math.radians(50.0)
 CHECK_MARGIN_PX = 40.0
 CHECK_VIEWS = 3
-CHECK_MATCH = 0.15         # m, a package tag this near where the map puts one stands at the location
+# A package tag stands at the location when it lies on the camera's line of sight to where the
+# map puts one: within CHECK_MATCH across that line and CHECK_MATCH_DEPTH along it.  The
+# detections' error is mostly along the line (6-9 cm each at 3-4 m, against a few mm
+# across), and the next level's package is 0.25 m across it.  A package tag within twice
+# those of the point, but not on it, makes the frame inconclusive: neither seen nor empty.
+CHECK_MATCH = 0.08         # m, across the line of sight
+CHECK_MATCH_DEPTH = 0.4    # m, along it
 CHECK_WINDOW = 3.0         # s
 RECENT = 24                # answers / rejections / sightings kept
 TAG_FRESH = 0.5            # s, a tag seen this recently is "visible"
@@ -285,10 +291,12 @@ def locations_viewed(camera, pose, fmap: FactoryMap) -> tuple[tuple[str, int], .
             px, py, pz, yaw = front_tag_point(loc.grasp)
             p_CP = p_CL + R_CW @ np.array([px - tx, py - ty, pz - tz])
             p_CG = p_CL + R_CW @ np.array([loc.grasp[0] - tx, loc.grasp[1] - ty, loc.grasp[2] - tz])
-            here = [q.id for q in packages if min(np.linalg.norm(np.asarray(q.pose[:3]) - p_CP),
-                                                 np.linalg.norm(np.asarray(q.pose[:3]) - p_CG)) <= CHECK_MATCH]
+            near = [(q.id, min(_sight_offset(q.pose, p_CP), _sight_offset(q.pose, p_CG))) for q in packages]
+            here = [tag for tag, off in near if off <= 1.0]
             if here:
                 out[name] = min(here)
+                continue
+            if any(off <= 2.0 for _, off in near):
                 continue
             if loc.kind != "shelf_slot":
                 # Only the warehouse's slots are checked empty: spot tables stand inside the
@@ -314,6 +322,16 @@ def locations_viewed(camera, pose, fmap: FactoryMap) -> tuple[tuple[str, int], .
                 continue
             out.setdefault(name, 0)
     return tuple(sorted(out.items()))
+
+
+def _sight_offset(q_pose, p_C: np.ndarray) -> float:
+    """How far the detected point q lies from p_C, in units of the match tolerances: across
+    the camera's line of sight to p_C over CHECK_MATCH, along it over CHECK_MATCH_DEPTH."""
+    q = np.asarray(q_pose[:3], float)
+    ray = p_C / np.linalg.norm(p_C)
+    along = float(q @ ray) - float(np.linalg.norm(p_C))
+    across = float(np.linalg.norm(q - (q @ ray) * ray))
+    return max(across / CHECK_MATCH, abs(along) / CHECK_MATCH_DEPTH)
 
 
 _TAG_SAMPLES = np.array([(u, v) for u in (-1.0, 0.0, 1.0) for v in (-1.0, 0.0, 1.0)])

@@ -6,7 +6,10 @@ telling the General Manager — the perturbations the robots' inventory task mus
 discover.  Their bodies are a SceneGraph source (upright cylinders), so the
 lasers and cameras see them; the truth of every perturbation is recorded for
 the metrics.  People keep clear of the robots: a walking person stands while a
-robot's outline is within KEEP_CLEAR ahead of them.
+robot's outline is within KEEP_CLEAR ahead of them, and takes no step that
+brings them closer than KEEP_CLEAR to any robot, moving or at rest.  A person
+who carries a package away puts it back on a free shelf slot after
+`humans.keep_s`, and is then free for the next perturbation.
 
 Ports:
   inputs   body_poses (the plant's, for where robots are), custody (abstract
@@ -77,9 +80,9 @@ class Perturbation:
     time: float
     person: int
     package: int       # tag
-    kind: str          # "moved" or "removed"
+    kind: str          # "moved", "removed" or "returned" (put back after being carried away)
     source: str
-    target: str = ""   # for "moved"
+    target: str = ""   # for "moved" and "returned"
 
 
 @value_type
@@ -93,6 +96,8 @@ class Person:
     errand: tuple = ()         # ("take", location) or ("put", location), while walking to it
     carrying: int = -1         # package tag
     keeps: bool = False        # a taken package is carried away rather than moved
+    keep_until: float = 0.0    # s, when a carried-away package is put back
+    taken_from: str = ""       # where the package in hand came from, for the record
     blocked_for: float = 0.0   # s spent standing aside for a robot
 
 
@@ -103,7 +108,6 @@ class HumansState:
     event: HumanEvent | None = None
     next_perturbation: int = 0
     perturbations: tuple[Perturbation, ...] = ()
-    taken_from: str = ""       # source of the package in hand, for the record
     event_seq: int = 0         # seq of the last custody event asked for
 
 
@@ -125,22 +129,23 @@ def perturbation_times(rate_per_hour: float, duration: float, seed: int) -> tupl
 
 
 def walk(person: Person, speed: float, dt: float, robot_poses: np.ndarray) -> Person:
-    """Advance along the route by speed*dt, unless a robot (N x 3 base poses) is close ahead."""
+    """Advance along the route by speed*dt, unless a robot (N x 3 base poses) is close ahead
+    or the step would bring the person within KEEP_CLEAR of one."""
     if not person.route:
         return person
     tx, ty = person.route[0]
     dx, dy = tx - person.x, ty - person.y
     dist = math.hypot(dx, dy)
     heading = math.atan2(dy, dx) if dist > 1e-9 else person.yaw
+    arrives = speed * dt >= dist
+    nx, ny = (tx, ty) if arrives else (person.x + dx / dist * speed * dt, person.y + dy / dist * speed * dt)
     for pose in robot_poses:
         ox, oy = pose[0] - person.x, pose[1] - person.y
-        gap = float(geo.outline_distance(((person.x, person.y),), pose)[0]) - HUMAN_RADIUS
-        if gap < KEEP_CLEAR and abs(math.remainder(math.atan2(oy, ox) - heading, 2 * math.pi)) < YIELD_HALF_ANGLE:
+        gap, after = (float(v) - HUMAN_RADIUS for v in geo.outline_distance(((person.x, person.y), (nx, ny)), pose))
+        ahead = gap < KEEP_CLEAR and abs(math.remainder(math.atan2(oy, ox) - heading, 2 * math.pi)) < YIELD_HALF_ANGLE
+        if ahead or after < min(gap, KEEP_CLEAR):
             return replace(person, yaw=heading, blocked_for=person.blocked_for + dt)
-    step = speed * dt
-    if step >= dist:
-        return replace(person, x=tx, y=ty, yaw=heading, route=person.route[1:], blocked_for=0.0)
-    return replace(person, x=person.x + dx / dist * step, y=person.y + dy / dist * step, yaw=heading,
+    return replace(person, x=nx, y=ny, yaw=heading, route=person.route[1:] if arrives else person.route,
                    blocked_for=0.0)
 
 
@@ -153,7 +158,7 @@ class HumanOperators(LeafSystem):
         super().__init__()
         self.set_name("human_operators")
         cfg = scenario.humans
-        self._speed, self._pause, self._period = cfg.speed, cfg.pause_s, period
+        self._speed, self._pause, self._keep, self._period = cfg.speed, cfg.pause_s, cfg.keep_s, period
         self._robots = list(robot_body_indices)
         self._tags = tuple(package_tags)
         self._slots = tuple(loc for loc in locations if loc.kind == "shelf_slot")
@@ -236,8 +241,9 @@ class HumanOperators(LeafSystem):
     def decide(self, k: int, person: Person, state: HumansState, t: float, custody) -> tuple[Person, HumansState]:
         """Choose what person k does next: an errand if one is due, else a stroll."""
         occupied = {c.holder for c in custody.packages if c.kind == "location"} if custody is not None else set()
-        if person.carrying >= 0 and not person.keeps:
-            free = [s for s in self._slots if s.name not in occupied]
+        if person.carrying >= 0 and (not person.keeps or t >= person.keep_until):
+            # Elsewhere: a package put back where it was taken from perturbs nothing.
+            free = [s for s in self._slots if s.name not in occupied and s.name != person.taken_from]
             if free:
                 u, state = self._u(state)
                 target = free[int(u * len(free))]
@@ -278,16 +284,17 @@ class HumanOperators(LeafSystem):
                         u, state = self._u(state)
                         keeps = u < 0.5
                         record = Perturbation(t, k, tag, "removed", event.location) if keeps else None
-                        person = replace(person, carrying=tag, keeps=keeps, mode="lingering", until=t + self._pause)
-                        state = replace(state, taken_from=event.location,
-                                        perturbations=state.perturbations + ((record,) if record else ()))
+                        person = replace(person, carrying=tag, keeps=keeps, keep_until=t + self._keep,
+                                         taken_from=event.location, mode="lingering", until=t + self._pause)
+                        state = replace(state, perturbations=state.perturbations + ((record,) if record else ()))
                     else:
                         person = replace(person, mode="lingering", until=t + self._pause)
                 else:
                     if status.success:
-                        record = Perturbation(t, k, person.carrying, "moved", state.taken_from, event.location)
+                        record = Perturbation(t, k, person.carrying, "returned" if person.keeps else "moved",
+                                              person.taken_from, event.location)
                         state = replace(state, perturbations=state.perturbations + (record,))
-                        person = replace(person, carrying=-1)
+                        person = replace(person, carrying=-1, keeps=False, taken_from="")
                     person = replace(person, mode="lingering", until=t + self._pause)
                 state = replace(state, event=None)
             elif person.mode == "lingering":
