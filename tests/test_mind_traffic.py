@@ -59,6 +59,7 @@ class Bot:
     msg_id: int = 0
     aside_target: tuple | None = None
     actions: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
     replans: int = 0
 
     def intent(self, t):
@@ -86,6 +87,7 @@ def _drive(bot: Bot) -> bool:
 
 def _apply(bot: Bot, d) -> None:
     bot.actions.append(d.action)
+    bot.notes.append(d.note)
     if d.action == tr.STEP_ASIDE:
         if bot.aside_target != d.target:
             bot.path = list(d.via) + [d.target[:2], d.rejoin] + bot.path[d.rejoin_index:]
@@ -245,6 +247,10 @@ def test_deadlock_is_detected_counted_and_broken():
     first_aside = b.actions.index(tr.STEP_ASIDE) * DT
     still = [row[0] for row in trace if row[1][3] == tr.WAIT and row[2][3] == tr.WAIT]
     assert still and first_aside - still[0] >= params.deadlock_timeout - DT
+    # The display says what the loser does: it backs straight off, and says so while it lasts.
+    moves = [note for act, note in zip(b.actions, b.notes) if act == tr.STEP_ASIDE]
+    assert moves[0] == "deadlock: backing off for a"
+    assert all(note.endswith("backing off for a") for note in moves), set(moves)
 
 
 # ---- geometry and priority --------------------------------------------------------------------

@@ -679,7 +679,8 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
                 n = replace(n, aside_reached=True)
                 act, note = WAIT, f"aside for {p.name}"
             else:
-                act, note = STEP_ASIDE, f"stepping aside for {p.name}"
+                backing = aside is not None and aside.peer == p.name and aside.reverse
+                act, note = STEP_ASIDE, f"{'backing off' if backing else 'stepping aside'} for {p.name}"
         elif kind == HEAD_ON:
             target = side_step_target(me, p, params, grid)
             if target is not None:
@@ -707,7 +708,7 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
                 target = back_off_target(me, p, params, grid) or side_step_target(me, p, params, grid)
                 if target is not None:
                     n = replace(n, aside=target.target, aside_reached=False, wait_since=-1.0)
-                    aside = replace(target, conflict=kind, note=f"deadlock with {p.name}: stepping aside")
+                    aside = replace(target, conflict=kind, note=f"deadlock: {target.note}")
                     act, note = STEP_ASIDE, aside.note
         # Forfeit: waited too long.
         if act == WAIT and t - n.wait_since >= params.forfeit_after:
