@@ -224,6 +224,17 @@ def snap_to_free(grid: OccupancyGrid, xy: Point, radius_m: float = SNAP_RADIUS) 
     return best
 
 
+# The last grid searched and its padded free list: a plan's legs search the same grid.
+# The grid itself is kept, so a recycled id can never return another grid's cells.
+_PADDED: list = [None, None]
+
+
+def _padded_free(grid: OccupancyGrid) -> list:
+    if _PADDED[0] is not grid:
+        _PADDED[:] = [grid, np.pad(~grid.occupied, 1, constant_values=False).ravel().tolist()]
+    return _PADDED[1]
+
+
 def astar_cells(grid: OccupancyGrid, start: Cell, goal: Cell) -> Optional[list[Cell]]:
     """8-connected A* between two free cells; None if the goal is unreachable.
 
@@ -236,47 +247,50 @@ def astar_cells(grid: OccupancyGrid, start: Cell, goal: Cell) -> Optional[list[C
     if not (grid.is_free(start) and grid.is_free(goal)):
         return None
     rows, cols = grid.shape
-    free = (~grid.occupied).ravel().tolist()
-    s, g_idx = start[0] * cols + start[1], goal[0] * cols + goal[1]
-    gr, gc = goal
-
-    def heuristic(idx: int) -> float:
-        dr, dc = abs(idx // cols - gr), abs(idx % cols - gc)
-        return (dr + dc) + (SQRT2 - 2.0) * min(dr, dc)
+    # A one-cell occupied border: a neighbour is then one index offset away, never out of
+    # bounds (the search's inner loop is the planner's cost).
+    width = cols + 2
+    free = _padded_free(grid)
+    s = (start[0] + 1) * width + start[1] + 1
+    g_idx = (goal[0] + 1) * width + goal[1] + 1
+    gr, gc = goal[0] + 1, goal[1] + 1
+    steps = [(dr * width + dc, dr * width if dr and dc else 0, dc if dr and dc else 0, cost)
+             for dr, dc, cost in _NEIGHBOURS]
+    octile = SQRT2 - 2.0
 
     inf = math.inf
-    g = [inf] * (rows * cols)
-    parent = [-1] * (rows * cols)
-    closed = bytearray(rows * cols)
+    n = (rows + 2) * width
+    g = [inf] * n
+    parent = [-1] * n
+    closed = bytearray(n)
     g[s] = 0.0
-    h0 = heuristic(s)
+    dr0, dc0 = abs(s // width - gr), abs(s % width - gc)
+    h0 = (dr0 + dc0) + octile * min(dr0, dc0)
     heap = [(h0, h0, 0, s)]
+    push, pop = heapq.heappush, heapq.heappop
     counter = 1
     while heap:
-        _, _, _, cur = heapq.heappop(heap)
+        cur = pop(heap)[3]
         if closed[cur]:
             continue
         if cur == g_idx:
             break
         closed[cur] = 1
-        r, c = divmod(cur, cols)
         gcur = g[cur]
-        for dr, dc, cost in _NEIGHBOURS:
-            nr, nc = r + dr, c + dc
-            if nr < 0 or nr >= rows or nc < 0 or nc >= cols:
-                continue
-            nxt = nr * cols + nc
+        for off, row_side, col_side, cost in steps:
+            nxt = cur + off
             if not free[nxt] or closed[nxt]:
                 continue
-            if dr and dc and not (free[r * cols + nc] and free[nr * cols + c]):
+            if row_side and not (free[cur + col_side] and free[cur + row_side]):
                 continue
             ng = gcur + cost
             if ng < g[nxt]:
                 g[nxt] = ng
                 parent[nxt] = cur
-                h = heuristic(nxt)
+                dr, dc = abs(nxt // width - gr), abs(nxt % width - gc)
+                h = (dr + dc) + octile * min(dr, dc)
                 # Rounding f makes equal-cost paths tie exactly, so the h tie-break applies.
-                heapq.heappush(heap, (round(ng + h, 9), h, counter, nxt))
+                push(heap, (round(ng + h, 9), h, counter, nxt))
                 counter += 1
     if g[g_idx] == inf:
         return None
@@ -284,7 +298,7 @@ def astar_cells(grid: OccupancyGrid, start: Cell, goal: Cell) -> Optional[list[C
     while path[-1] != s:
         path.append(parent[path[-1]])
     path.reverse()
-    return [divmod(i, cols) for i in path]
+    return [(i // width - 1, i % width - 1) for i in path]
 
 
 def astar(grid: OccupancyGrid, start_xy: Point, goal_xy: Point,
