@@ -74,6 +74,26 @@ def test_packages_appear_at_free_spots_and_depart_from_where_they_stand(one_cell
 # ---- people ---------------------------------------------------------------------------
 
 
+def test_the_demand_pool_packages_are_seen_and_handled_like_the_others(one_cell_text):
+    """The pool's packages (brought in by the demand) carry tags the cameras know and that
+    people can take: both lists used to hold the scenario's packages only, so a pool package
+    on a shelf was invisible (reported missing from a close view) and a person who took one
+    left no perturbation on record."""
+    from troca_drake import factory
+    from troca_drake.scenario import all_packages
+    from troca_drake.systems.camera import tag_sizes
+    from troca_drake.systems.packages import PACKAGE_TAG_SIDE
+    scenario = load_scenario(data=one_cell_text, overrides=[
+        "humans.count=1", "demand.pattern=poisson", "demand.rate_per_hour=30", "demand.pool=3",
+        "demand.first_tag=300"])
+    tags = tuple(p.tag for p in all_packages(scenario))
+    assert tags[-3:] == (300, 301, 302) and len(tags) == len(scenario.packages) + 3
+    sizes = tag_sizes(scenario)
+    assert all(sizes[t] == PACKAGE_TAG_SIDE for t in tags)
+    built = factory.build(scenario, controller="scripted")
+    assert built.humans.package_tags == tags
+
+
 def test_perturbation_times_are_seeded_poisson():
     a = hu.perturbation_times(60.0, 3600.0, seed=3)
     assert a == hu.perturbation_times(60.0, 3600.0, seed=3)

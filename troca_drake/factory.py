@@ -19,7 +19,7 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from troca_drake import robot_geometry as geo
 from troca_drake.navigation import OccupancyGrid, grid_from_polygons, inflate
-from troca_drake.scenario import Package, Scenario
+from troca_drake.scenario import Scenario, all_packages, pool_packages
 from troca_drake.interfaces import SCAN_ANGLE_MIN, SCAN_FOV, ActionFeedback, pose7_from_xyz_yaw
 from troca_drake.systems import logging as mcap_log
 from troca_drake.systems.arm_driver import ArmDriver
@@ -151,17 +151,9 @@ def add_robot_hardware(builder: DiagramBuilder, plant: MultibodyPlant, handles: 
                 "display_text": display.GetInputPort("display_text")})
 
 
-def pool_packages(scenario: Scenario) -> list[Package]:
-    """The packages waiting off the floor for the transport demand to bring them in."""
-    d = scenario.demand
-    if d.pattern == "none":
-        return []
-    return [Package(tag=d.first_tag + k, contents="", location="", destination="") for k in range(d.pool)]
-
-
 def add_packages(builder, scene_graph, plant, scenario, world, robots: list[RobotHandles]) -> PackageCustody:
     custody = builder.AddSystem(PackageCustody(
-        scene_graph, list(scenario.packages) + pool_packages(scenario), world.locations, robots,
+        scene_graph, all_packages(scenario), world.locations, robots,
         {r.name: cfg.slots for r, cfg in zip(robots, scenario.robots)},
         world.tag_dictionary, world.cache_dir, people=scenario.humans.count, period=DRIVER_PERIOD,
         has_demand=scenario.demand.pattern != "none"))
@@ -177,7 +169,8 @@ def add_humans(builder, plant, scene_graph, scenario: Scenario, world: WorldInfo
         return None
     humans = builder.AddSystem(HumanOperators(
         scene_graph, scenario, world.locations, static_obstacles(scenario),
-        [hw.handles.base_body_index for hw in robots.values()], tuple(p.tag for p in scenario.packages)))
+        # Every package's tag, in custody's order: a person may take a pool package off a shelf.
+        [hw.handles.base_body_index for hw in robots.values()], tuple(p.tag for p in all_packages(scenario))))
     builder.Connect(humans.GetOutputPort("geometry_pose"), scene_graph.get_source_pose_port(humans.source_id))
     builder.Connect(plant.get_body_poses_output_port(), humans.GetInputPort("body_poses"))
     builder.Connect(custody.GetOutputPort("custody"), humans.GetInputPort("custody"))
@@ -206,7 +199,7 @@ def add_operations(builder, scenario: Scenario, world: WorldInfo, custody: Packa
     if scenario.demand.pattern != "none":
         pool = pool_packages(scenario)
         demand = builder.AddSystem(TransportDemand(scenario, world.locations, tuple(p.tag for p in pool),
-                                                   tuple(p.tag for p in list(scenario.packages) + pool)))
+                                                   tuple(p.tag for p in all_packages(scenario))))
         builder.Connect(custody.GetOutputPort("custody"), demand.GetInputPort("custody"))
         builder.Connect(custody.GetOutputPort("demand_status"), demand.GetInputPort("demand_status"))
         builder.Connect(demand.GetOutputPort("demand_event"), custody.GetInputPort("demand_event"))

@@ -397,6 +397,19 @@ def package_pose(scenario: Scenario, package: Package) -> tuple[float, float, fl
     return location_by_name(scenario)[package.location].grasp
 
 
+def pool_packages(scenario: Scenario) -> list[Package]:
+    """The packages waiting off the floor for the transport demand to bring them in."""
+    d = scenario.demand
+    if d.pattern == "none":
+        return []
+    return [Package(tag=d.first_tag + k, contents="", location="", destination="") for k in range(d.pool)]
+
+
+def all_packages(scenario: Scenario) -> list[Package]:
+    """Every package a run can have: the scenario's, then the demand's pool (custody's order)."""
+    return list(scenario.packages) + pool_packages(scenario)
+
+
 def charger_docks(scenario: Scenario) -> list[Tuple[str, int, tuple[float, float, float]]]:
     """(name, tag, dock pose (x, y, yaw rad)) of every charger."""
     return [(c.name, c.tag, pose_xy_yaw(c.pose)) for c in scenario.chargers]

@@ -100,7 +100,7 @@ def tag_sizes(scenario) -> dict[int, float]:
     Spots and shelf slots carry 0.10 m tags, chargers 0.16 m, packages
     ``packages.PACKAGE_TAG_SIDE`` and robots ``robot.ROBOT_TAG_SIDE``.
     """
-    from troca_drake.scenario import locations
+    from troca_drake.scenario import all_packages, locations
     from troca_drake.systems.packages import PACKAGE_TAG_SIDE
     from troca_drake.systems.robot import ROBOT_TAG_SIDE
     from troca_drake.systems.world import TAG_SIDE_LOCATION
@@ -109,7 +109,8 @@ def tag_sizes(scenario) -> dict[int, float]:
         sizes[int(loc.tag)] = TAG_SIDE_LOCATION
     for charger in scenario.chargers:
         sizes[int(charger.tag)] = CHARGER_TAG_SIDE
-    for package in scenario.packages:
+    # The demand's pool too: a package brought in later carries its tag like any other.
+    for package in all_packages(scenario):
         sizes[int(package.tag)] = PACKAGE_TAG_SIDE
     for robot in scenario.robots:
         sizes[int(robot.tag)] = ROBOT_TAG_SIDE

@@ -211,6 +211,11 @@ class HumanOperators(LeafSystem):
     def count(self) -> int:
         return self._n
 
+    @property
+    def package_tags(self) -> tuple[int, ...]:
+        """The tag of each package, in custody's order (the packages people can take)."""
+        return self._tags
+
     def _humans(self, context) -> HumansState:
         return context.get_abstract_state(int(self._state)).get_value()
 
