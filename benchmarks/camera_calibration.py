@@ -6,10 +6,13 @@ spot at each stop).  Both camera modes sit in the same diagram, on the same
 scene: RgbdSensor + cv2.aruco (``rendered``) and the analytic model
 (``geometric``).  At each frame both detectors run once (``ExecuteForcedEvents``)
 and every (tag, camera, frame) that lies within the rendered detector's reach
--- in front, centre in the image, facing within 85 deg, marker at least 10 px
-across -- is compared:
+-- in front, centre in the image, facing within 85 deg, marker at least N px
+across head-on, N = 10 (the set of before the size limit) or the detector's
+own size limit camera.MIN_MARKER_SIDE_PX -- is compared:
 
-- detect/no-detect agreement between the modes (target >= 95 %);
+- detect/no-detect agreement between the modes (target >= 95 %), on both sets;
+- detections, distances to first identification and detection range, with the
+  detector as it is and as it was before the size limit (same images);
 - position and rotation error of each mode against the ground truth (the tag
   geometry's pose in the camera frame, from SceneGraph), binned by distance.
 
@@ -189,18 +192,22 @@ def build(scenario):
     return diagram, plant, scene_graph, handles, rendered, geometric, sizes
 
 
-FIT_FIELDS = ("min_width_px", "min_contrast", "max_incidence", "image_margin_px", "max_border_hidden", "max_range")
+# min_outline_px is not fitted: it is the rendered detector's own size limit (camera.MIN_MARKER_CONTOUR_PX).
+FIT_FIELDS = ("min_width_px", "min_contrast", "max_incidence", "image_margin_px", "max_border_hidden",
+              "min_quiet_shade", "max_range")
 FIT_GRID = {
-    "min_width_px": [6.0 + 0.5 * i for i in range(15)],
+    "min_width_px": [4.0 + 0.5 * i for i in range(19)],
     "min_contrast": [0.0, 0.02, 0.03, 0.04, 0.05, 0.06, 0.07, 0.08, 0.1, 0.15, 0.2, 0.3],
     "max_incidence": [math.radians(a) for a in (60, 65, 70, 75, 80, 85, 89)],
     "image_margin_px": [0.0, 1.0, 2.0, 3.0, 4.0, 6.0],
     "max_border_hidden": [0.0, 0.125, 0.25, 0.375, 0.5, 0.625, 1.0],
+    "min_quiet_shade": [0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.7, np.inf],
     "max_range": [4.0, 4.5, 5.0, 5.5, 6.0, 7.0, 8.0, 99.0],
 }
 
 
-OBS_FIELDS = ("distance", "width_px", "margin_px", "incidence", "light_cos", "see_through", "marker_hidden", "border_hidden")
+OBS_FIELDS = ("distance", "width_px", "side_px", "outline_px", "margin_px", "incidence", "light_cos", "see_through", "marker_hidden",
+              "border_hidden", "border_shade")
 
 
 def frontal_px(K, marker_side, distance):
@@ -226,8 +233,13 @@ def run(step: float, limit: int | None = None):
     scene_tags = camera.SceneTags(query, sizes)
     frames = tour_frames(step) + target_frames(scenario, static_tag_targets(scene_tags, query),
                                                np.arange(0.8, 4.81, 0.4))
-    if limit:
-        frames = frames[::max(1, len(frames) // limit)]
+    n_tour = len(tour_frames(step))
+    stride = max(1, len(frames) // limit) if limit else 1
+    frames = frames[::stride]
+    # The same images decoded by the detector as it was before the size limit (camera.make_aruco_detector legacy).
+    sensors = [diagram.GetSubsystemByName(f"{handles.name}.{c}") for c in camera.CAMERAS]
+    sensor_ctx = [sn.GetMyContextFromRoot(context) for sn in sensors]
+    unlimited = camera.make_aruco_detector(aruco._dictionary_name, legacy=True)
     records = []        # per (frame, camera): observables, ids, rendered and geometric detections
     t_render, t_geo = [], []
     for k, (x, y, yaw) in enumerate(frames):
@@ -250,8 +262,11 @@ def run(step: float, limit: int | None = None):
             X_WC = body @ mount.X_BC
             obs = camera.tag_observables(X_WC.rotation().matrix(), X_WC.translation(), K, W, H,
                                          R_WT, p_WT, sides, occluders)
+            image = sensors[c].color_image_output_port().Eval(sensor_ctx[c]).data   # cached: no new render
+            before = camera.decode_image(image, unlimited, K, sizes)
             records.append(dict(frame=k, camera=c, obs=obs, ids=ids[obs.index], sides=sides[obs.index],
-                                rendered={d.id: d for d in side_r}, geometric={d.id: d for d in side_g}))
+                                rendered={d.id: d for d in side_r}, geometric={d.id: d for d in side_g},
+                                unlimited={d.id: d for d in before}, tour=k * stride < n_tour))
     return frames, records, t_render, t_geo, scene_tags, sizes, K
 
 
@@ -267,9 +282,11 @@ def case_table(records, K, sizes):
     for rec in records:
         obs = rec["obs"]
         W, H = 2 * K[0, 2] + 1, 2 * K[1, 2] + 1
-        in_set = ((obs.uv_centre[:, 0] >= 0) & (obs.uv_centre[:, 0] < W) & (obs.uv_centre[:, 1] >= 0)
-                  & (obs.uv_centre[:, 1] < H) & (obs.incidence < CANDIDATE_MAX_INCIDENCE)
-                  & (frontal_px(K, rec["sides"], obs.distance) >= CANDIDATE_MIN_PX))
+        reach = ((obs.uv_centre[:, 0] >= 0) & (obs.uv_centre[:, 0] < W) & (obs.uv_centre[:, 1] >= 0)
+                 & (obs.uv_centre[:, 1] < H) & (obs.incidence < CANDIDATE_MAX_INCIDENCE))
+        frontal = frontal_px(K, rec["sides"], obs.distance)
+        in_set = reach & (frontal >= CANDIDATE_MIN_PX)
+        in_limit = reach & (frontal >= camera.MIN_MARKER_SIDE_PX)
         by_id: dict[int, list[int]] = {}
         for j, tag_id in enumerate(rec["ids"]):
             by_id.setdefault(int(tag_id), []).append(j)
@@ -281,7 +298,9 @@ def case_table(records, K, sizes):
             # The geometry the truth is taken from: in the set if any, else the nearest.
             best = min(js, key=lambda j: (not in_set[j], obs.distance[j])) if js else None
             rows.append(dict(frame=rec["frame"], camera=rec["camera"], id=tag_id, side=sizes.get(tag_id, 0.0),
-                             in_set=inside, rendered=r, geometric=g, j=best, obs=obs,
+                             in_set=inside, in_limit=bool(any(in_limit[j] for j in js)), rendered=r, geometric=g,
+                             unlimited=tag_id in rec.get("unlimited", {}), det_u=rec.get("unlimited", {}).get(tag_id),
+                             tour=rec.get("tour", False), j=best, obs=obs,
                              det_r=rec["rendered"].get(tag_id), det_g=rec["geometric"].get(tag_id)))
             for j in js:
                 geo["case"].append(row)
@@ -399,11 +418,13 @@ def _category(row, params):
         return "incidence"
     if o.distance[j] > params.max_range:
         return "range"
-    w = o.width_px[j]
-    if w < 16:
+    if o.width_px[j] < params.min_width_px and o.outline_px[j] >= params.min_outline_px:
+        return "narrow (oblique)"
+    w = o.side_px[j]
+    if w < 18:
         lo = int(w // 2 * 2)
-        return f"width {lo}-{lo + 2} px"
-    return "width >= 16 px"
+        return f"side {lo}-{lo + 2} px"
+    return "side >= 18 px"
 
 
 NOTES = """## What the rendered detector responds to (found on this data, December 2026)
@@ -416,30 +437,120 @@ NOTES = """## What the rendered detector responds to (found on this data, Decemb
   Occluders are now the perception geometry, which is what the renderer draws.
 - Oblique markers: the shortest projected edge overstates a marker seen at an angle (a thin parallelogram has
   long edges); the narrowest width (area / longest edge) predicts decoding better.
-- Quiet zone: ArUco needs the white border.  The lowest shelf-slot tags (ids 10-12, centred 4 cm above the
-  floor, 10 cm tall) reach 1 cm below the floor, which hides their lower border; they rarely decode.  This is a
-  scene placement (systems/world.py), left as it is.
-- Size: below about 8 px of marker width almost nothing decodes, above about 14 px almost everything; in between
-  the decision flips with millimetre moves of the robot (see the repeatability check above).  A threshold can
-  not follow that, which is what holds the agreement down.
-- IPPE: about one rendered pose in six is the planar pose's mirror solution (rotation error above 30 deg);
-  the geometric model's Gaussian noise does not reproduce it.
+- Quiet zone: ArUco needs a light rim around the marker's black border, not the tag's own white: a lit face
+  hiding the quiet zone does as well (package 201's, behind a shelf lip, decodes; model: `border_shade`,
+  `min_quiet_shade`).  The lowest shelf-slot tags (ids 10-12, centred 4 cm above the floor, 10 cm tall) reach
+  1 cm below the floor, which hides their lower border behind a face the headlight barely lights (grey 0.18);
+  they decode now and then (about one case in six, with no pattern in distance), which the model does not
+  follow.  This is a scene placement (systems/world.py), left as it is.
+- Size: with OpenCV's defaults, below about 8 px of marker width almost nothing decoded, above about 12 px
+  almost everything, and in between the decision flipped with millimetre moves of the robot.  The detector now
+  rejects outlines under the size limit (camera.MIN_MARKER_SIDE_PX) before decoding; the flip is left to the
+  limit's own band, about half a pixel of side wide (outline pixels come in fours), which the geometric model
+  computes from the projected quad (`outline_px`) -- see the repeatability table above.
+- Threshold constant: OpenCV's default (7 grey levels) is for camera noise; renders have none, and markers
+  dimmed by the headlight or a work cell lost their blurred bits.  At 2 they decode consistently
+  (camera.ADAPTIVE_THRESH_CONSTANT), with no wrong ids on this data.
+- IPPE: about one rendered pose in ten (one in six before the size limit) is the planar pose's mirror solution
+  (rotation error above 30 deg); the geometric model's Gaussian noise does not reproduce it.
 """
 
 
-def band_stability(frames, rows, n_cases: int = 150, seed: int = 0):
-    """How repeatable the rendered decision is for markers 7-13 px wide (lit, unoccluded, inside the image).
+# Stability bands: the old one (marker width, where the unlimited detector is flaky) and the
+# size limit's (mean side in pixel steps, camera.MIN_MARKER_SIDE_PX - 1.5 to + 2).
+BANDS = {"width 7-13 px": ("width_px", 7.0, 13.0),
+         "side 12.5-16 px": ("side_px", camera.MIN_MARKER_SIDE_PX - 1.5, camera.MIN_MARKER_SIDE_PX + 2.0)}
+
+
+def _rate(rows) -> float:
+    """The share of rows on which the two modes' decisions agree."""
+    return sum(r["rendered"] == r["geometric"] for r in rows) / max(len(rows), 1)
+
+
+# The geometric model as fitted before the size limit (December 2026): markers from 10 px of
+# narrowest width, no quiet-zone sample hidden whatever hides it.
+OLD_PARAMS = camera.GeometricParams(max_range=7.0, min_width_px=10.0, max_incidence=math.radians(80.0),
+                                    min_contrast=0.07, image_margin_px=2.0, max_border_hidden=0.0,
+                                    min_quiet_shade=np.inf, min_outline_px=0.0)
+
+
+def first_identification(rows, decided) -> list[float]:
+    """Per tag, the true distance (m) at its first detection along the tour (frame order, either camera)."""
+    first: dict[int, tuple] = {}
+    for r, d in zip(rows, decided):
+        if d and r["tour"] and r["j"] is not None:
+            key = (r["frame"], r["camera"])
+            if r["id"] not in first or key < first[r["id"]][0]:
+                first[r["id"]] = (key, float(r["obs"].distance[r["j"]]))
+    return [v for _, v in first.values()]
+
+
+def size_limit_section(frames, rows, geo, step) -> list[str]:
+    """Detections, identification distances, range and pose quality with and without the size limit."""
+    n = len(rows)
+    in_set = np.array([r["in_set"] for r in rows])
+    unlimited = np.array([r["unlimited"] for r in rows])
+    limited = np.array([r["rendered"] for r in rows])
+    geo_old = predict_rows(geo, n, OLD_PARAMS)
+    geo_new = np.array([r["geometric"] for r in rows])
+    L = ["## The size limit: before and after\n",
+         f"Before: the same rendered images decoded with OpenCV's default perimeter filter (minMarkerPerimeterRate "
+         f"{cv2_default_perimeter_rate():g}: outlines of {int(cv2_default_perimeter_rate() * camera.IMAGE_WIDTH)} px, "
+         "markers of about 6 px) and threshold constant (7), and the geometric model of before (OLD_PARAMS: narrowest width >= 10 px, no quiet "
+         f"zone hidden; decisions without noise).  After: the size limit ({camera.MIN_MARKER_SIDE_PX} px) and the "
+         "model in the run.  Distances are true ones (tag centre to camera); first identification is along the "
+         f"tour ({len({r['frame'] for r in rows if r['tour']})} frames with a tag in front: the first part of the frame "
+         "list, a drive through the cell), per tag, either camera.\n"]
+    L.append("| | rendered before | rendered after | geometric before | geometric after |")
+    L.append("| --- | ---: | ---: | ---: | ---: |")
+    a_before = agreement(np.ones(n, bool), in_set, unlimited, geo_old)[0]
+    a_after = agreement(np.ones(n, bool), in_set, limited, geo_new)[0]
+    L.append(f"| agreement (old set), rendered vs geometric | {100 * a_before:.1f} % | {100 * a_after:.1f} % | | |")
+    L.append(f"| detections (tag, camera, frame) | {unlimited.sum()} | {limited.sum()} | {geo_old.sum()} | {geo_new.sum()} |")
+    ids = [first_identification(rows, d) for d in (unlimited, limited, geo_old, geo_new)]
+    L.append("| tags identified on the tour | " + " | ".join(str(len(v)) for v in ids) + " |")
+    L.append("| distance to identification, mean m | " + " | ".join(f"{np.mean(v):.2f}" if v else "-" for v in ids) + " |")
+    L.append("| distance to identification, min / max m | "
+             + " | ".join(f"{min(v):.2f} / {max(v):.2f}" if v else "-" for v in ids) + " |")
+    for side in sorted({r["side"] for r in rows if r["side"] > 0}):
+        cells = []
+        for d in (unlimited, limited, geo_old, geo_new):
+            dist = [float(r["obs"].distance[r["j"]]) for r, x in zip(rows, d) if x and r["side"] == side and r["j"] is not None]
+            cells.append(f"{percentile(dist, 95):.2f} / {percentile(dist, 99):.2f}" if dist else "-")
+        L.append(f"| detection distance p95 / p99 m, {side:.2f} m tags | " + " | ".join(cells) + " |")
+    for label, key in (("before", "det_u"), ("after", "det_r")):
+        es = [e for e in (errors(r[key], r) for r in rows) if e is not None]
+        far = [e for e, r in zip(es, [r for r in rows if errors(r[key], r) is not None]) if r["obs"].distance[r["j"]] >= 2.0]
+        flips = sum(e[1] > math.radians(30.0) for e in es)
+        wrong = sum(r[key] is not None and (r["j"] is None or errors(r[key], r)[0] > 0.5) for r in rows)
+        L.append(f"\n- rendered poses {label}: {len(es)}, {100.0 * flips / max(len(es), 1):.1f} % IPPE mirror solutions "
+                 f"(rotation error > 30 deg); beyond 2 m ({len(far)}): rotation error p90 "
+                 f"{math.degrees(percentile([e[1] for e in far], 90)):.1f} deg, position error p90 "
+                 f"{percentile([e[0] for e in far], 90):.3f} m; wrong ids (no such tag in front, or 0.5 m off): {wrong}")
+    L.append("")
+    return L
+
+
+def cv2_default_perimeter_rate() -> float:
+    import cv2
+    return float(cv2.aruco.DetectorParameters().minMarkerPerimeterRate)
+
+
+def band_stability(frames, rows, band_name: str, n_cases: int = 150, seed: int = 0):
+    """How repeatable the rendered decision is in a size band (lit, unoccluded, inside the image).
 
     Each sampled case is rendered again with the robot moved 3 mm along x and
-    y (both ways) and turned +-0.1 deg.  Returns (band size, sampled, cases
-    whose decision never changed, the agreement of the best possible
-    deterministic predictor with the 7 renders).
+    y (both ways) and turned +-0.1 deg, and decoded by the detector now and as
+    it was before (``legacy``).  Returns (band size, sampled, {detector: (cases whose decision
+    never changed, the agreement of the best possible deterministic predictor
+    with the 7 renders)}).
     """
-    band = [r for r in rows if r["in_set"] and r["j"] is not None and 7 <= r["obs"].width_px[r["j"]] < 13
+    field_, lo, hi = BANDS[band_name]
+    band = [r for r in rows if r["in_set"] and r["j"] is not None and lo <= getattr(r["obs"], field_)[r["j"]] < hi
             and not r["obs"].marker_hidden[r["j"]] and r["obs"].border_hidden[r["j"]] == 0
             and r["obs"].light_cos[r["j"]] * r["obs"].see_through[r["j"]] >= 0.1 and r["obs"].margin_px[r["j"]] >= 3]
     if not band:
-        return 0, 0, 0, float("nan")
+        return 0, 0, {}
     rng = np.random.default_rng(seed)
     pick = [band[i] for i in sorted(rng.choice(len(band), size=min(n_cases, len(band)), replace=False))]
     scenario = load_scenario(str(ROOT / "scenarios" / "one_cell.yaml"))
@@ -447,25 +558,32 @@ def band_stability(frames, rows, n_cases: int = 150, seed: int = 0):
     context = diagram.CreateDefaultContext()
     plant_ctx = plant.GetMyMutableContextFromRoot(context)
     aruco = rendered["tag_detections"].get_system()
+    detectors = {"now": aruco._detector,
+                 "before": camera.make_aruco_detector(aruco._dictionary_name, legacy=True)}
     sensors = [diagram.GetSubsystemByName(f"{handles.name}.{c}") for c in camera.CAMERAS]
     sensor_ctx = [s.GetMyContextFromRoot(context) for s in sensors]
     K = camera.intrinsic_matrix(camera.camera_info())
     moves = [(0, 0, 0), (0.003, 0, 0), (-0.003, 0, 0), (0, 0.003, 0), (0, -0.003, 0),
              (0, 0, math.radians(0.1)), (0, 0, -math.radians(0.1))]
-    steady, rates, t = 0, [], 0.0
+    seen = {name: [] for name in detectors}
+    t = 0.0
     for r in pick:
         x, y, yaw = frames[r["frame"]]
-        seen = []
+        case = {name: [] for name in detectors}
         for dx, dy, dyaw in moves:
             t += 1.0
             context.SetTime(t)
             plant.SetPositions(plant_ctx, handles.base, [x + dx, y + dy, yaw + dyaw])
             image = sensors[r["camera"]].color_image_output_port().Eval(sensor_ctx[r["camera"]]).data
-            seen.append(r["id"] in {d.id for d in camera.decode_image(image, aruco._detector, K, sizes)})
-        steady += len(set(seen)) == 1
-        rates.append(float(np.mean(seen)))
-    rates = np.array(rates)
-    return len(band), len(pick), steady, float(np.mean(np.maximum(rates, 1 - rates)))
+            for name, det in detectors.items():
+                case[name].append(r["id"] in {d.id for d in camera.decode_image(image, det, K, sizes)})
+        for name in detectors:
+            seen[name].append(case[name])
+    out = {}
+    for name, cases in seen.items():
+        rates = np.array([np.mean(c) for c in cases])
+        out[name] = (sum(len(set(c)) == 1 for c in cases), float(np.mean(np.maximum(rates, 1 - rates))))
+    return len(band), len(pick), out
 
 
 def report(step, frames, rows, geo, t_render, t_geo, scene_tags, fitted, stability=None, noise=None) -> str:
@@ -489,17 +607,32 @@ def report(step, frames, rows, geo, t_render, t_geo, scene_tags, fitted, stabili
              f"in the left or right camera at 0.8-4.8 m and -35/0/+35 deg off its normal; {scene_tags.num_tags} tag quads")
     L.append(f"- camera: {camera.IMAGE_WIDTH}x{camera.IMAGE_HEIGHT}, horizontal fov {math.degrees(camera.HFOV):.0f} deg, "
              f"corner offset {camera.CORNER_OFFSET_PX} px, ArUco {camera.PERSPECTIVE_PX_PER_CELL} px/cell, "
-             f"ignored margin {camera.PERSPECTIVE_IGNORED_MARGIN}")
+             f"ignored margin {camera.PERSPECTIVE_IGNORED_MARGIN}, size limit {camera.MIN_MARKER_SIDE_PX} px of marker "
+             f"side (minMarkerPerimeterRate {camera.min_perimeter_rate():.5f}: outlines of at least "
+             f"{camera.MIN_MARKER_CONTOUR_PX} px)")
     L.append(f"- geometric model in the run (systems/camera.py defaults): {_fmt_params(params)}")
     L.append("")
     L.append("## Detect / no-detect agreement per (tag, camera, frame)\n")
     L.append("Comparison set: the tag's centre in the image, in front, facing within "
-             f"{math.degrees(CANDIDATE_MAX_INCIDENCE):.0f} deg and its marker at least {CANDIDATE_MIN_PX:.0f} px "
-             "across head-on (f * marker side / distance), plus any detection by either mode outside it.\n")
-    L.append("| cases | both detect | rendered only | geometric only | neither | agreement |")
-    L.append("| ---: | ---: | ---: | ---: | ---: | ---: |")
-    L.append(f"| {n} | {both} | {only_r} | {only_g} | {n - both - only_r - only_g} | {100.0 * agree / max(n, 1):.1f} % |")
+             f"{math.degrees(CANDIDATE_MAX_INCIDENCE):.0f} deg and its marker at least N px across head-on "
+             f"(f * marker side / distance), plus any detection by either mode outside it; N = {CANDIDATE_MIN_PX:.0f} "
+             f"(the set used before the size limit) or N = {camera.MIN_MARKER_SIDE_PX} (the rendered detector's own size "
+             "limit).  Even frames trained the fit, odd frames are held out; the decisions are those of both detectors "
+             "in the run.\n")
+    L.append("| comparison set | cases | both detect | rendered only | geometric only | neither | agreement | "
+             "even frames | odd frames (held out) |")
+    L.append("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for label, key in ((f"head-on >= {CANDIDATE_MIN_PX:.0f} px (old)", "in_set"),
+                       (f"head-on >= {camera.MIN_MARKER_SIDE_PX} px (size limit)", "in_limit")):
+        T = [r for r in rows if r[key] or r["rendered"] or r["geometric"]]
+        b_ = sum(r["rendered"] and r["geometric"] for r in T)
+        r_ = sum(r["rendered"] and not r["geometric"] for r in T)
+        g_ = sum(r["geometric"] and not r["rendered"] for r in T)
+        part = lambda odd: _rate([r for r in T if r["frame"] % 2 == odd])
+        L.append(f"| {label} | {len(T)} | {b_} | {r_} | {g_} | {len(T) - b_ - r_ - g_} | {100.0 * _rate(T):.1f} % | "
+                 f"{100.0 * part(0):.1f} % | {100.0 * part(1):.1f} % |")
     L.append("")
+    L.append("The rest of this file uses the old set.\n")
     L.append("By tag size (full side, m):\n")
     L.append("| tag side | cases | agreement | rendered detects | geometric detects |")
     L.append("| ---: | ---: | ---: | ---: | ---: |")
@@ -508,26 +641,48 @@ def report(step, frames, rows, geo, t_render, t_geo, scene_tags, fitted, stabili
         L.append(f"| {side:.2f} | {len(sub)} | {100.0 * sum(r['rendered'] == r['geometric'] for r in sub) / len(sub):.1f} % | "
                  f"{sum(r['rendered'] for r in sub)} | {sum(r['geometric'] for r in sub)} |")
     L.append("")
-    clear = [r for r in S if r["j"] is None or not 6 <= r["obs"].width_px[r["j"]] < 14]
-    clear_ids = {id(r) for r in clear}
-    L.append(f"Outside the 6-14 px band of marker widths (narrowest projected width; 'no geometry' cases included): "
-             f"{len(clear)} cases, agreement {100.0 * sum(r['rendered'] == r['geometric'] for r in clear) / max(len(clear), 1):.1f} %; "
-             f"inside it: {n - len(clear)} cases, "
-             f"{100.0 * sum(r['rendered'] == r['geometric'] for r in S if id(r) not in clear_ids) / max(n - len(clear), 1):.1f} %.")
+    for label, field_, lo, hi in (("marker widths (narrowest projected width)", "width_px", 6, 14),
+                                  ("mean sides (the size limit's measure)", "side_px", camera.MIN_MARKER_SIDE_PX - 2,
+                                   camera.MIN_MARKER_SIDE_PX + 2)):
+        inside = [r for r in S if r["j"] is not None and lo <= getattr(r["obs"], field_)[r["j"]] < hi]
+        ids_in = {id(r) for r in inside}
+        out = [r for r in S if id(r) not in ids_in]
+        L.append(f"- {lo:g}-{hi:g} px band of {label}: inside {len(inside)} cases, agreement "
+                 f"{100.0 * _rate(inside):.1f} %; outside ('no geometry' included) {len(out)} cases, {100.0 * _rate(out):.1f} %.")
     L.append("")
-    if stability is not None:
-        nb, ns, steady, ceiling = stability
-        L.append("How repeatable the rendered detector is in that band (`band_stability`): of "
-                 f"{nb} lit, unoccluded, in-image cases 7-13 px wide, {ns} sampled were rendered again with the robot "
-                 f"moved 3 mm (x, y, both ways) or turned 0.1 deg: the decision never changed in {steady} "
-                 f"({100.0 * steady / max(ns, 1):.0f} %); the best any deterministic predictor could agree with those "
-                 f"7 renders is {100.0 * ceiling:.1f} %.\n")
+    if stability:
+        L.append("How repeatable the rendered detector is (`band_stability`): sampled lit, unoccluded, in-image cases "
+                 "of a band were rendered again with the robot moved 3 mm (x, y, both ways) or turned 0.1 deg, each "
+                 "render decoded by the detector now and as it was before the size limit; 'steady' counts cases whose decision never changed, "
+                 "'ceiling' is the best agreement any deterministic predictor could reach with those 7 renders.\n")
+        L.append("| band | cases in band | sampled | detector | steady | ceiling |")
+        L.append("| --- | ---: | ---: | --- | ---: | ---: |")
+        for band_name, (nb, ns, per) in stability.items():
+            for det_name, (steady, ceiling) in per.items():
+                L.append(f"| {band_name} | {nb} | {ns} | {det_name} | {steady} ({100.0 * steady / max(ns, 1):.0f} %) | "
+                         f"{100.0 * ceiling:.1f} % |")
+        L.append("")
+    L.extend(size_limit_section(frames, rows, geo, step))
     L.append("## Fit of the geometric thresholds\n")
     L.append("Coordinate descent over a grid (benchmarks/camera_calibration.py FIT_GRID), maximising agreement on the "
              "even frames; the odd frames are held out.\n")
     fp, (tr, ntr), (te, nte) = fitted
     L.append(f"- fitted: {_fmt_params(fp)}")
-    L.append(f"- agreement with the fitted thresholds: train {100 * tr:.1f} % of {ntr}, held-out {100 * te:.1f} % of {nte}")
+    L.append(f"- agreement with the fitted thresholds (old set): train {100 * tr:.1f} % of {ntr}, held-out {100 * te:.1f} % of {nte}")
+    pred = predict_rows(geo, len(rows), fp)
+    lim = np.array([r["in_limit"] for r in rows])
+    rend = np.array([r["rendered"] for r in rows])
+    odd = np.array([r["frame"] % 2 == 1 for r in rows])
+    (tr2, ntr2), (te2, nte2) = agreement(~odd, lim, rend, pred), agreement(odd, lim, rend, pred)
+    L.append(f"- the same on the size-limit set: train {100 * tr2:.1f} % of {ntr2}, held-out {100 * te2:.1f} % of {nte2}")
+    L.append(f"- min_outline_px is not fitted: it is the detector's size limit ({camera.MIN_MARKER_CONTOUR_PX} px of "
+             f"outline, {camera.MIN_MARKER_SIDE_PX} px of side); the model's outline is 4 (side_px + "
+             f"{camera.OUTLINE_GROWTH_PX:g} - 1).  Agreement (all frames; old set / size-limit set) with the limit moved "
+             "by a fraction of a pixel of side (4 outline px per px): " + ", ".join(
+                 f"{v:+g} px " + " / ".join(
+                     f"{100 * agreement(np.ones(len(rows), bool), np.array([r[k] for r in rows]), rend, predict_rows(geo, len(rows), dataclasses.replace(fp, min_outline_px=fp.min_outline_px + 4 * v)))[0]:.1f} %"
+                     for k in ("in_set", "in_limit"))
+                 for v in (-0.5, -0.25, 0.0, 0.25, 0.5)))
     if noise is not None:
         dpx, lpx, rpx, flip, nn = noise
         L.append(f"- pose noise fitted to the {nn} rendered detections (robust, see fit_noise): depth_px={dpx:.2f}, "
@@ -539,7 +694,7 @@ def report(step, frames, rows, geo, t_render, t_geo, scene_tags, fitted, stabili
     L.append("")
     L.append("## Where the modes disagree\n")
     L.append("Each case is put in the first category it falls in (model condition failed, else the marker's "
-             "narrowest projected width).\n")
+             "mean projected side in pixel steps, the size limit's measure).\n")
     L.append("| category | cases | agreement | rendered only | geometric only |")
     L.append("| --- | ---: | ---: | ---: | ---: |")
     cats = {}
@@ -607,9 +762,10 @@ def report(step, frames, rows, geo, t_render, t_geo, scene_tags, fitted, stabili
 
 
 def _fmt_params(p) -> str:
-    return (f"min_width_px={p.min_width_px:g}, min_contrast={p.min_contrast:g}, "
+    return (f"min_outline_px={p.min_outline_px:g}, min_width_px={p.min_width_px:g}, min_contrast={p.min_contrast:g}, "
             f"max_incidence={math.degrees(p.max_incidence):.0f} deg, image_margin_px={p.image_margin_px:g}, "
-            f"max_border_hidden={p.max_border_hidden:g}, max_range={p.max_range:g} m, noise depth_px={p.depth_px:g}, "
+            f"max_border_hidden={p.max_border_hidden:g}, min_quiet_shade={p.min_quiet_shade:g}, "
+            f"max_range={p.max_range:g} m, noise depth_px={p.depth_px:g}, "
             f"lateral_px={p.lateral_px:g}, rot_px={p.rot_px:g}")
 
 
@@ -628,7 +784,7 @@ def main(argv=None) -> int:
             pickle.dump(dict(frames=frames, records=records, t_render=t_render, t_geo=t_geo, sizes=sizes, K=K), f)
     rows, geo = case_table(records, K, sizes)
     fitted = fit(rows, geo, camera.GeometricParams())
-    stability = band_stability(frames, rows) if not args.no_stability else None
+    stability = None if args.no_stability else {b: band_stability(frames, rows, b) for b in BANDS}
     text = report(args.step, frames, rows, geo, t_render, t_geo, scene_tags, fitted, stability, fit_noise(rows, K))
     print(text)
     if not args.no_write:

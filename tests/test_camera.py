@@ -238,16 +238,46 @@ def _observe(distance, marker_side=tags.tag_marker_side(0.10), yaw=0.0):
                                   R_WT, p_WT, np.array([marker_side]), None)
 
 
-def test_geometric_model_rejects_a_marker_below_the_fitted_width():
+def test_geometric_model_rejects_a_marker_below_the_size_limit():
     params = camera.GeometricParams()
+    assert params.min_outline_px == camera.MIN_MARKER_CONTOUR_PX     # the rendered detector's limit, not a fit
     f = camera.intrinsic_matrix(camera.camera_info())[0, 0]
     side = tags.tag_marker_side(0.10)
-    d_limit = f * side / params.min_width_px          # head-on, width = f * side / d
-    near, far = _observe(0.95 * d_limit), _observe(1.05 * d_limit)
-    assert near.width_px[0] > params.min_width_px > far.width_px[0]
+    # Head-on, side_px = f * side / d and the outline 4 (side_px + growth - 1).
+    d_limit = f * side / (params.min_outline_px / 4 + 1 - camera.OUTLINE_GROWTH_PX)
+    near, far = _observe(0.97 * d_limit), _observe(1.03 * d_limit)
+    assert near.outline_px[0] > params.min_outline_px > far.outline_px[0]
+    assert near.side_px[0] == pytest.approx(near.width_px[0], rel=0.02)   # a square head-on
+    assert near.outline_px[0] == pytest.approx(4 * (near.side_px[0] + camera.OUTLINE_GROWTH_PX - 1))
     W, H = camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT
     assert camera.detected_by_model(near, params, W, H).tolist() == [True]
     assert camera.detected_by_model(far, params, W, H).tolist() == [False]
+
+
+def _image_with_marker(side_px: float, phase: float, tag_id: int = 7) -> np.ndarray:
+    """A white 640x480 grey image with one ArUco marker ``side_px`` across, ``phase`` px off the pixel grid."""
+    import cv2
+    big = cv2.aruco.generateImageMarker(tags.aruco_dictionary(DICT), tag_id, 600)
+    n = int(math.ceil(side_px)) + 4
+    M = np.array([[side_px / 600, 0, 2 + phase], [0, side_px / 600, 2 + phase]])
+    image = np.full((camera.IMAGE_HEIGHT, camera.IMAGE_WIDTH), 255, np.uint8)
+    image[200:200 + n, 300:300 + n] = cv2.warpAffine(big, M, (n, n), flags=cv2.INTER_AREA, borderValue=255)
+    return image
+
+
+def test_rendered_detector_size_limit():
+    """Markers below MIN_MARKER_SIDE_PX are rejected by ArUco's perimeter filter, legible or not; above, decoded."""
+    assert int(camera.min_perimeter_rate() * max(camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT)) == camera.MIN_MARKER_CONTOUR_PX
+    assert camera.MIN_MARKER_CONTOUR_PX == 4 * (camera.MIN_MARKER_SIDE_PX - 1)
+    K = camera.intrinsic_matrix(camera.camera_info())
+    limited, unlimited = camera.make_aruco_detector(DICT), camera.make_aruco_detector(DICT, legacy=True)
+    decoded = lambda img, det: [d.id for d in camera.decode_image(img, det, K, {7: 0.1})]
+    small = camera.MIN_MARKER_SIDE_PX - 1.0
+    large = camera.MIN_MARKER_SIDE_PX + 2.0
+    for phase in (0.0, 0.25, 0.5, 0.75):
+        assert decoded(_image_with_marker(small, phase), unlimited) == [7]     # legible ...
+        assert decoded(_image_with_marker(small, phase), limited) == []        # ... but below the limit
+        assert decoded(_image_with_marker(large, phase), limited) == [7]
 
 
 def test_width_is_the_narrow_side_of_an_oblique_marker():
@@ -266,8 +296,30 @@ def test_geometric_model_rejects_an_unlit_face():
     behind_glass = camera.TagObservables(**{**obs.__dict__, "see_through": np.array([params.min_contrast / 2])})
     assert camera.detected_by_model(behind_glass, params, camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT).tolist() == [False]
     assert camera.detected_by_model(dark, params, camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT).tolist() == [False]
-    hidden = camera.TagObservables(**{**obs.__dict__, "border_hidden": np.array([0.5])})
+    hidden = camera.TagObservables(**{**obs.__dict__, "border_hidden": np.array([0.5]), "border_shade": np.array([0.0])})
     assert camera.detected_by_model(hidden, params, camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT).tolist() == [False]
+
+
+@pytest.mark.parametrize("grey,detected", [(0.6, True), (0.1, False)])
+def test_quiet_zone_hidden_by_a_lit_face_still_outlines_the_marker(grey, detected):
+    """A plate across the lower quiet zone (not the marker): a light face facing the headlight
+    outlines the black border as the white would; a dark one merges with it."""
+    params = camera.GeometricParams()
+    h = tags.tag_marker_side(0.10) / 2
+    d = 1.5
+    # Camera frame = world: the tag faces the camera at z = d; image-down is +y.  The plate's front
+    # face (normal -z) is lit head-on; it spans y from just below the marker's data bits' samples.
+    n, b = camera._halfspaces_box((0.4, 0.06, 0.04))
+    centre = np.array([0.0, 1.05 * h * (d - 0.03) / d + 0.03, d - 0.03])
+    occ = camera._stack_occluders([(*camera.transform_halfspaces(np.eye(3), centre, n, b), centre, 0.3)], grey=[grey])
+    K = camera.intrinsic_matrix(camera.camera_info())
+    R_WT, p_WT = _facing_tag_at(d)
+    obs = camera.tag_observables(np.eye(3), np.zeros(3), K, camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT,
+                                 R_WT, p_WT, np.array([2 * h]), occ)
+    assert not obs.marker_hidden[0]
+    assert obs.border_hidden[0] == pytest.approx(3 / 8)            # the lower corners and midpoint
+    assert obs.border_shade[0] == pytest.approx(grey)
+    assert camera.detected_by_model(obs, params, camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT).tolist() == [detected]
 
 
 def test_occluder_broadphase_matches_the_exact_test():

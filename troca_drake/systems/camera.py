@@ -80,6 +80,26 @@ MIN_MARKER_DISTANCE_RATE = 0.01
 # extra (wrong) ids (benchmarks/camera_calibration.py images, December 2026).
 PERSPECTIVE_PX_PER_CELL = 8
 PERSPECTIVE_IGNORED_MARGIN = 0.2
+# Smallest marker decoded, in pixels of side.  Markers 6-12 px across have
+# bits of 1-2 px that FXAA blurs: they decoded or not with 3 mm moves of the
+# robot, and their poses were poor (p90 rotation error near 70 deg beyond 2 m).
+# ArUco's perimeter filter rejects such outlines before decoding, so the size
+# decision follows the outline, which the geometric model estimates
+# (``TagObservables.outline_px``).  The filter counts the outline's pixels
+# (findContours, CHAIN_APPROX_NONE): a blob n px across has 4 (n - 1).  13 px
+# keeps mind/perception.py's CHECK_WIDTH_PX (14 px) a pixel clear of the limit.
+MIN_MARKER_SIDE_PX = 13
+MIN_MARKER_CONTOUR_PX = 4 * (MIN_MARKER_SIDE_PX - 1)
+# The thresholded blob of a rendered marker is this much wider than the
+# marker's projection (edge pixels less than half covered still fall below
+# the local mean): agreement peaked there (benchmarks/camera_calibration.py).
+OUTLINE_GROWTH_PX = 0.25
+# ArUco's adaptive-threshold constant (grey levels below the local mean).  The
+# default 7 is for camera noise, which renders have none of; it lost the
+# blurred bits of markers dimmed by the headlight or a 0.9-alpha work cell
+# (black and white 20-25 grey levels apart).  2 decoded those and matched the
+# geometric model best, with no wrong ids (same benchmark).
+ADAPTIVE_THRESH_CONSTANT = 2.0
 
 
 def camera_info(width: int = IMAGE_WIDTH, height: int = IMAGE_HEIGHT, fov_y: float = FOV_Y) -> CameraInfo:
@@ -183,9 +203,24 @@ def marker_object_points(marker_side: float) -> np.ndarray:
     return np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
 
 
-def make_aruco_detector(dictionary_name: str) -> cv2.aruco.ArucoDetector:
+def min_perimeter_rate(width: int = IMAGE_WIDTH, height: int = IMAGE_HEIGHT,
+                       contour_px: int = MIN_MARKER_CONTOUR_PX) -> float:
+    """ArUco's minMarkerPerimeterRate for outlines of at least ``contour_px`` pixels.
+
+    ArUco truncates rate * max(width, height) to an integer; half a pixel over
+    keeps that exactly ``contour_px``.
+    """
+    return (contour_px + 0.5) / max(width, height)
+
+
+def make_aruco_detector(dictionary_name: str, legacy: bool = False) -> cv2.aruco.ArucoDetector:
+    """The ARUCO node's detector.  ``legacy`` keeps OpenCV's default perimeter filter (markers
+    from about 5 px) and threshold constant, as before the size limit (the benchmark's "before")."""
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = CORNER_REFINEMENT
+    if not legacy:
+        params.minMarkerPerimeterRate = min_perimeter_rate()
+        params.adaptiveThreshConstant = ADAPTIVE_THRESH_CONSTANT
     # The default (0.125 of the perimeter) drops a close marker's outer contour
     # in favour of its own inner bit contours when seen at an angle (a 0.16 m
     # tag at 1.1 m was missed); duplicates of an id are dropped in decode_image.
@@ -290,15 +325,23 @@ class GeometricParams:
       and each see-through volume on the line of sight (diffuse alpha a < 1,
       e.g. the 0.9-alpha work cells) keeps (1 - a) of the tag's contrast;
       ``light_cos * see_through`` must be at least ``min_contrast``;
+    - its marker passes the rendered detector's size limit: the outline's
+      estimated pixel count (``TagObservables.outline_px``) is at least
+      ``min_outline_px``, which is ``MIN_MARKER_CONTOUR_PX``, the limit
+      ``make_aruco_detector`` sets (not fitted: the two must not drift apart);
     - its marker is at least ``min_width_px`` pixels wide in its narrowest
       direction (projected area over longest projected edge: a tag seen
       obliquely is a thin parallelogram whose edges stay long);
     - nothing opaque hides the marker (rays to its centre, corners and edge
-      midpoints) nor more than ``max_border_hidden`` of the white quiet zone
-      around it (rays to 8 points in the middle of the border), which ArUco
-      needs to find the marker's outline.  Occluders are the scene's
-      *perception* geometry -- what the renderer draws -- with diffuse alpha
-      >= ``OPAQUE_ALPHA``; see-through volumes (the work cells) do not hide.
+      midpoints), and the white quiet zone around it (rays to 8 points in the
+      middle of the border), which ArUco needs to find the marker's outline,
+      has at most ``max_border_hidden`` of it hidden -- or whatever hides it
+      renders at least ``min_quiet_shade`` bright (grey level times the
+      headlight's cosine on the face seen), which outlines the marker as well
+      (a lit shelf lip does; the floor, seen edge-on, does not).  Occluders are
+      the scene's *perception* geometry -- what the renderer draws -- with
+      diffuse alpha >= ``OPAQUE_ALPHA``; see-through volumes (the work cells)
+      do not hide.
 
     Noise, per detection, from the marker's apparent side ``s_px = f * side / d``
     (f the focal length in pixels, d the distance): the depth along the line
@@ -307,19 +350,21 @@ class GeometricParams:
     ``rot_px / s_px`` rad -- a corner error of a fraction of a pixel, turned
     into metres the way a pinhole camera does it.  The three are robust fits
     to the rendered detector's errors (``fit_noise`` in the calibration
-    benchmark); its IPPE mirror solutions (about 16 % of rendered poses off
+    benchmark); its IPPE mirror solutions (about 11 % of rendered poses off
     by more than 30 deg) are not reproduced.
     """
 
     max_range: float = 7.0
-    min_width_px: float = 10.0
-    max_incidence: float = math.radians(80.0)
-    min_contrast: float = 0.07
+    min_width_px: float = 9.5
+    max_incidence: float = math.radians(85.0)
+    min_contrast: float = 0.05
     image_margin_px: float = 2.0
     max_border_hidden: float = 0.0
-    depth_px: float = 0.22
+    min_quiet_shade: float = 0.2
+    min_outline_px: float = MIN_MARKER_CONTOUR_PX
+    depth_px: float = 0.20
     lateral_px: float = 0.56
-    rot_px: float = 0.48
+    rot_px: float = 0.41
 
 
 # Perception geometry with a diffuse alpha below this is see-through for the
@@ -392,6 +437,29 @@ def pad_polytopes(polys: list[tuple[np.ndarray, np.ndarray]],
     return N, B
 
 
+def _clip_segments(p0: np.ndarray, p1: np.ndarray, normals: np.ndarray, offsets: np.ndarray, t_max):
+    """Cyrus-Beck clipping of S segments against N polytopes: (hit (S, N), t_enter (S, N), entry plane (S, N))."""
+    d = p1 - p0
+    # (S, N, P)
+    nd = np.einsum("npk,sk->snp", normals, d)
+    n0 = np.einsum("npk,sk->snp", normals, p0)
+    slack = offsets[None] - n0          # >= 0 where p0 is inside the plane
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = slack / nd
+    parallel = np.abs(nd) < 1e-12
+    entering = nd < -1e-12
+    exiting = nd > 1e-12
+    t_in = np.where(entering, t, -np.inf)
+    plane = t_in.argmax(axis=2)
+    t_enter = t_in.max(axis=2)
+    t_exit = np.where(exiting, t, np.inf).min(axis=2)
+    outside_parallel = (parallel & (slack < 0)).any(axis=2)
+    tmax = np.broadcast_to(np.asarray(t_max, dtype=float), (len(p0),))[:, None]
+    lo = np.maximum(t_enter, 0.0)
+    hi = np.minimum(t_exit, tmax)
+    return (hi - lo > 1e-9) & ~outside_parallel, t_enter, plane
+
+
 def segments_blocked(p0: np.ndarray, p1: np.ndarray, normals: np.ndarray, offsets: np.ndarray,
                      t_max: np.ndarray | float = 1.0, per_polytope: bool = False) -> np.ndarray:
     """For S segments p0[s] -> p1[s], whether each passes through any convex polytope.
@@ -407,24 +475,27 @@ def segments_blocked(p0: np.ndarray, p1: np.ndarray, normals: np.ndarray, offset
     S = len(p0)
     if S == 0 or len(normals) == 0:
         return np.zeros((S, len(normals)) if per_polytope else S, dtype=bool)
-    d = p1 - p0
-    # (S, N, P)
-    nd = np.einsum("npk,sk->snp", normals, d)
-    n0 = np.einsum("npk,sk->snp", normals, p0)
-    slack = offsets[None] - n0          # >= 0 where p0 is inside the plane
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = slack / nd
-    parallel = np.abs(nd) < 1e-12
-    entering = nd < -1e-12
-    exiting = nd > 1e-12
-    t_enter = np.where(entering, t, -np.inf).max(axis=2)
-    t_exit = np.where(exiting, t, np.inf).min(axis=2)
-    outside_parallel = (parallel & (slack < 0)).any(axis=2)
-    tmax = np.broadcast_to(np.asarray(t_max, dtype=float), (S,))[:, None]
-    lo = np.maximum(t_enter, 0.0)
-    hi = np.minimum(t_exit, tmax)
-    hit = (hi - lo > 1e-9) & ~outside_parallel
+    hit = _clip_segments(p0, p1, normals, offsets, t_max)[0]
     return hit if per_polytope else hit.any(axis=1)
+
+
+def segments_first_hit(p0: np.ndarray, p1: np.ndarray, normals: np.ndarray, offsets: np.ndarray,
+                       t_max: np.ndarray | float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """For S segments, the first polytope each enters (-1 if none) and that face's outward normal (S, 3).
+
+    A segment starting inside its first polytope gets a zero normal (no face seen).
+    """
+    p0 = np.atleast_2d(p0)
+    p1 = np.atleast_2d(p1)
+    S = len(p0)
+    if S == 0 or len(normals) == 0:
+        return np.full(S, -1), np.zeros((S, 3))
+    hit, t_enter, plane = _clip_segments(p0, p1, normals, offsets, t_max)
+    first = np.where(hit, t_enter, np.inf).argmin(axis=1)
+    s = np.arange(S)
+    any_hit = hit[s, first]
+    normal = normals[first, plane[s, first]] * (np.isfinite(t_enter[s, first]) & any_hit)[:, None]
+    return np.where(any_hit, first, -1), normal
 
 
 @dataclass
@@ -433,26 +504,34 @@ class TagObservables:
 
     ``index`` indexes the scene's tag arrays; ``width_px`` is the marker's
     narrowest projected width (area over longest edge), ``edge_px`` its
-    shortest projected edge, ``margin_px`` the smallest distance of a marker
+    shortest projected edge, ``side_px`` its mean projected side counted in
+    pixel steps (each edge's larger of |du|, |dv|, as a pixel outline runs),
+    ``outline_px`` the pixel count of the outline ArUco's perimeter filter
+    reads, 4 (side_px + ``OUTLINE_GROWTH_PX`` - 1), ``margin_px`` the smallest distance of a marker
     corner to the image border (negative when outside), ``incidence`` the
     angle (rad) between the face normal and the direction to the camera,
     ``light_cos`` the cosine between the face normal and the reversed optical
     axis (the headlight), ``see_through`` the product of (1 - alpha) over the
     see-through volumes on the line of sight, ``marker_hidden`` whether an opaque occluder cuts a
     ray to the marker, ``border_hidden`` the fraction of quiet-zone samples
-    hidden, ``p_CT``/``R_CT`` the true pose in the camera frame.
+    hidden, ``border_shade`` the brightness of the darkest occluder face
+    hiding one (``Occluders.hiding_shade``; inf when none is hidden),
+    ``p_CT``/``R_CT`` the true pose in the camera frame.
     """
 
     index: np.ndarray
     distance: np.ndarray
     width_px: np.ndarray
     edge_px: np.ndarray
+    side_px: np.ndarray
+    outline_px: np.ndarray
     margin_px: np.ndarray
     incidence: np.ndarray
     light_cos: np.ndarray
     see_through: np.ndarray
     marker_hidden: np.ndarray
     border_hidden: np.ndarray
+    border_shade: np.ndarray
     uv_centre: np.ndarray
     p_CT: np.ndarray
     R_CT: np.ndarray
@@ -488,6 +567,7 @@ def tag_observables(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: in
     uv = np.stack([u, v], axis=2)
     edge_vec = np.roll(uv, -1, axis=1) - uv
     edges = np.linalg.norm(edge_vec, axis=2)
+    side_px = np.abs(edge_vec).max(axis=2).sum(axis=1) / 4
     d1, d2 = uv[:, 2] - uv[:, 0], uv[:, 3] - uv[:, 1]
     area = 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
     width_px = area / np.maximum(edges.max(axis=1), 1e-9)
@@ -500,6 +580,7 @@ def tag_observables(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: in
     m = len(idx)
     marker_hidden = np.zeros(m, dtype=bool)
     border_hidden = np.zeros(m)
+    border_shade = np.full(m, np.inf)
     see_through = np.ones(m)
     if occlusion and m and occluders is not None and len(occluders.see_through_alpha):
         see_through = occluders.see_through(p_WC, p_WT[idx])
@@ -512,21 +593,25 @@ def tag_observables(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: in
         start = p_WC + (targets - p_WC) * (CLIP_NEAR / np.maximum(z_t, CLIP_NEAR))[:, None]
         lengths = np.linalg.norm(targets - start, axis=1)
         t_max = np.clip(1.0 - RAY_STOP_SHORT / np.maximum(lengths, 1e-9), 0.0, 1.0)
-        blocked = occluders.blocked(start, targets, t_max).reshape(m, n_s)
-        marker_hidden = blocked[:, :len(_MARKER_SAMPLES)].any(axis=1)
-        border_hidden = blocked[:, len(_MARKER_SAMPLES):].mean(axis=1)
-    return TagObservables(idx, dist[idx], width_px, edges.min(axis=1) if m else np.zeros(0), margin,
+        nm = len(_MARKER_SAMPLES)
+        marker = np.arange(m * n_s).reshape(m, n_s)[:, :nm].ravel()
+        border = np.arange(m * n_s).reshape(m, n_s)[:, nm:].ravel()
+        marker_hidden = occluders.blocked(start[marker], targets[marker], t_max[marker]).reshape(m, nm).any(axis=1)
+        shade = occluders.hiding_shade(start[border], targets[border], t_max[border], R_WC[:, 2]).reshape(m, -1)
+        border_hidden = (~np.isnan(shade)).mean(axis=1)
+        border_shade = np.where(np.isnan(shade), np.inf, shade).min(axis=1)
+    return TagObservables(idx, dist[idx], width_px, edges.min(axis=1) if m else np.zeros(0), side_px,
+                          4.0 * (side_px + OUTLINE_GROWTH_PX - 1.0), margin,
                           np.arccos(np.clip(cos_inc[idx], -1.0, 1.0)), light_cos, see_through, marker_hidden,
-                          border_hidden,
-                          uvc, pc, R_CT)
+                          border_hidden, border_shade, uvc, pc, R_CT)
 
 
 def detected_by_model(obs: TagObservables, params: GeometricParams, width: int, height: int) -> np.ndarray:
     """The geometric model's detect / no-detect decision for each tag of ``obs``."""
     return ((obs.distance <= params.max_range) & (obs.incidence <= params.max_incidence)
             & (obs.margin_px >= params.image_margin_px) & (obs.light_cos * obs.see_through >= params.min_contrast)
-            & (obs.width_px >= params.min_width_px) & ~obs.marker_hidden
-            & (obs.border_hidden <= params.max_border_hidden + 1e-9))
+            & (obs.width_px >= params.min_width_px) & (obs.outline_px >= params.min_outline_px) & ~obs.marker_hidden
+            & ((obs.border_hidden <= params.max_border_hidden + 1e-9) | (obs.border_shade >= params.min_quiet_shade)))
 
 
 def tags_in_view(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: int, height: int,
@@ -588,8 +673,9 @@ def noisy_detection(tag: TagInView, z: np.ndarray, params: GeometricParams, foca
 
 @dataclass
 class Occluders:
-    """Convex occluders in world: (N, P, 3) plane normals, (N, P) offsets, bounding spheres;
-    and the see-through volumes (Q, P', 3), (Q, P') with their alphas (Q,)."""
+    """Convex occluders in world: (N, P, 3) plane normals, (N, P) offsets, bounding spheres, and
+    the grey level of each one's diffuse colour (N,); the see-through volumes (Q, P', 3), (Q, P')
+    with their alphas (Q,)."""
 
     normals: np.ndarray
     offsets: np.ndarray
@@ -598,6 +684,7 @@ class Occluders:
     see_through_normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 1, 3)))
     see_through_offsets: np.ndarray = field(default_factory=lambda: np.zeros((0, 1)))
     see_through_alpha: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    grey: np.ndarray | None = None    # None: all white
 
     def see_through(self, p_WC: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """Per target, the product of (1 - alpha) over the see-through volumes between it and the camera."""
@@ -608,40 +695,67 @@ class Occluders:
                                 per_polytope=True)
         return np.prod(np.where(hits, 1.0 - self.see_through_alpha[None, :], 1.0), axis=1)
 
-    def blocked(self, p0: np.ndarray, p1: np.ndarray, t_max) -> np.ndarray:
-        """Whether each segment p0[s] -> p1[s] (t in [0, t_max[s]]) passes through an occluder.
-
-        A bounding-sphere test picks the occluders near any segment first, so
-        the exact (Cyrus-Beck) test runs on a few polytopes, not the fleet.
-        """
+    def _near(self, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+        """Indices of the occluders whose bounding sphere some segment p0[s] -> p1[s] touches."""
         if len(self.radii) == 0 or len(p0) == 0:
-            return np.zeros(len(p0), dtype=bool)
+            return np.zeros(0, dtype=int)
         # Cheapest first: spheres outside the segments' bounding box, then spheres off every segment.
         lo = np.minimum(p0.min(axis=0), p1.min(axis=0))
         hi = np.maximum(p0.max(axis=0), p1.max(axis=0))
         cand = np.nonzero(((self.centres >= lo - self.radii[:, None]) & (self.centres <= hi + self.radii[:, None]))
                           .all(axis=1))[0]
         if len(cand) == 0:
-            return np.zeros(len(p0), dtype=bool)
+            return cand
         d = p1 - p0
         dd = np.maximum(np.einsum("sk,sk->s", d, d), 1e-18)
         w = self.centres[None, cand, :] - p0[:, None, :]                    # (S, N', 3)
         t = np.clip(np.einsum("snk,sk->sn", w, d) / dd[:, None], 0.0, 1.0)
         gap = np.linalg.norm(w - t[:, :, None] * d[:, None, :], axis=2)
-        near = cand[(gap <= self.radii[None, cand]).any(axis=0)]
+        return cand[(gap <= self.radii[None, cand]).any(axis=0)]
+
+    def blocked(self, p0: np.ndarray, p1: np.ndarray, t_max) -> np.ndarray:
+        """Whether each segment p0[s] -> p1[s] (t in [0, t_max[s]]) passes through an occluder.
+
+        A bounding-sphere test picks the occluders near any segment first, so
+        the exact (Cyrus-Beck) test runs on a few polytopes, not the fleet.
+        """
+        near = self._near(p0, p1)
         if len(near) == 0:
             return np.zeros(len(p0), dtype=bool)
         return segments_blocked(p0, p1, self.normals[near], self.offsets[near], t_max)
 
+    def hiding_shade(self, p0: np.ndarray, p1: np.ndarray, t_max, axis: np.ndarray) -> np.ndarray:
+        """Per segment, how bright the first occluder it enters renders (NaN where none does).
 
-def _stack_occluders(polys, see_through=(), planes: int | None = None) -> Occluders:
-    """Occluders from a list of (normals, offsets, centre, radius) in world, and (poly, alpha) see-through ones."""
+        RenderEngineVtk's headlight lights a face by the cosine between its
+        normal and the reversed optical ``axis``, times its diffuse grey.
+        """
+        out = np.full(len(p0), np.nan)
+        near = self._near(p0, p1)
+        if len(near) == 0:
+            return out
+        first, normal = segments_first_hit(p0, p1, self.normals[near], self.offsets[near], t_max)
+        hit = first >= 0
+        grey = np.ones(len(near)) if self.grey is None else self.grey[near]
+        out[hit] = grey[first[hit]] * np.maximum(-normal[hit] @ np.asarray(axis, dtype=float), 0.0)
+        return out
+
+
+def grey_level(r: float, g: float, b: float) -> float:
+    """The grey of a colour as cv2's RGB -> grey conversion computes it."""
+    return 0.299 * r + 0.587 * g + 0.114 * b
+
+
+def _stack_occluders(polys, see_through=(), planes: int | None = None, grey=None) -> Occluders:
+    """Occluders from a list of (normals, offsets, centre, radius) in world, and (poly, alpha) see-through ones;
+    ``grey`` is each one's diffuse grey level (None: white)."""
     N, B = pad_polytopes([(n, b) for n, b, _, _ in polys], planes=planes)
     centres = np.array([c for _, _, c, _ in polys], dtype=float).reshape(-1, 3)
     radii = np.array([r for _, _, _, r in polys], dtype=float)
     TN, TB = pad_polytopes([(n, b) for (n, b, _, _), _ in see_through])
     alpha = np.array([a for _, a in see_through], dtype=float)
-    return Occluders(N, B, centres, radii, TN, TB, alpha)
+    grey = None if grey is None else np.asarray(grey, dtype=float).reshape(len(polys))
+    return Occluders(N, B, centres, radii, TN, TB, alpha, grey)
 
 
 def _pose_polytope(X: RigidTransform, local):
@@ -667,7 +781,7 @@ class SceneTags:
         insp = query.inspector()
         world = insp.world_frame_id()
         static_tags, dynamic_tags = [], []
-        static_polys, self._dynamic_polys = [], []
+        static_polys, static_grey, self._dynamic_polys, dyn_grey = [], [], [], []
         static_clear, self._dynamic_clear = [], []
         for gid in insp.GetAllGeometryIds(Role.kPerception):
             name = insp.GetName(gid)
@@ -680,7 +794,8 @@ class SceneTags:
                 (static_tags if anchored else dynamic_tags).append(entry)
                 continue
             props = insp.GetPerceptionProperties(gid)
-            alpha = props.GetPropertyOrDefault("phong", "diffuse", Rgba(1, 1, 1, 1)).a()
+            diffuse = props.GetPropertyOrDefault("phong", "diffuse", Rgba(1, 1, 1, 1))
+            alpha = diffuse.a()
             local = self._local_polytope(insp, gid)
             if local is None or alpha <= 0.0:
                 continue
@@ -692,13 +807,16 @@ class SceneTags:
                 continue
             if anchored:
                 static_polys.append(_pose_polytope(query.GetPoseInWorld(gid), local))
+                static_grey.append(grey_level(diffuse.r(), diffuse.g(), diffuse.b()))
             else:
                 self._dynamic_polys.append((gid, local))
+                dyn_grey.append(grey_level(diffuse.r(), diffuse.g(), diffuse.b()))
         self._static_clear = static_clear
         # Everything padded to one plane count, so that an update only re-poses the
         # moving occluders (vectorised) and concatenates them to the cached static ones.
         P = max([len(l[1]) for _, l in self._dynamic_polys] + [len(p_[1]) for p_ in static_polys] + [1])
-        self._static_occluders = _stack_occluders(static_polys, static_clear, planes=P)
+        self._static_occluders = _stack_occluders(static_polys, static_clear, planes=P, grey=static_grey)
+        self._dyn_grey = np.array(dyn_grey, dtype=float)
         locals_ = [l for _, l in self._dynamic_polys]
         self._dyn_gids = [gid for gid, _ in self._dynamic_polys]
         self._dyn_normals, self._dyn_offsets = pad_polytopes([(n, b) for n, b, _, _ in locals_], planes=P)
@@ -756,7 +874,7 @@ class SceneTags:
             occluders = Occluders(np.concatenate([occluders.normals, nw]), np.concatenate([occluders.offsets, bw]),
                                   np.concatenate([occluders.centres, cw]), np.concatenate([occluders.radii, self._dyn_radii]),
                                   occluders.see_through_normals, occluders.see_through_offsets,
-                                  occluders.see_through_alpha)
+                                  occluders.see_through_alpha, np.concatenate([occluders.grey, self._dyn_grey]))
         if self._dynamic_clear:
             clear = [(_pose_polytope(query.GetPoseInWorld(gid), local), a) for gid, local, a in self._dynamic_clear]
             moved = _stack_occluders([], self._static_clear + clear)
