@@ -441,8 +441,8 @@ NOTES = """## What the rendered detector responds to (found on this data, Decemb
   hiding the quiet zone does as well (package 201's, behind a shelf lip, decodes; model: `border_shade`,
   `min_quiet_shade`).  The lowest shelf-slot tags (ids 10-12, centred 4 cm above the floor, 10 cm tall) reach
   1 cm below the floor, which hides their lower border behind a face the headlight barely lights (grey 0.18);
-  they decode now and then (about one case in six, with no pattern in distance), which the model does not
-  follow.  This is a scene placement (systems/world.py), left as it is.
+  they rarely decode, and the few times they do the model does not follow.  This is a scene placement
+  (systems/world.py), left as it is.
 - Size: with OpenCV's defaults, below about 8 px of marker width almost nothing decoded, above about 12 px
   almost everything, and in between the decision flipped with millimetre moves of the robot.  The detector now
   rejects outlines under the size limit (camera.MIN_MARKER_SIDE_PX) before decoding; the flip is left to the
@@ -459,7 +459,8 @@ NOTES = """## What the rendered detector responds to (found on this data, Decemb
 # Stability bands: the old one (marker width, where the unlimited detector is flaky) and the
 # size limit's (mean side in pixel steps, camera.MIN_MARKER_SIDE_PX - 1.5 to + 2).
 BANDS = {"width 7-13 px": ("width_px", 7.0, 13.0),
-         "side 12.5-16 px": ("side_px", camera.MIN_MARKER_SIDE_PX - 1.5, camera.MIN_MARKER_SIDE_PX + 2.0)}
+         f"side {camera.MIN_MARKER_SIDE_PX - 1.5:g}-{camera.MIN_MARKER_SIDE_PX + 2.0:g} px":
+             ("side_px", camera.MIN_MARKER_SIDE_PX - 1.5, camera.MIN_MARKER_SIDE_PX + 2.0)}
 
 
 def _rate(rows) -> float:
