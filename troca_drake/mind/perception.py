@@ -73,7 +73,7 @@ AT_LOCATION = 0.12         # m, a package tag this close to a location's grasp p
 # CHECK_MARGIN_PX inside the image, its marker CHECK_WIDTH_PX wide, in clear view past the
 # shelf's boards and lips.  What the cameras did not see there is missing.
 CHECK_RANGE = 3.5          # m
-CHECK_WIDTH_PX = 14.0      # px, the package marker's narrow side (the camera's model needs 10)
+CHECK_WIDTH_PX = 14.0      # px, the package marker's narrow side (the cameras decode from 13: MIN_MARKER_SIDE_PX)
 CHECK_INCIDENCE = math.radians(50.0)
 CHECK_MARGIN_PX = 40.0
 CHECK_VIEWS = 3
