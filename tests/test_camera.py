@@ -358,3 +358,33 @@ def test_rendered_decoding_is_deterministic(tag_cache):
     a, _ = run("rendered", 0.25, cache_dir=tag_cache)
     b, _ = run("rendered", 0.25, cache_dir=tag_cache)
     assert a("aruco_json") == b("aruco_json")
+
+
+def test_many_cameras_in_one_pass_see_what_each_sees_alone():
+    """tags_in_view_many runs every camera's cheap tests in one vectorised pass; each camera's
+    detections are exactly those of tags_in_view for that camera alone (ids, poses, distances)."""
+    rng = np.random.default_rng(5)
+    K = camera.intrinsic_matrix(camera.camera_info())
+    W, H = camera.IMAGE_WIDTH, camera.IMAGE_HEIGHT
+    M = 40
+    yaw = rng.uniform(-math.pi, math.pi, M)
+    R_WT = np.array([(RotationMatrix.MakeZRotation(a) @ RotationMatrix.MakeXRotation(math.pi / 2)).matrix()
+                     for a in yaw])
+    p_WT = np.column_stack([rng.uniform(-4, 4, M), rng.uniform(-4, 4, M), rng.uniform(0.2, 1.0, M)])
+    sides = np.full(M, tags.tag_marker_side(0.10))
+    ids = np.arange(100, 100 + M)
+    # Upright cameras at 0.5 m looking along the floor, in several headings (z out of the lens).
+    cams = []
+    for k, a in enumerate(np.linspace(0.0, 2 * math.pi, 7, endpoint=False)):
+        R = RotationMatrix.MakeZRotation(a) @ RotationMatrix(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0],
+                                                                         [0.0, -1.0, 0.0]]))
+        cams.append((R.matrix(), np.array([0.3 * k - 1.0, 0.2 * k - 0.5, 0.5])))
+    params = camera.GeometricParams()
+    many = camera.tags_in_view_many(cams, K, W, H, ids, R_WT, p_WT, sides, None, params)
+    alone = [camera.tags_in_view(R, p, K, W, H, ids, R_WT, p_WT, sides, None, params) for R, p in cams]
+    assert sum(len(v) for v in many) >= 5                      # the scene shows tags to several cameras
+    for a, b in zip(many, alone):
+        assert [(v.id, v.distance) for v in a] == [(v.id, v.distance) for v in b]
+        for u, w in zip(a, b):
+            assert np.array_equal(u.p_CT, w.p_CT) and np.array_equal(u.R_CT, w.R_CT)
+    assert camera.tags_in_view_many([], K, W, H, ids, R_WT, p_WT, sides, None, params) == []

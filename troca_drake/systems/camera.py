@@ -547,10 +547,15 @@ def tag_observables(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: in
     Tags facing away (incidence above ``max_incidence``), beyond ``max_range``
     or with a corner behind the near clip are left out.  ``occluders`` is an
     ``Occluders`` (``SceneTags.poses``); ``occlusion=False`` skips the ray
-    tests (they report nothing hidden).
+    tests (they report nothing hidden).  ``R_WC`` (M, 3, 3) and ``p_WC`` (M, 3)
+    give each tag row a camera of its own: many cameras' cheap tests in one
+    pass (``tags_in_view_many``), without occlusion.
     """
-    R_CW = R_WC.T
-    p_CT = (p_WT - p_WC) @ R_CW.T                   # (M, 3)
+    per_row = R_WC.ndim == 3
+    if per_row and occlusion:
+        raise ValueError("tag_observables: one camera per tag row is for the tests without occlusion")
+    R_CW = np.swapaxes(R_WC, -1, -2)
+    p_CT = _into_camera(R_CW, p_WT - p_WC)          # (M, 3)
     dist = np.linalg.norm(p_CT, axis=1)
     normal_W = R_WT[:, :, 2] if len(R_WT) else np.zeros((0, 3))
     to_cam = (p_WC - p_WT) / np.maximum(dist, 1e-9)[:, None]
@@ -559,7 +564,8 @@ def tag_observables(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: in
     idx = np.nonzero(ok)[0]
     h = marker_sides[idx] / 2
     corners_W = p_WT[idx, None, :] + np.einsum("mij,cj->mci", R_WT[idx], _CORNERS) * h[:, None, None]
-    corners_C = (corners_W - p_WC) @ R_CW.T           # (m, 4, 3)
+    corners_C = _into_camera(R_CW[idx] if per_row else R_CW,
+                             corners_W - (p_WC[idx, None, :] if per_row else p_WC))     # (m, 4, 3)
     front = (corners_C[:, :, 2] > CLIP_NEAR).all(axis=1)
     idx, h, corners_C = idx[front], h[front], corners_C[front]
     z = corners_C[:, :, 2]
@@ -574,7 +580,7 @@ def tag_observables(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: in
     width_px = area / np.maximum(edges.max(axis=1), 1e-9)
     margin = np.minimum.reduce([u.min(axis=1), v.min(axis=1), (width - 1) - u.max(axis=1),
                                 (height - 1) - v.max(axis=1)]) if len(idx) else np.zeros(0)
-    R_CT = np.einsum("ij,mjk->mik", R_CW, R_WT[idx])
+    R_CT = np.einsum("mij,mjk->mik", R_CW[idx], R_WT[idx]) if per_row else np.einsum("ij,mjk->mik", R_CW, R_WT[idx])
     light_cos = -R_CT[:, 2, 2]
     pc = p_CT[idx]
     uvc = np.stack([K[0, 0] * pc[:, 0] / pc[:, 2] + K[0, 2], K[1, 1] * pc[:, 1] / pc[:, 2] + K[1, 2]], axis=1)
@@ -607,6 +613,13 @@ def tag_observables(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: in
                           border_hidden, border_shade, uvc, pc, R_CT)
 
 
+def _into_camera(R_CW: np.ndarray, v_W: np.ndarray) -> np.ndarray:
+    """World vectors (M, ..., 3) in the camera frame: R_CW (3, 3) for one camera, (M, 3, 3) one per row."""
+    if R_CW.ndim == 2:
+        return v_W @ R_CW.T
+    return np.einsum("mij,m...j->m...i", R_CW, v_W)
+
+
 def detected_by_model(obs: TagObservables, params: GeometricParams, width: int, height: int) -> np.ndarray:
     """The geometric model's detect / no-detect decision for each tag of ``obs``."""
     return ((obs.distance <= params.max_range) & (obs.incidence <= params.max_incidence)
@@ -621,22 +634,41 @@ def tags_in_view(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: int, 
     """The tags a camera at X_WC = (R_WC, p_WC) detects, by the geometric model (pure numpy).
 
     Tags: ``tag_ids`` (M,), rotations ``R_WT`` (M, 3, 3), centres ``p_WT`` (M, 3)
-    and black-marker sides (M,); ``occluders`` from ``SceneTags.poses``.  The
-    cheap tests run first; rays are cast only for tags that pass them.
+    and black-marker sides (M,); ``occluders`` from ``SceneTags.poses``.
     """
-    if len(tag_ids) == 0:
-        return []
-    obs = tag_observables(R_WC, p_WC, K, width, height, R_WT, p_WT, marker_sides, None,
-                          params.max_incidence, params.max_range, occlusion=False)
-    keep = detected_by_model(obs, params, width, height)
-    if not keep.any():
-        return []
-    sel = obs.index[keep]
-    obs = tag_observables(R_WC, p_WC, K, width, height, R_WT[sel], p_WT[sel], marker_sides[sel], occluders,
-                          params.max_incidence, params.max_range)
-    keep = detected_by_model(obs, params, width, height)
-    return [TagInView(int(tag_ids[sel[i]]), obs.R_CT[j], obs.p_CT[j].copy(), float(obs.distance[j]))
-            for j, i in enumerate(obs.index) if keep[j]]
+    return tags_in_view_many([(R_WC, p_WC)], K, width, height, tag_ids, R_WT, p_WT, marker_sides, occluders,
+                             params)[0]
+
+
+def tags_in_view_many(cameras, K: np.ndarray, width: int, height: int, tag_ids: np.ndarray, R_WT: np.ndarray,
+                      p_WT: np.ndarray, marker_sides: np.ndarray, occluders,
+                      params: GeometricParams) -> list[list[TagInView]]:
+    """``tags_in_view`` for each camera (R_WC, p_WC) of ``cameras``, in their order.
+
+    The cheap tests run first, for every camera and tag in one vectorised pass (a
+    fleet's cameras cost about one camera's Python); rays are cast, camera by
+    camera, only for the tags that pass them.
+    """
+    out: list[list[TagInView]] = [[] for _ in cameras]
+    M = len(tag_ids)
+    if M == 0 or not cameras:
+        return out
+    C = len(cameras)
+    R_rows = np.repeat(np.array([np.asarray(R, float) for R, _ in cameras]).reshape(C, 3, 3), M, axis=0)
+    p_rows = np.repeat(np.array([np.asarray(p, float) for _, p in cameras]).reshape(C, 3), M, axis=0)
+    obs = tag_observables(R_rows, p_rows, K, width, height, np.tile(R_WT, (C, 1, 1)), np.tile(p_WT, (C, 1)),
+                          np.tile(marker_sides, C), None, params.max_incidence, params.max_range, occlusion=False)
+    rows = obs.index[detected_by_model(obs, params, width, height)]
+    for c, (R_WC, p_WC) in enumerate(cameras):
+        sel = rows[rows // M == c] % M
+        if len(sel) == 0:
+            continue
+        obs = tag_observables(R_WC, p_WC, K, width, height, R_WT[sel], p_WT[sel], marker_sides[sel], occluders,
+                              params.max_incidence, params.max_range)
+        keep = detected_by_model(obs, params, width, height)
+        out[c] = [TagInView(int(tag_ids[sel[i]]), obs.R_CT[j], obs.p_CT[j].copy(), float(obs.distance[j]))
+                  for j, i in enumerate(obs.index) if keep[j]]
+    return out
 
 
 def small_rotation(w: np.ndarray) -> np.ndarray:
@@ -825,7 +857,12 @@ class SceneTags:
         self._dyn_radii = np.array([r for _, _, _, r in locals_], dtype=float)
         self._static_tags = static_tags
         self._dynamic_tags = dynamic_tags
-        self._static_tag_poses = [query.GetPoseInWorld(gid) for _, gid, _ in static_tags]
+        # The tags' ids and sides, and the anchored ones' poses, never change.
+        entries = static_tags + dynamic_tags
+        self._ids = np.array([e[0] for e in entries], dtype=int)
+        self._sides = np.array([e[2] for e in entries], dtype=float)
+        static_X = np.array([query.GetPoseInWorld(gid).GetAsMatrix34() for _, gid, _ in static_tags]).reshape(-1, 3, 4)
+        self._static_R, self._static_p = static_X[:, :, :3], static_X[:, :, 3]
 
     @staticmethod
     def _local_polytope(insp, gid):
@@ -858,17 +895,13 @@ class SceneTags:
 
     def poses(self, query: QueryObject):
         """(ids (M,), R_WT (M,3,3), p_WT (M,3), marker sides (M,), Occluders)."""
-        entries = self._static_tags + self._dynamic_tags
-        Xs = self._static_tag_poses + [query.GetPoseInWorld(gid) for _, gid, _ in self._dynamic_tags]
-        ids = np.array([e[0] for e in entries], dtype=int)
-        sides = np.array([e[2] for e in entries], dtype=float)
-        R = np.array([X.rotation().matrix() for X in Xs]).reshape(-1, 3, 3)
-        p = np.array([X.translation() for X in Xs]).reshape(-1, 3)
+        moving = np.array([query.GetPoseInWorld(gid).GetAsMatrix34() for _, gid, _ in self._dynamic_tags]).reshape(-1, 3, 4)
+        R = np.concatenate([self._static_R, moving[:, :, :3]])
+        p = np.concatenate([self._static_p, moving[:, :, 3]])
         occluders = self._static_occluders
         if self._dyn_gids:
-            Xd = [query.GetPoseInWorld(gid) for gid in self._dyn_gids]
-            Rd = np.array([X.rotation().matrix() for X in Xd])
-            td = np.array([X.translation() for X in Xd])
+            Xd = np.array([query.GetPoseInWorld(gid).GetAsMatrix34() for gid in self._dyn_gids])
+            Rd, td = np.ascontiguousarray(Xd[:, :, :3]), np.ascontiguousarray(Xd[:, :, 3])
             nw = np.einsum("nij,npj->npi", Rd, self._dyn_normals)
             bw = self._dyn_offsets + np.einsum("npi,ni->np", nw, td)
             cw = np.einsum("nij,nj->ni", Rd, self._dyn_centres) + td
@@ -882,7 +915,7 @@ class SceneTags:
             occluders = dataclasses.replace(occluders, see_through_normals=moved.see_through_normals,
                                             see_through_offsets=moved.see_through_offsets,
                                             see_through_alpha=moved.see_through_alpha)
-        return ids, R, p, sides, occluders
+        return self._ids, R, p, self._sides, occluders
 
 
 # ---- the systems ----------------------------------------------------------------
@@ -1017,16 +1050,19 @@ class GeometricTagDetector(LeafSystem):
         body_poses = self._body_poses.Eval(context)
         counters = context.get_discrete_state(self._counters).get_value().copy()
         w, h = self._info.width(), self._info.height()
+        working = [(r, c) for r in self._robots for c in range(len(CAMERAS)) if not in_fault(self._faults[r][c], t)]
+        poses = [(body_poses[m.body_index] @ m.X_BC).GetAsMatrix34()
+                 for m in (self._mounts[r][c] for r, c in working)]
+        views = dict(zip(working, tags_in_view_many([(X[:, :3], X[:, 3]) for X in poses], self._K, w, h,
+                                                    ids, R_WT, p_WT, sides, occluders, self._params)))
         for k, r in enumerate(self._robots):
             out = []
             counter = int(counters[k])
-            for c, mount in enumerate(self._mounts[r]):
-                if in_fault(self._faults[r][c], t):
+            for c in range(len(CAMERAS)):
+                if (r, c) not in views:
                     out.append(())
                     continue
-                X_WC = body_poses[mount.body_index] @ mount.X_BC
-                seen = tags_in_view(X_WC.rotation().matrix(), X_WC.translation(), self._K, w, h,
-                                    ids, R_WT, p_WT, sides, occluders, self._params)
+                seen = views[(r, c)]
                 seen.sort(key=lambda v: (v.id, v.distance))
                 dets = []
                 for tag in seen:
