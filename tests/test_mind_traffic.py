@@ -330,6 +330,35 @@ def test_back_off_when_no_side_step_fits():
     assert tr.back_off_target(me, peer, grid=OccupancyGrid(origin, res, X < -0.1)) is None
 
 
+def test_giving_way_never_backs_or_steps_into_a_third_robot():
+    # Three robots at a shelf's end once gave way to each other into a standstill: each
+    # backed off or stepped aside for one peer into the third.
+    params = tr.TrafficParams()
+    room = tr.threshold(tr.passing_clearance(params)) + params.aside_tolerance
+    # b gives way to a, stopped ahead of it (as in test_back_off_when_no_side_step_fits);
+    # c stands 0.9 m behind b.  Straight back, b would end against c: it does not back off.
+    me = _i("b", (0.0, 0.0, 0.0), [(3.0, 0.0)], moving=False)
+    peer = _i("a", (1.2, 0.4, math.pi / 2), [(1.2, 5.0)], moving=False)
+    behind = _i("c", (-0.9, 0.0, 0.0), (), moving=False)
+    blind = tr.back_off_target(me, peer, params)
+    assert blind is not None and math.hypot(blind.target[0] - behind.x, blind.target[1] - behind.y) < room
+    assert tr.back_off_target(me, peer, params, others=(behind,)) is None
+    # Head-on with a, and c on b's right, 1.04 m off: the side step goes left, away from c.
+    head_on = _i("a", (2.5, 0.0, math.pi), [(-3.0, 0.0)], moving=False)
+    right = _i("c", (0.3, -1.0, 0.0), (), moving=False)
+    assert tr.side_step_target(me, head_on, params).target[1] < 0          # right first, alone
+    aside = tr.side_step_target(me, head_on, params, others=(right,))
+    assert aside.target[1] > 0 and math.hypot(aside.target[0] - right.x, aside.target[1] - right.y) >= room
+    way = ((me.x, me.y),) + aside.via + (aside.rejoin, aside.target[:2])
+    start = math.hypot(me.x - right.x, me.y - right.y)
+
+    def gap(a, b):      # from c to the leg a-b
+        d = np.subtract(b, a)
+        u = np.clip(np.dot(np.subtract((right.x, right.y), a), d) / max(np.dot(d, d), 1e-18), 0.0, 1.0)
+        return math.dist((right.x, right.y), np.add(a, u * d))
+    assert all(gap(a, b) >= start - 1e-9 for a, b in zip(way[:-1], way[1:]))
+
+
 # ---- messages --------------------------------------------------------------------------------
 
 def _intent(**over):

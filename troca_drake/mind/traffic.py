@@ -49,7 +49,8 @@ Protocol (``step``, one robot, one call per mind cycle)
     the other: a deadlock, counted once per conflict in ``TrafficState.deadlocks``;
     the lower-priority robot breaks it by backing straight off (``back_off_target``: no
     turn, which the other robot this close would block) or, with no room behind, by
-    stepping aside, and tries again every ``deadlock_timeout`` while it lasts.
+    stepping aside, and tries again every ``deadlock_timeout`` while it lasts;
+  * a side step or back-off for one peer keeps clear of the other robots heard too.
 
 The decision for the mind is one of "go", "wait", "step_aside" (with the
 target pose, the points to drive through, and where to rejoin the path) and
@@ -476,13 +477,27 @@ def _sight(grid: OccupancyGrid | None, a, b) -> bool:
     return grid is None or line_of_sight(grid, (float(a[0]), float(a[1])), (float(b[0]), float(b[1])))
 
 
+def _clear_of_others(others, target, legs, room: float, thr: float) -> bool:
+    """Whether a step's target keeps `room` from every other robot, and the way there (legs
+    (a, b) from where I stand) `thr` from them, or no nearer than I stand already: a robot
+    giving way to one peer must not back or step into a third (three robots at a shelf's
+    end once gave way to each other into a standstill)."""
+    for q in others:
+        if math.hypot(target[0] - q.x, target[1] - q.y) < room:
+            return False
+        limit = min(thr, math.hypot(legs[0][0][0] - q.x, legs[0][0][1] - q.y) - _EPS)
+        if any(_point_seg((q.x, q.y), a, b)[0] < limit for a, b in legs):
+            return False
+    return True
+
+
 def passing_clearance(params: TrafficParams) -> float:
     """The gap kept between two robots passing each other (a side step's room, the winner's hold)."""
     return params.pass_clearance if params.pass_clearance >= 0 else params.clearance
 
 
 def side_step_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = TrafficParams(),
-                     grid: OccupancyGrid | None = None) -> Decision | None:
+                     grid: OccupancyGrid | None = None, others: tuple = ()) -> Decision | None:
     """A pose off my path, ~side_step m to one side, clear of the peer and its path: the cheapest found.
 
     Stations: along my path ahead (every side_step_increment m, up to the
@@ -492,7 +507,9 @@ def side_step_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = T
     threshold + aside_tolerance away from the peer's path and position (so a
     robot stopped just short of it is clear too); with a grid (the
     inflated planning grid, a free cell fits the robot's centre) the station and
-    target must be free and in line of sight.  None when nothing fits.
+    target must be free and in line of sight.  The ``others`` (the robots other than the
+    peer) must be as clear of the target, and the threshold away from the way there.
+    None when nothing fits.
     """
     thr = threshold(params.clearance)
     room = threshold(passing_clearance(params)) + params.aside_tolerance   # the target keeps clear even if stopped short of it
@@ -550,6 +567,9 @@ def side_step_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = T
             continue
         if not _free(grid, target) or not _sight(grid, st, target):
             continue
+        way = ((me.x, me.y),) + tuple(via) + (st, target)
+        if others and not _clear_of_others(others, target, tuple(zip(way[:-1], way[1:])), room, thr):
+            continue
         via_points = tuple(v for v in via if math.hypot(v[0] - me.x, v[1] - me.y) > _EPS)
         return Decision(STEP_ASIDE, (float(target[0]), float(target[1]), math.atan2(hy, hx)),
                         tuple((float(a), float(b)) for a, b in via_points), (float(st[0]), float(st[1])),
@@ -558,11 +578,12 @@ def side_step_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = T
 
 
 def back_off_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = TrafficParams(),
-                    grid: OccupancyGrid | None = None) -> Decision | None:
+                    grid: OccupancyGrid | None = None, others: tuple = ()) -> Decision | None:
     """Where to back off to break a deadlock (two robots stopped close, each on the
     other's way): straight back along my heading, keeping it, to the nearest point (every
     side_step_increment m, up to back_max) that is free, in line of sight, and as clear of
-    the peer and its path as a side step's target.  None if none.
+    the peer and its path as a side step's target, and of the ``others`` (side_step_target).
+    None if none.
 
     Straight back, because the base then drives backwards without turning: a turn in
     place sweeps a circle that the other robot, this close, is inside of, and the
@@ -582,6 +603,9 @@ def back_off_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = Tr
         if len(theirs) > 1 and _polyline_distance(target, theirs)[0] < room:
             continue
         if not _free(grid, target) or not _sight(grid, (me.x, me.y), target):
+            continue
+        if others and not _clear_of_others(others, target, (((me.x, me.y), target),), room,
+                                           threshold(params.clearance)):
             continue
         n = math.ceil(d / BACK_OFF_STEP - _EPS)
         via = tuple((float(me.x + ux * d * i / n), float(me.y + uy * d * i / n)) for i in range(1, n))
@@ -644,6 +668,10 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
     deadlocks, forfeits, heard_forfeits = state.deadlocks, state.forfeits, state.forfeits_heard
     proposals, yields = state.proposals, state.yields
     aside = state.aside
+
+    def others(p: PeerIntent) -> tuple:
+        return tuple(q for q in fresh if q.name != p.name)
+
     for p in fresh:
         cid = conflict_id(me.name, p.name)
         got = [a for a, c in events.get(p.name, ()) if c == cid]
@@ -682,7 +710,7 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
                 backing = aside is not None and aside.peer == p.name and aside.reverse
                 act, note = STEP_ASIDE, f"{'backing off' if backing else 'stepping aside'} for {p.name}"
         elif kind == HEAD_ON:
-            target = side_step_target(me, p, params, grid)
+            target = side_step_target(me, p, params, grid, others(p))
             if target is not None:
                 n = replace(n, aside=target.target, aside_reached=False)
                 aside = replace(target, conflict=kind)
@@ -705,7 +733,8 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
             if not wins:
                 # Backing straight off first: stopped this close, a side step's turn in place
                 # would sweep into the other robot, and the protective field would hold it.
-                target = back_off_target(me, p, params, grid) or side_step_target(me, p, params, grid)
+                target = (back_off_target(me, p, params, grid, others(p))
+                          or side_step_target(me, p, params, grid, others(p)))
                 if target is not None:
                     n = replace(n, aside=target.target, aside_reached=False, wait_since=-1.0)
                     aside = replace(target, conflict=kind, note=f"deadlock: {target.note}")
