@@ -343,6 +343,10 @@ def test_giving_way_never_backs_or_steps_into_a_third_robot():
     blind = tr.back_off_target(me, peer, params)
     assert blind is not None and math.hypot(blind.target[0] - behind.x, blind.target[1] - behind.y) < room
     assert tr.back_off_target(me, peer, params, others=(behind,)) is None
+    # A peer behind: backing off would drive through it (the old rule only wanted the target
+    # clear of it, and 3 m back, beyond the peer, was).
+    behind_peer = _i("a", (-1.3, 0.3, 0.0), [(3.0, 0.3)], moving=False)
+    assert tr.back_off_target(me, behind_peer, params) is None
     # Head-on with a, and c on b's right, 1.04 m off: the side step goes left, away from c.
     head_on = _i("a", (2.5, 0.0, math.pi), [(-3.0, 0.0)], moving=False)
     right = _i("c", (0.3, -1.0, 0.0), (), moving=False)

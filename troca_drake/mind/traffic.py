@@ -570,6 +570,8 @@ def side_step_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = T
         way = ((me.x, me.y),) + tuple(via) + (st, target)
         if others and not _clear_of_others(others, target, tuple(zip(way[:-1], way[1:])), room, thr):
             continue
+        if backward and not _clear_of_others((peer,), target, ((mine[0], st),), room, thr):
+            continue     # a station behind me is no way out when the peer is there
         via_points = tuple(v for v in via if math.hypot(v[0] - me.x, v[1] - me.y) > _EPS)
         return Decision(STEP_ASIDE, (float(target[0]), float(target[1]), math.atan2(hy, hx)),
                         tuple((float(a), float(b)) for a, b in via_points), (float(st[0]), float(st[1])),
@@ -604,8 +606,9 @@ def back_off_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = Tr
             continue
         if not _free(grid, target) or not _sight(grid, (me.x, me.y), target):
             continue
-        if others and not _clear_of_others(others, target, (((me.x, me.y), target),), room,
-                                           threshold(params.clearance)):
+        # Away from the peer too: a peer behind me leaves nothing to back off to.
+        if not _clear_of_others((peer,) + tuple(others), target, (((me.x, me.y), target),), room,
+                                threshold(params.clearance)):
             continue
         n = math.ceil(d / BACK_OFF_STEP - _EPS)
         via = tuple((float(me.x + ux * d * i / n), float(me.y + uy * d * i / n)) for i in range(1, n))
