@@ -478,10 +478,10 @@ def _sight(grid: OccupancyGrid | None, a, b) -> bool:
 
 
 def _clear_of_others(others, target, legs, room: float, thr: float) -> bool:
-    """Whether a step's target keeps `room` from every other robot, and the way there (legs
-    (a, b) from where I stand) `thr` from them, or no nearer than I stand already: a robot
-    giving way to one peer must not back or step into a third (three robots at a shelf's
-    end once gave way to each other into a standstill)."""
+    """Whether a step's target keeps `room` from each robot of `others`, and the way there
+    (legs (a, b) from where I stand) `thr` from them, or no nearer than I stand already: a
+    robot giving way must not back or step into a third robot, nor through its peer (three
+    robots at a shelf's end once gave way to each other into a standstill)."""
     for q in others:
         if math.hypot(target[0] - q.x, target[1] - q.y) < room:
             return False
@@ -508,8 +508,8 @@ def side_step_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = T
     robot stopped just short of it is clear too); with a grid (the
     inflated planning grid, a free cell fits the robot's centre) the station and
     target must be free and in line of sight.  The ``others`` (the robots other than the
-    peer) must be as clear of the target, and the threshold away from the way there.
-    None when nothing fits.
+    peer) must be as clear of the target, and the way there no nearer to them than the
+    threshold or than I stand now (``_clear_of_others``).  None when nothing fits.
     """
     thr = threshold(params.clearance)
     room = threshold(passing_clearance(params)) + params.aside_tolerance   # the target keeps clear even if stopped short of it
