@@ -855,12 +855,13 @@ class SceneTags:
         self._dyn_normals, self._dyn_offsets = pad_polytopes([(n, b) for n, b, _, _ in locals_], planes=P)
         self._dyn_centres = np.array([c for _, _, c, _ in locals_], dtype=float).reshape(-1, 3)
         self._dyn_radii = np.array([r for _, _, _, r in locals_], dtype=float)
-        self._static_tags = static_tags
         self._dynamic_tags = dynamic_tags
         # The tags' ids and sides, and the anchored ones' poses, never change.
         entries = static_tags + dynamic_tags
         self._ids = np.array([e[0] for e in entries], dtype=int)
         self._sides = np.array([e[2] for e in entries], dtype=float)
+        self._ids.setflags(write=False)       # handed out by every call of poses
+        self._sides.setflags(write=False)
         static_X = np.array([query.GetPoseInWorld(gid).GetAsMatrix34() for _, gid, _ in static_tags]).reshape(-1, 3, 4)
         self._static_R, self._static_p = static_X[:, :, :3], static_X[:, :, 3]
 
@@ -891,7 +892,7 @@ class SceneTags:
 
     @property
     def num_tags(self) -> int:
-        return len(self._static_tags) + len(self._dynamic_tags)
+        return len(self._ids)
 
     def poses(self, query: QueryObject):
         """(ids (M,), R_WT (M,3,3), p_WT (M,3), marker sides (M,), Occluders)."""
