@@ -127,7 +127,40 @@ def measure(n_frames: int, compare: str | None = None):
     return len(frames), parts, cpu, update, identical, (compare, decode_old, decode_new)
 
 
-def report(n, parts, cpu, update, identical, threads: str, comparison=None) -> str:
+def render_floor(n_frames: int) -> list[float]:
+    """Wall s per render of the same camera (systems/camera.py's sensor and RenderEngineVtk)
+    looking at a scene of one box: the renderer's cost per frame that no scene can go below."""
+    from pydrake.geometry import Box, GeometryInstance, \
+        PerceptionProperties, Rgba, SceneGraph
+    from pydrake.math import RigidTransform, RollPitchYaw
+    from pydrake.systems.framework import DiagramBuilder
+    builder = DiagramBuilder()
+    scene_graph = builder.AddSystem(SceneGraph())
+    camera.ensure_renderer(scene_graph)
+    source = scene_graph.RegisterSource("floor")
+    box = GeometryInstance(RigidTransform([2.0, 0.0, 0.0]), Box(0.5, 0.5, 0.5), "box")
+    props = PerceptionProperties()
+    props.AddProperty("phong", "diffuse", Rgba(0.5, 0.5, 0.5, 1.0))
+    box.set_perception_properties(props)
+    scene_graph.RegisterAnchoredGeometry(source, box)
+    # Camera z (optical axis) along world x, at the box's height.
+    sensor = builder.AddSystem(camera.make_sensor(scene_graph.world_frame_id(),
+                                                  RigidTransform(RollPitchYaw(-np.pi / 2, 0, -np.pi / 2), [0, 0, 0])))
+    builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    sensor_ctx = sensor.GetMyContextFromRoot(context)
+    out = []
+    for k in range(n_frames + 1):
+        context.SetTime(k)
+        t0 = time.perf_counter()
+        sensor.color_image_output_port().Eval(sensor_ctx)
+        if k > 0:     # the first render warms VTK up
+            out.append(time.perf_counter() - t0)
+    return out
+
+
+def report(n, parts, cpu, update, identical, threads: str, comparison=None, floor=None) -> str:
     pct = lambda v, q: 1e3 * float(np.percentile(v, q))
     L = ["## Rendered cost per camera frame (benchmarks/camera_cost.py)\n"]
     L.append(f"- date: {dt.datetime.now(dt.timezone.utc).isoformat(timespec='seconds')}")
@@ -145,6 +178,9 @@ def report(n, parts, cpu, update, identical, threads: str, comparison=None) -> s
         L.append(f"| {label} | {pct(parts[k], 50):.2f} | {pct(parts[k], 90):.2f} |")
     L.append(f"| CPU time, render (all threads) | {pct(cpu['render'], 50):.2f} | {pct(cpu['render'], 90):.2f} |")
     L.append(f"| ArucoDetector update, both cameras (wall) | {pct(update, 50):.2f} | {pct(update, 90):.2f} |")
+    if floor:
+        L.append(f"| render floor: the same camera and renderer, a scene of one box ({len(floor)} frames) "
+                 f"| {pct(floor, 50):.2f} | {pct(floor, 90):.2f} |")
     L.append("")
     if comparison and comparison[0]:
         commit, a, b = comparison
@@ -162,8 +198,9 @@ def main(argv=None) -> int:
     parser.add_argument("--compare", help="also time this commit's systems/camera.py decoding (e.g. 558e531)")
     args = parser.parse_args(argv)
     n, parts, cpu, update, identical, comparison = measure(args.frames, args.compare)
+    floor = render_floor(min(args.frames, 200))
     text = report(n, parts, cpu, update, identical, os.environ.get("LP_NUM_THREADS", "unset (Mesa default)"),
-                  comparison)
+                  comparison, floor)
     print(text)
     if not args.no_write:
         out = ROOT / "benchmarks" / "results" / "camera_calibration.md"

@@ -491,7 +491,12 @@ def segments_first_hit(p0: np.ndarray, p1: np.ndarray, normals: np.ndarray, offs
     S = len(p0)
     if S == 0 or len(normals) == 0:
         return np.full(S, -1), np.zeros((S, 3))
-    hit, t_enter, plane = _clip_segments(p0, p1, normals, offsets, t_max)
+    return _first_hit(*_clip_segments(p0, p1, normals, offsets, t_max), normals)
+
+
+def _first_hit(hit, t_enter, plane, normals):
+    """``segments_first_hit`` from ``_clip_segments``' (hit, t_enter, plane)."""
+    S = len(hit)
     first = np.where(hit, t_enter, np.inf).argmin(axis=1)
     s = np.arange(S)
     any_hit = hit[s, first]
@@ -603,8 +608,10 @@ def tag_observables(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: in
         nm = len(_MARKER_SAMPLES)
         marker = np.arange(m * n_s).reshape(m, n_s)[:, :nm].ravel()
         border = np.arange(m * n_s).reshape(m, n_s)[:, nm:].ravel()
-        marker_hidden = occluders.blocked(start[marker], targets[marker], t_max[marker]).reshape(m, nm).any(axis=1)
-        shade = occluders.hiding_shade(start[border], targets[border], t_max[border], R_WC[:, 2]).reshape(m, -1)
+        # One ray pass for both sample sets: a marker sample hidden, a border sample's hiding shade.
+        hidden, shade = occluders.hits(start, targets, t_max, R_WC[:, 2])
+        marker_hidden = hidden[marker].reshape(m, nm).any(axis=1)
+        shade = shade[border].reshape(m, -1)
         border_hidden = (~np.isnan(shade)).mean(axis=1)
         border_shade = np.where(np.isnan(shade), np.inf, shade).min(axis=1)
     return TagObservables(idx, dist[idx], width_px, edges.min(axis=1) if m else np.zeros(0), side_px,
@@ -747,31 +754,37 @@ class Occluders:
         return cand[(gap <= self.radii[None, cand]).any(axis=0)]
 
     def blocked(self, p0: np.ndarray, p1: np.ndarray, t_max) -> np.ndarray:
-        """Whether each segment p0[s] -> p1[s] (t in [0, t_max[s]]) passes through an occluder.
+        """Whether each segment p0[s] -> p1[s] (t in [0, t_max[s]]) passes through an occluder."""
+        return self.hits(p0, p1, t_max)[0]
+
+    def hiding_shade(self, p0: np.ndarray, p1: np.ndarray, t_max, axis: np.ndarray) -> np.ndarray:
+        """Per segment, how bright the first occluder it enters renders (NaN where none does)."""
+        return self.hits(p0, p1, t_max, axis)[1]
+
+    def hits(self, p0: np.ndarray, p1: np.ndarray, t_max, axis: np.ndarray | None = None):
+        """Per segment p0[s] -> p1[s] (t in [0, t_max[s]]): (whether it passes through an
+        occluder, how bright the first one it enters renders -- NaN where none does).
 
         A bounding-sphere test picks the occluders near any segment first, so
         the exact (Cyrus-Beck) test runs on a few polytopes, not the fleet.
-        """
-        near = self._near(p0, p1)
-        if len(near) == 0:
-            return np.zeros(len(p0), dtype=bool)
-        return segments_blocked(p0, p1, self.normals[near], self.offsets[near], t_max)
-
-    def hiding_shade(self, p0: np.ndarray, p1: np.ndarray, t_max, axis: np.ndarray) -> np.ndarray:
-        """Per segment, how bright the first occluder it enters renders (NaN where none does).
-
         RenderEngineVtk's headlight lights a face by the cosine between its
-        normal and the reversed optical ``axis``, times its diffuse grey.
+        normal and the reversed optical ``axis``, times its diffuse grey
+        (``axis`` None: the shades are not computed).
         """
-        out = np.full(len(p0), np.nan)
+        S = len(p0)
+        blocked, shade = np.zeros(S, dtype=bool), np.full(S, np.nan)
         near = self._near(p0, p1)
         if len(near) == 0:
-            return out
-        first, normal = segments_first_hit(p0, p1, self.normals[near], self.offsets[near], t_max)
-        hit = first >= 0
-        grey = np.ones(len(near)) if self.grey is None else self.grey[near]
-        out[hit] = grey[first[hit]] * np.maximum(-normal[hit] @ np.asarray(axis, dtype=float), 0.0)
-        return out
+            return blocked, shade
+        normals = self.normals[near]
+        hit, t_enter, plane = _clip_segments(p0, p1, normals, self.offsets[near], t_max)
+        blocked = hit.any(axis=1)
+        if axis is not None:
+            first, normal = _first_hit(hit, t_enter, plane, normals)
+            hit = first >= 0
+            grey = np.ones(len(near)) if self.grey is None else self.grey[near]
+            shade[hit] = grey[first[hit]] * np.maximum(-normal[hit] @ np.asarray(axis, dtype=float), 0.0)
+        return blocked, shade
 
 
 def grey_level(r: float, g: float, b: float) -> float:
