@@ -388,3 +388,39 @@ def test_many_cameras_in_one_pass_see_what_each_sees_alone():
         for u, w in zip(a, b):
             assert np.array_equal(u.p_CT, w.p_CT) and np.array_equal(u.R_CT, w.R_CT)
     assert camera.tags_in_view_many([], K, W, H, ids, R_WT, p_WT, sides, None, params) == []
+
+
+def test_scene_tags_repose_moving_geometry_from_their_frames(tag_cache):
+    """SceneTags.poses re-poses a robot's tags and links from one pose per frame; the result
+    is each geometry's own world pose (GetPoseInWorld of the geometry) to rounding."""
+    from pydrake.geometry import Role
+    from troca_drake.systems.robot import ROBOT_TAG_SIDE, add_robot_tags
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.01), builder)
+    handles = add_robot(plant, "bot", (0.0, 0.0, 0.0))
+    add_robot_tags(plant, handles, 40, DICT, tag_cache)
+    plant.Finalize()
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_ctx = plant.GetMyMutableContextFromRoot(context)
+    plant.SetPositions(plant_ctx, handles.base, [1.3, -0.7, 0.8])
+    plant.SetPositions(plant_ctx, handles.arm, np.asarray(Q_HOME) + 0.3)
+    query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
+    scene = camera.SceneTags(query, {40: ROBOT_TAG_SIDE})
+    ids, R, p, sides, occluders = scene.poses(query)
+    insp = query.inspector()
+    gids = [g for g in insp.GetAllGeometryIds(Role.kPerception) if tags.tag_id_of_geometry(insp.GetName(g)) == 40]
+    assert ids.tolist() == [40, 40, 40] and len(gids) == 3
+    for k, gid in enumerate(gids):
+        X = query.GetPoseInWorld(gid)
+        assert np.allclose(R[k], X.rotation().matrix(), atol=1e-12) and np.allclose(p[k], X.translation(), atol=1e-12)
+    # The links' occluders: every one's centre where its geometry's pose puts it, the base moved off the origin.
+    expected = []
+    for gid in insp.GetAllGeometryIds(Role.kPerception):
+        local = camera.SceneTags._local_polytope(insp, gid)
+        if tags.tag_id_of_geometry(insp.GetName(gid)) is None and local is not None:
+            X = query.GetPoseInWorld(gid)
+            expected.append(X.rotation().matrix() @ local[2] + X.translation())
+    assert len(expected) >= 10 and len(occluders.centres) == len(expected)
+    assert np.allclose(np.sort(occluders.centres, axis=0), np.sort(np.array(expected), axis=0), atol=1e-12)
+    assert np.abs(occluders.centres[:, :2] - [1.3, -0.7]).max() < 1.5    # posed with the robot, not at the origin

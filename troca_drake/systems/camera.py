@@ -863,12 +863,21 @@ class SceneTags:
         P = max([len(l[1]) for _, l in self._dynamic_polys] + [len(p_[1]) for p_ in static_polys] + [1])
         self._static_occluders = _stack_occluders(static_polys, static_clear, planes=P, grey=static_grey)
         self._dyn_grey = np.array(dyn_grey, dtype=float)
-        locals_ = [l for _, l in self._dynamic_polys]
-        self._dyn_gids = [gid for gid, _ in self._dynamic_polys]
+        # Moving geometry is re-posed from its frame's pose (a robot's links, a package):
+        # one GetPoseInWorld a frame, not a geometry.  Everything below is in its frame F.
+        frames: dict = {}
+
+        def frame_of(gid) -> int:
+            return frames.setdefault(insp.GetFrameId(gid), len(frames))
+        locals_ = [_pose_polytope(insp.GetPoseInFrame(gid), l) for gid, l in self._dynamic_polys]
+        self._dyn_frame = np.array([frame_of(gid) for gid, _ in self._dynamic_polys], dtype=int)
         self._dyn_normals, self._dyn_offsets = pad_polytopes([(n, b) for n, b, _, _ in locals_], planes=P)
         self._dyn_centres = np.array([c for _, _, c, _ in locals_], dtype=float).reshape(-1, 3)
         self._dyn_radii = np.array([r for _, _, _, r in locals_], dtype=float)
-        self._dynamic_tags = dynamic_tags
+        self._tag_frame = np.array([frame_of(gid) for _, gid, _ in dynamic_tags], dtype=int)
+        X_FT = np.array([insp.GetPoseInFrame(gid).GetAsMatrix34() for _, gid, _ in dynamic_tags]).reshape(-1, 3, 4)
+        self._R_FT, self._p_FT = X_FT[:, :, :3], X_FT[:, :, 3]
+        self._frames = tuple(frames)
         # The tags' ids and sides, and the anchored ones' poses, never change.
         entries = static_tags + dynamic_tags
         self._ids = np.array([e[0] for e in entries], dtype=int)
@@ -909,13 +918,14 @@ class SceneTags:
 
     def poses(self, query: QueryObject):
         """(ids (M,), R_WT (M,3,3), p_WT (M,3), marker sides (M,), Occluders)."""
-        moving = np.array([query.GetPoseInWorld(gid).GetAsMatrix34() for _, gid, _ in self._dynamic_tags]).reshape(-1, 3, 4)
-        R = np.concatenate([self._static_R, moving[:, :, :3]])
-        p = np.concatenate([self._static_p, moving[:, :, 3]])
+        X_WF = np.array([query.GetPoseInWorld(f).GetAsMatrix34() for f in self._frames]).reshape(-1, 3, 4)
+        R_WF, p_WF = np.ascontiguousarray(X_WF[:, :, :3]), np.ascontiguousarray(X_WF[:, :, 3])
+        Rt, pt = R_WF[self._tag_frame], p_WF[self._tag_frame]
+        R = np.concatenate([self._static_R, np.einsum("nij,njk->nik", Rt, self._R_FT)])
+        p = np.concatenate([self._static_p, np.einsum("nij,nj->ni", Rt, self._p_FT) + pt])
         occluders = self._static_occluders
-        if self._dyn_gids:
-            Xd = np.array([query.GetPoseInWorld(gid).GetAsMatrix34() for gid in self._dyn_gids])
-            Rd, td = np.ascontiguousarray(Xd[:, :, :3]), np.ascontiguousarray(Xd[:, :, 3])
+        if len(self._dyn_frame):
+            Rd, td = R_WF[self._dyn_frame], p_WF[self._dyn_frame]
             nw = np.einsum("nij,npj->npi", Rd, self._dyn_normals)
             bw = self._dyn_offsets + np.einsum("npi,ni->np", nw, td)
             cw = np.einsum("nij,nj->ni", Rd, self._dyn_centres) + td
