@@ -165,6 +165,22 @@ def test_avoid_collision_does_not_release_while_the_human_is_just_outside():
     assert out["plan"].value.plan_id == plan.plan_id
 
 
+def test_a_turn_in_place_towards_a_person_stops_the_robot():
+    """A turn swings the outline's corners out with no closing speed: paper_factory at 1511 s,
+    troca_1 turned in place 21 -> 45 deg beside a person standing, 1.10 -> 0.99 m.  A person
+    1.05 m beside the left side is clear of a robot at rest, too close for one turning
+    towards them at 0.8 rad/s (the front-left corner swings 0.1 m nearer in 0.5 s)."""
+    person = PerceivedObstacle(x=0.3, y=geo.BASE_WIDTH / 2 + 1.05 + 0.25, radius=0.25, kind="human")
+    still = Percept(obstacles=(person,), closest_human_distance=1.05)
+    assert not ms.human_too_close(still, ms.SECURITY_DISTANCE)
+    assert ms.human_too_close(replace(still, omega=0.8), ms.SECURITY_DISTANCE)
+    assert not ms.human_too_close(replace(still, omega=0.02), ms.SECURITY_DISTANCE)   # below TURNING_RATE
+    far = replace(still, obstacles=(replace(person, y=person.y + 0.3),), closest_human_distance=1.35)
+    assert not ms.human_too_close(replace(far, omega=0.8), ms.SECURITY_DISTANCE)     # the swing stays clear
+    out, _ = avoid({**CALM, "percept": MemoryObject("Percept", replace(still, omega=0.8))})
+    assert out["plan"].value.steps[0].param("hold") is True
+
+
 def test_a_person_closing_in_fast_stops_the_robot_before_the_security_distance():
     """The stop anticipates HUMAN_LOOKAHEAD s of closing: a person 1.6 m from the outline
     is far enough for a robot at rest, too close for one driving at them at 1.5 m/s."""

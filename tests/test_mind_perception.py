@@ -339,7 +339,10 @@ def test_pose_velocity_and_battery(fmap):
     p = out["percept"].value
     assert (p.x, p.y, p.theta) == (6.5, 5.25, 0.1)
     assert (p.vx, p.vy) == pytest.approx((1.0, 0.5))
+    assert p.omega == pytest.approx(0.2)
     assert p.battery == 1.0                      # no battery reading: the default
+    out, mem = perceive(fmap, mem, t=1.0, pose=(6.5, 5.25, 0.1 - 2 * math.pi + 0.05))   # across the wrap
+    assert out["percept"].value.omega == pytest.approx(0.1)
 
 
 def test_perception_proc_waits_for_slam(fmap):

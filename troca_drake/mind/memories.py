@@ -177,6 +177,7 @@ class Percept:
     slam_degraded: bool = False
     vx: float = 0.0                           # m/s, world frame, from the pose track
     vy: float = 0.0
+    omega: float = 0.0                        # rad/s, yaw rate from the pose track
     battery: float = 1.0
     obstacles: tuple[PerceivedObstacle, ...] = ()
     closest_human_distance: float = math.inf  # m, body edge to the robot's outline

@@ -71,6 +71,8 @@ CLEAR_MARGIN = 0.3            # m, resume only once the human is this much farth
 # present closing speed: a laser scan, a mind cycle and a driver tick pass before the
 # base brakes, and the base needs a moment to stop.
 HUMAN_LOOKAHEAD = 0.5         # s
+TURNING_RATE = 0.05           # rad/s, yaw rate above which the stop also looks at the turning outline
+TURN_SAMPLES = 5              # outline poses checked over the look-ahead of a turn
 CLEARANCE = geo.FOOTPRINT_RADIUS + 0.15   # m, AvoidCollision keeps obstacle points this far from the centre
 FINAL_APPROACH = 0.6          # m, straight in to a service pose
 MAX_MOVE_RETRIES = 3
@@ -450,9 +452,12 @@ def keeps_off_structure(static, here, target, radius: float = CLEARANCE) -> bool
 
 def human_too_close(p: Percept, security_distance: float) -> bool:
     """Whether a perceived person is within the security distance of the robot's outline,
-    or would be within HUMAN_LOOKAHEAD s at the speed robot and person close in on each other."""
+    or would be within HUMAN_LOOKAHEAD s at the speed robot and person close in on each other,
+    or as the robot turns: a turn in place swings the corners of its outline out by up to
+    FOOTPRINT_RADIUS - BASE_WIDTH / 2 (0.24 m on a MiR100) with no closing speed at all."""
     if p.closest_human_distance <= security_distance:
         return True
+    turning = abs(p.omega) > TURNING_RATE
     for o in p.obstacles:
         if o.kind != "human":
             continue
@@ -463,6 +468,15 @@ def human_too_close(p: Percept, security_distance: float) -> bool:
         closing = ((p.vx - o.vx) * (o.x - p.x) + (p.vy - o.vy) * (o.y - p.y)) / d
         if gap - max(0.0, closing) * HUMAN_LOOKAHEAD <= security_distance:
             return True
+        relative = math.hypot(p.vx - o.vx, p.vy - o.vy)
+        if turning and gap - HUMAN_LOOKAHEAD * (abs(p.omega) * geo.FOOTPRINT_RADIUS + relative) <= security_distance:
+            # The outline over the look-ahead, the turn and both motions carried on.
+            s = HUMAN_LOOKAHEAD * np.arange(1, TURN_SAMPLES + 1) / TURN_SAMPLES
+            for k in s:
+                ahead = (p.x + p.vx * k, p.y + p.vy * k, p.theta + p.omega * k)
+                person = ((o.x + o.vx * k, o.y + o.vy * k),)
+                if float(geo.outline_distance(person, ahead)[0]) - o.radius <= security_distance:
+                    return True
     return False
 
 

@@ -653,9 +653,10 @@ def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
         return {}, memory
     pose = (slam.x, slam.y, slam.theta)
     dt = t - memory.last_time if memory.last_time >= 0 else 0.0
-    vx = vy = 0.0
+    vx = vy = omega = 0.0
     if memory.last_pose and dt > 0:
         vx, vy = (pose[0] - memory.last_pose[0]) / dt, (pose[1] - memory.last_pose[1]) / dt
+        omega = wrap_angle(pose[2] - memory.last_pose[2]) / dt
 
     sent = dict((mid, key) for key, mid in (feedback.sent if feedback else ()))
     mem = _apply_messages(memory, socket, sent, t)
@@ -704,7 +705,7 @@ def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
     unresolved = tuple(tag.id for tag in known if tag.kind == "unknown")
     sent_keys = tuple(key for key, _ in (feedback.sent if feedback else ()))
     percept = Percept(
-        time=t, x=pose[0], y=pose[1], theta=pose[2], slam_degraded=slam.degraded, vx=vx, vy=vy,
+        time=t, x=pose[0], y=pose[1], theta=pose[2], slam_degraded=slam.degraded, vx=vx, vy=vy, omega=omega,
         battery=battery.level if battery else 1.0, obstacles=obstacles,
         closest_human_distance=closest_human, free_distance=free,
         visible_tags=visible, known_tags=known, cargo=mem.cargo,
