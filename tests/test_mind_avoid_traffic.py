@@ -174,6 +174,34 @@ def test_higher_priority_writes_no_plan_once_the_peer_yields(params):
     assert out["plan"] is None and memory.traffic.decision == "go"
 
 
+def test_higher_priority_drives_round_a_peer_that_stays_on_its_way(params):
+    """The peer gave way but stands where it stood, on my way to (10, 5): once it has stood
+    detour_after s, I route round it to that waypoint (moves only, no hold), and the errand
+    goes on from there."""
+    tr = traffic()
+    grants = (Grant(3, 200, "a_in", "shelf_1.L1S1"),)
+    errand = ms.number_plan(2, "ProvideTransportation", [ms.move_step(10.0, 5.0, 0.0, "deliver")], 0.7, "go east")
+    peer = tr.make_intent(PEER, (7.6, 5.05, math.pi / 2), ((7.6, 8.0),), created_at=5.0, request_id=5,
+                          moving=False, heard_at=0.0)
+    memory = ms.AvoidCollisionCodelet.memory
+    detour_after = tr.TrafficParams().detour_after
+    seen = []
+    for k in range(int(detour_after / 0.5) + 2):
+        t = 0.5 * k
+        ins = {**inputs_with(t=t, grants=grants, peers=(replace(peer, heard_at=t),)),
+               "executive_plan": MemoryObject("ExecutivePlan", errand, 0.7)}
+        out, memory = avoid(ins, params, memory)
+        seen.append(memory.traffic.decision)
+    assert seen[-1] == "detour" and "detour" not in seen[:int(detour_after / 0.5)]      # held behind it till then
+    plan = out["plan"].value
+    assert out["plan"].evaluation == pytest.approx(ms.TRAFFIC_ACTIVATION)
+    assert all(s.behavior == "MoveToLocation" and not s.param("hold") for s in plan.steps)
+    assert (plan.steps[-1].param("x"), plan.steps[-1].param("y")) == (10.0, 5.0)
+    route = [(6.0, 5.0)] + [(s.param("x"), s.param("y")) for s in plan.steps]
+    gap = min(tr._point_seg((7.6, 5.05), a, b)[0] for a, b in zip(route[:-1], route[1:]))
+    assert gap >= tr.threshold(0.3) - 0.15                       # round it, not through it
+
+
 def test_without_a_peer_no_traffic_plan(params):
     out, memory = avoid(inputs_with(peers=()), params)
     assert out["plan"] is None and memory.traffic.decision == "go"

@@ -58,6 +58,7 @@ class Bot:
     moving: bool = False
     msg_id: int = 0
     aside_target: tuple | None = None
+    detour_target: tuple | None = None
     actions: list = field(default_factory=list)
     notes: list = field(default_factory=list)
     replans: int = 0
@@ -92,6 +93,11 @@ def _apply(bot: Bot, d) -> None:
         if bot.aside_target != d.target:
             bot.path = list(d.via) + [d.target[:2], d.rejoin] + bot.path[d.rejoin_index:]
             bot.aside_target = d.target
+        bot.moving = _drive(bot)
+    elif d.action == tr.DETOUR:
+        if bot.detour_target != d.target:      # round the peer to my next waypoint, then on as before
+            bot.path = list(d.via) + [d.target[:2]] + bot.path[1:]
+            bot.detour_target = d.target
         bot.moving = _drive(bot)
     elif d.action == tr.GO:
         bot.moving = _drive(bot)
@@ -361,6 +367,51 @@ def test_giving_way_never_backs_or_steps_into_a_third_robot():
         u = np.clip(np.dot(np.subtract((right.x, right.y), a), d) / max(np.dot(d, d), 1e-18), 0.0, 1.0)
         return math.dist((right.x, right.y), np.add(a, u * d))
     assert all(gap(a, b) >= start - 1e-9 for a, b in zip(way[:-1], way[1:]))
+
+
+def open_floor(width=12.0, depth=8.0) -> OccupancyGrid:
+    """An empty walled floor, inflated by the footprint."""
+    res = 0.1
+    cols, rows = int(width / res), int(depth / res)
+    cx = (np.arange(cols) + 0.5) * res
+    cy = (np.arange(rows) + 0.5) * res
+    X, Y = np.meshgrid(cx, cy)
+    walls = (X < 0.2) | (X > width - 0.2) | (Y < 0.2) | (Y > depth - 0.2)
+    return inflate(OccupancyGrid((0.0, 0.0), res, walls), R)
+
+
+def test_winner_routes_round_a_yielding_robot_that_stays_on_its_way():
+    """A loser that stays on the winner's way (it waits where it stands) is driven round, not
+    stood behind (paper_factory: troca_3 waited on the north aisle for troca_2 for 200 s,
+    troca_2 creeping up to it and back).  The route keeps the conflict's gap from it and ends
+    at the winner's next waypoint."""
+    params = tr.TrafficParams()
+    grid = open_floor()
+    a = Bot("robot_a", 1.0, 4.0, [(10.0, 4.0)], created_at=10.0, request_id=1)
+    b = Bot("robot_b", 5.0, 4.1, [(5.0, 7.0)], created_at=20.0, request_id=2, theta=math.pi / 2)
+    trace, closest, t = run([a, b], params, grid, t_max=60.0, until=lambda bots, t: not bots[0].path)
+    assert not a.path and (a.x, a.y) == (10.0, 4.0)               # arrived
+    assert tr.DETOUR in a.actions and a.state.detours == 1
+    first = a.actions.index(tr.DETOUR)
+    assert set(b.actions[1:first]) == {tr.WAIT}                  # b waited where it stood (once it heard a)
+    assert first * DT >= params.detour_after                     # not before b has stood that long
+    assert tr.WAIT in a.actions[:first]                          # held behind it until then
+    assert closest >= tr.threshold(params.clearance) - 0.15      # the stamped gap, to the grid's cells
+    # Without a map there is nothing to route on: a holds behind b.
+    a2 = Bot("robot_a", 1.0, 4.0, [(10.0, 4.0)], created_at=10.0, request_id=1)
+    b2 = Bot("robot_b", 5.0, 4.1, [(5.0, 7.0)], created_at=20.0, request_id=2, theta=math.pi / 2)
+    run([a2, b2], params, None, t_max=20.0)
+    assert tr.DETOUR not in a2.actions and a2.path
+
+
+def test_no_detour_to_a_waypoint_the_peer_stands_on():
+    grid = open_floor()
+    me = _i("a", (1.0, 4.0, 0.0), [(5.0, 4.0)], moving=False)
+    on_it = _i("b", (5.2, 4.0, 0.0), [(5.2, 7.0)], moving=False)
+    assert tr.stands_in_my_way(me, on_it, tr.TrafficParams())
+    assert tr.detour_target(me, on_it, tr.TrafficParams(), grid) is None
+    beside = _i("b", (3.0, 5.8, 0.0), [(3.0, 7.0)], moving=False)      # 1.8 m off my leg: not in my way
+    assert not tr.stands_in_my_way(me, beside, tr.TrafficParams())
 
 
 # ---- messages --------------------------------------------------------------------------------

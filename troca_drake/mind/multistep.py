@@ -556,6 +556,20 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
     # Other robots: wait, or step aside, as the negotiation decided (below the safety stops).
     # Crossing paths are left to the protective fields and the danger correction: waiting
     # for every crossing within the horizon kept the fleet standing (paper_factory, 600 s).
+    if decision is not None and decision.action == "detour":
+        # Round a robot that stands on the way, to the errand's next waypoint (the errand goes on from there).
+        key = ("traffic", decision.action, decision.peer, decision.target)
+        if memory.note != repr(key) or memory.plan is None:
+            tx, ty, tt = decision.target
+            points = list(decision.via) + [(tx, ty)]
+            steps, here = [], (p.x, p.y)
+            for x, y in points[:-1]:
+                steps.append(move_step(x, y, math.atan2(y - here[1], x - here[0]), decision.note))
+                here = (x, y)
+            steps.append(move_step(tx, ty, tt, decision.note))
+            plan, memory = new_plan(memory, me, steps, TRAFFIC_ACTIVATION, decision.note, origin=(p.x, p.y))
+            memory = replace(memory, extra=("traffic", errand), note=repr(key))
+        return write(memory.plan, TRAFFIC_ACTIVATION), memory
     if decision is not None and decision.action in ("wait", "step_aside") and decision.conflict != "crossing":
         key = ("traffic", decision.action, decision.peer, decision.target)
         if memory.note != repr(key) or memory.plan is None:

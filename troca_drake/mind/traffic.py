@@ -63,6 +63,8 @@ import math
 from dataclasses import replace
 from typing import Iterable
 
+import numpy as np
+
 from troca_drake import messages as msgs
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import value_type
@@ -73,8 +75,8 @@ INTENT, NEGOTIATE = "intent", "negotiate"
 PROPOSE, YIELD, FORFEIT = "propose", "yield", "forfeit"
 ACTIONS = (PROPOSE, YIELD, FORFEIT)
 BLOCKING, HEAD_ON, CROSSING = "blocking", "head_on", "crossing"
-GO, WAIT, STEP_ASIDE, REPLAN = "go", "wait", "step_aside", "replan"
-SEVERITY = {GO: 0, WAIT: 1, STEP_ASIDE: 2, REPLAN: 3}
+GO, DETOUR, WAIT, STEP_ASIDE, REPLAN = "go", "detour", "wait", "step_aside", "replan"
+SEVERITY = {GO: 0, DETOUR: 1, WAIT: 2, STEP_ASIDE: 3, REPLAN: 4}
 MAX_WAYPOINTS = 4
 R = geo.FOOTPRINT_RADIUS
 NO_REQUEST = math.inf            # created_at of a robot without a request
@@ -416,6 +418,8 @@ class TrafficParams:
     aside_tolerance: float = 0.1   # m, a side-step target counts as reached (targets keep this much extra room)
     pass_clearance: float = -1.0   # m, gap kept from the peer's path by a side step (< 0: `clearance`); a
                                    # smaller one lets robots pass in a corridor only a little wider than two
+    detour_after: float = 4.0      # s a yielding peer stands on my way before I route around it
+    detour_timeout: float = 30.0   # s a detour may take before it is given up (and may be planned anew)
 
 
 @value_type
@@ -435,15 +439,16 @@ class Negotiation:
     deadlock: bool = False         # a deadlock was detected (and counted) in this conflict
     aside: tuple = ()              # (x, y, theta) I step aside to, () for none
     aside_reached: bool = False
+    still_since: float = -1.0      # the peer stands (not moving) since, -1 while it moves
 
 
 @value_type
 class Decision:
     """What the robot should do now."""
 
-    action: str = GO               # go, wait, step_aside, replan
-    target: tuple | None = None    # step_aside: the (x, y, theta) to stand at
-    via: tuple = ()                # step_aside: (x, y) points to drive through before the target
+    action: str = GO               # go, detour, wait, step_aside, replan
+    target: tuple | None = None    # step_aside: the (x, y, theta) to stand at; detour: the point to reach
+    via: tuple = ()                # step_aside, detour: (x, y) points to drive through before the target
     rejoin: tuple | None = None    # step_aside: (x, y) where to come back onto the path
     rejoin_index: int = 0          # step_aside: index in my waypoints of the first point after `rejoin`
     peer: str = ""                 # the robot it concerns
@@ -459,7 +464,10 @@ class TrafficState:
     last_intent: float = -math.inf
     last_moving: bool = False
     aside: Decision | None = None  # the side step under way (its Decision), kept until the conflict ends
+    detour: Decision | None = None # the detour under way (its Decision), kept until reached or the conflict ends
+    detour_since: float = -1.0
     deadlocks: int = 0             # deadlocks detected
+    detours: int = 0               # detours planned
     forfeits: int = 0              # forfeits sent
     forfeits_heard: int = 0
     proposals: int = 0             # proposes sent
@@ -619,6 +627,49 @@ def back_off_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = Tr
 
 # ---- the state machine ------------------------------------------------------------------------------
 
+def stands_in_my_way(me: PeerIntent, peer: PeerIntent, params: TrafficParams) -> bool:
+    """The peer's body stands on my path to my next waypoint, where I cannot pass it."""
+    if not me.waypoints:
+        return False
+    leg = [me.xy, tuple(me.waypoints[0])]
+    d, s, _ = _polyline_distance(peer.xy, leg)
+    return d < threshold(passing_clearance(params)) and s > _EPS
+
+
+def detour_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams, grid: OccupancyGrid,
+                  others: tuple = ()) -> Decision | None:
+    """A route around a peer that stands on my way to my next waypoint, to that waypoint.
+
+    Every robot standing still (the peer and `others` not moving) is a disc of radius
+    ``threshold(clearance)`` stamped into the inflated grid, which keeps my centre that far
+    from theirs (the conflict's own gap, wider than a squeeze past); A* routes on it.  None when the waypoint is itself inside a disc
+    or no route exists.  The route ends at my next waypoint, so the errand carries on
+    from there (its step to that point succeeds at once).
+    """
+    from troca_drake.navigation import plan_route
+    goal = (float(me.waypoints[0][0]), float(me.waypoints[0][1]))
+    radius = threshold(params.clearance)
+    occ = np.array(grid.occupied, dtype=bool)
+    rows, cols = np.indices(occ.shape)
+    centres_x = grid.origin_xy[0] + (cols + 0.5) * grid.resolution
+    centres_y = grid.origin_xy[1] + (rows + 0.5) * grid.resolution
+    for q in (peer,) + tuple(o for o in others if not o.moving):
+        if math.hypot(goal[0] - q.x, goal[1] - q.y) < radius:
+            return None
+        occ |= np.hypot(centres_x - q.x, centres_y - q.y) < radius
+    stamped = OccupancyGrid(grid.origin_xy, grid.resolution, occ)
+    route = plan_route(stamped, me.xy, goal)
+    if not route:
+        return None
+    points = [me.xy] + [tuple(w) for w in route]
+    if any(_point_seg((q.x, q.y), a, b)[0] < radius - grid.resolution
+           for q in (peer,) for a, b in zip(points[:-1], points[1:])):
+        return None                     # the route snapped through the peer (start or goal inside the map)
+    heading = math.atan2(goal[1] - points[-2][1], goal[0] - points[-2][0])
+    return Decision(DETOUR, target=(goal[0], goal[1], heading), via=tuple(points[1:-1]), peer=peer.name,
+                    note=f"passing {peer.name}")
+
+
 def _negotiations_in(messages: Iterable, me: str, heard: dict) -> tuple[dict, dict]:
     """New valid `negotiate` messages to `me`: {sender: [(action, conflict id), ...]} and the updated marks."""
     fresh = []
@@ -671,6 +722,10 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
     deadlocks, forfeits, heard_forfeits = state.deadlocks, state.forfeits, state.forfeits_heard
     proposals, yields = state.proposals, state.yields
     aside = state.aside
+    detour, detour_since, detours = state.detour, state.detour_since, state.detours
+    if detour is not None and (math.hypot(me.x - detour.target[0], me.y - detour.target[1]) <= 2 * params.aside_tolerance
+                               or t - detour_since >= params.detour_timeout):
+        detour = None                  # reached (the errand goes on from there) or given up
 
     def others(p: PeerIntent) -> tuple:
         return tuple(q for q in fresh if q.name != p.name)
@@ -699,12 +754,24 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
             yields += 1
         # Decision for this peer.
         note = ""
+        n = replace(n, still_since=(n.still_since if n.still_since >= 0 else t) if not p.moving else -1.0)
         if wins:
             act = GO if (n.yielded or not p.moving) else WAIT
             note = "has right of way" if act == GO else f"awaiting {p.name}'s answer"
             if act == GO and on_my_path(me, p, params.clearance, params.horizon,
                                         threshold(passing_clearance(params)) + params.hold_margin):
                 act, note = WAIT, f"{p.name} still on my path"
+            # A yielding robot that stays on my way (it found no room, or a third robot holds
+            # it): I go round it rather than stand behind it (paper_factory: troca_3 waited on
+            # the north aisle for troca_2 for 200 s, troca_2 creeping up to it and back).
+            if detour is not None and detour.peer == p.name:
+                act, note = DETOUR, detour.note
+            elif detour is None and grid is not None and kind != CROSSING and n.still_since >= 0 \
+                    and t - n.still_since >= params.detour_after and stands_in_my_way(me, p, params):
+                found = detour_target(me, p, params, grid, others(p))
+                if found is not None:
+                    detour, detour_since, detours = replace(found, conflict=kind), t, detours + 1
+                    act, note = DETOUR, found.note
         elif n.aside:
             if n.aside_reached or math.hypot(me.x - n.aside[0], me.y - n.aside[1]) <= params.aside_tolerance:
                 n = replace(n, aside_reached=True)
@@ -751,17 +818,22 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
         negotiations.append(n)
         if act == STEP_ASIDE and aside is not None and aside.peer == p.name:
             decisions.append(replace(aside, note=note))
+        elif act == DETOUR:
+            decisions.append(detour)
         else:
             decisions.append(Decision(act, peer=p.name, conflict=kind, note=note))
     # The side step under way lasts as long as its negotiation does.
     live = {n.peer for n in negotiations if n.aside}
     if aside is not None and aside.peer not in live:
         aside = None
+    if detour is not None and detour.peer not in {n.peer for n in negotiations}:
+        detour = None
     decision = Decision(GO, note="clear")
     for d in decisions:
         if SEVERITY[d.action] > SEVERITY[decision.action]:
             decision = d
     state = replace(state, negotiations=tuple(negotiations), deadlocks=deadlocks, forfeits=forfeits,
                     forfeits_heard=heard_forfeits, proposals=proposals, yields=yields, aside=aside,
+                    detour=detour, detour_since=detour_since if detour is not None else -1.0, detours=detours,
                     decision=decision.action)
     return state, decision, tuple(out)
