@@ -198,7 +198,8 @@ def test_higher_priority_drives_round_a_peer_that_stays_on_its_way(params):
     assert all(s.behavior == "MoveToLocation" and not s.param("hold") for s in plan.steps)
     assert (plan.steps[-1].param("x"), plan.steps[-1].param("y")) == (10.0, 5.0)
     route = [(6.0, 5.0)] + [(s.param("x"), s.param("y")) for s in plan.steps]
-    gap = min(tr._point_seg((7.6, 5.05), a, b)[0] for a, b in zip(route[:-1], route[1:]))
+    from troca_drake.mind.traffic import _point_seg
+    gap = min(_point_seg((7.6, 5.05), a, b)[0] for a, b in zip(route[:-1], route[1:]))
     assert gap >= tr.threshold(0.3) - 0.15                       # round it, not through it
 
 

@@ -412,6 +412,15 @@ def test_no_detour_to_a_waypoint_the_peer_stands_on():
     assert tr.detour_target(me, on_it, tr.TrafficParams(), grid) is None
     beside = _i("b", (3.0, 5.8, 0.0), [(3.0, 7.0)], moving=False)      # 1.8 m off my leg: not in my way
     assert not tr.stands_in_my_way(me, beside, tr.TrafficParams())
+    # Crept up to 1.2 m of it (inside the conflict's gap): the route first leads away, never nearer.
+    near = _i("a", (1.0, 4.0, 0.0), [(6.0, 4.0)], moving=False)
+    ahead = _i("b", (2.2, 4.05, 0.0), [(2.2, 7.0)], moving=False)
+    d = tr.detour_target(near, ahead, tr.TrafficParams(), grid)
+    assert d is not None and d.target[:2] == (6.0, 4.0)
+    from troca_drake.mind.traffic import _point_seg
+    legs = list(zip(((1.0, 4.0),) + d.via, d.via + (d.target[:2],)))
+    assert _point_seg((2.2, 4.05), *legs[0])[0] >= math.hypot(1.2, 0.05) - 0.1
+    assert min(_point_seg((2.2, 4.05), a, b)[0] for a, b in legs[1:]) >= tr.threshold(0.3) - 0.1
 
 
 # ---- messages --------------------------------------------------------------------------------

@@ -662,9 +662,13 @@ def detour_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams, grid:
     if not route:
         return None
     points = [me.xy] + [tuple(w) for w in route]
-    if any(_point_seg((q.x, q.y), a, b)[0] < radius - grid.resolution
-           for q in (peer,) for a, b in zip(points[:-1], points[1:])):
-        return None                     # the route snapped through the peer (start or goal inside the map)
+    # The route keeps the gap to a cell; its first leg may start nearer (I crept up to the
+    # peer), and then must not come nearer still.
+    start = math.hypot(me.x - peer.x, me.y - peer.y)
+    for i, (a, b) in enumerate(zip(points[:-1], points[1:])):
+        limit = (min(radius, start) if i == 0 else radius) - grid.resolution
+        if _point_seg((peer.x, peer.y), a, b)[0] < limit:
+            return None
     heading = math.atan2(goal[1] - points[-2][1], goal[0] - points[-2][0])
     return Decision(DETOUR, target=(goal[0], goal[1], heading), via=tuple(points[1:-1]), peer=peer.name,
                     note=f"passing {peer.name}")
