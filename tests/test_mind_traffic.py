@@ -404,6 +404,22 @@ def test_winner_routes_round_a_yielding_robot_that_stays_on_its_way():
     assert tr.DETOUR not in a2.actions and a2.path
 
 
+def test_loser_standing_at_the_winners_waypoint_steps_aside_anew():
+    """A loser waiting where the winner must stop (its next waypoint: a station) cannot be
+    driven round: after twice detour_after it steps aside anew, clear of the winner's path
+    (paper_factory: troca_3 waited 0.6 m from troca_2's shelf station for 1200 s)."""
+    params = tr.TrafficParams()
+    grid = open_floor()
+    a = Bot("robot_a", 1.0, 4.0, [(6.0, 4.0)], created_at=10.0, request_id=1)
+    b = Bot("robot_b", 6.3, 4.2, [(6.3, 7.0)], created_at=20.0, request_id=2, theta=math.pi / 2)
+    trace, closest, t = run([a, b], params, grid, t_max=60.0, until=lambda bots, t: not bots[0].path)
+    assert not a.path and math.dist((a.x, a.y), (6.0, 4.0)) < 1e-9   # a reached its station
+    assert tr.DETOUR not in a.actions                            # nothing to drive round to
+    first = b.actions.index(tr.STEP_ASIDE)
+    assert first * DT >= 2 * params.detour_after and set(b.actions[1:first]) == {tr.WAIT}
+    assert closest >= tr.threshold(tr.passing_clearance(params)) - 0.1
+
+
 def test_no_detour_to_a_waypoint_the_peer_stands_on():
     grid = open_floor()
     me = _i("a", (1.0, 4.0, 0.0), [(5.0, 4.0)], moving=False)

@@ -418,7 +418,8 @@ class TrafficParams:
     aside_tolerance: float = 0.1   # m, a side-step target counts as reached (targets keep this much extra room)
     pass_clearance: float = -1.0   # m, gap kept from the peer's path by a side step (< 0: `clearance`); a
                                    # smaller one lets robots pass in a corridor only a little wider than two
-    detour_after: float = 4.0      # s a yielding peer stands on my way before I route around it
+    detour_after: float = 4.0      # s a yielding peer stands on my way before I route around it; twice
+                                   # that, a loser standing in the winner's way steps aside anew
     detour_timeout: float = 30.0   # s a detour may take before it is given up (and may be planned anew)
 
 
@@ -440,6 +441,7 @@ class Negotiation:
     aside: tuple = ()              # (x, y, theta) I step aside to, () for none
     aside_reached: bool = False
     still_since: float = -1.0      # the peer stands (not moving) since, -1 while it moves
+    in_way_since: float = -1.0     # (loser) I stand in the winner's way since, -1 when not
 
 
 @value_type
@@ -466,6 +468,7 @@ class TrafficState:
     aside: Decision | None = None  # the side step under way (its Decision), kept until the conflict ends
     detour: Decision | None = None # the detour under way (its Decision), kept until reached or the conflict ends
     detour_since: float = -1.0
+    detour_from: tuple = ()        # (x, y) where the detour began
     deadlocks: int = 0             # deadlocks detected
     detours: int = 0               # detours planned
     forfeits: int = 0              # forfeits sent
@@ -627,6 +630,13 @@ def back_off_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = Tr
 
 # ---- the state machine ------------------------------------------------------------------------------
 
+def _ahead(start, points: tuple, xy) -> tuple:
+    """The points of the polyline start -> points still ahead of a robot at `xy` (nearest leg on)."""
+    legs = [tuple(start)] + [tuple(q) for q in points]
+    best = min(range(len(legs) - 1), key=lambda i: _point_seg(xy, legs[i], legs[i + 1])[0]) if len(legs) > 1 else 0
+    return tuple(legs[best + 1:])
+
+
 def stands_in_my_way(me: PeerIntent, peer: PeerIntent, params: TrafficParams) -> bool:
     """The peer's body stands on my path to my next waypoint, where I cannot pass it."""
     if not me.waypoints:
@@ -726,10 +736,13 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
     deadlocks, forfeits, heard_forfeits = state.deadlocks, state.forfeits, state.forfeits_heard
     proposals, yields = state.proposals, state.yields
     aside = state.aside
-    detour, detour_since, detours = state.detour, state.detour_since, state.detours
+    detour, detour_since, detours, detour_from = state.detour, state.detour_since, state.detours, state.detour_from
     if detour is not None and (math.hypot(me.x - detour.target[0], me.y - detour.target[1]) <= 2 * params.aside_tolerance
                                or t - detour_since >= params.detour_timeout):
         detour = None                  # reached (the errand goes on from there) or given up
+    if detour is not None:
+        # What I tell the others is the way round, so the robot I pass sees it is out of my way.
+        me = replace(me, waypoints=_ahead(detour_from, detour.via + (detour.target[:2],), me.xy)[:MAX_WAYPOINTS])
 
     def others(p: PeerIntent) -> tuple:
         return tuple(q for q in fresh if q.name != p.name)
@@ -775,6 +788,7 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
                 found = detour_target(me, p, params, grid, others(p))
                 if found is not None:
                     detour, detour_since, detours = replace(found, conflict=kind), t, detours + 1
+                    detour_from = me.xy
                     act, note = DETOUR, found.note
         elif n.aside:
             if n.aside_reached or math.hypot(me.x - n.aside[0], me.y - n.aside[1]) <= params.aside_tolerance:
@@ -793,6 +807,21 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
                 act, note = WAIT, f"yielding to {p.name}, no room to step aside"
         else:
             act, note = WAIT, f"yielding to {p.name}"
+        if not wins:
+            # Waiting, aside or not, where the winner must pass or stop (its next waypoint, or the
+            # way there): after twice detour_after (the winner may route round me first), I step
+            # aside anew, clear of its present path.  paper_factory: troca_3 waited "aside"
+            # 0.6 m from troca_2's shelf station for 1200 s, troca_2 creeping up to it and back.
+            in_way = act == WAIT and stands_in_my_way(p, me, params)
+            n = replace(n, in_way_since=(n.in_way_since if n.in_way_since >= 0 else t) if in_way else -1.0)
+            if in_way and t - n.in_way_since >= 2 * params.detour_after:
+                target = (side_step_target(me, p, params, grid, others(p))
+                          or back_off_target(me, p, params, grid, others(p)))
+                n = replace(n, in_way_since=t)
+                if target is not None and target.target != n.aside:
+                    n = replace(n, aside=target.target, aside_reached=False)
+                    aside = replace(target, conflict=kind, note=f"out of {p.name}'s way: {target.note}")
+                    act, note = STEP_ASIDE, aside.note
         n = replace(n, wait_since=(n.wait_since if n.wait_since >= 0 else t) if act == WAIT else -1.0)
         # Deadlock: both stopped with somewhere to go, one waiting for the other.
         stopped = act == WAIT and not me.moving and not p.moving and bool(me.waypoints) and bool(p.waypoints)
@@ -823,15 +852,17 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
         if act == STEP_ASIDE and aside is not None and aside.peer == p.name:
             decisions.append(replace(aside, note=note))
         elif act == DETOUR:
-            decisions.append(detour)
+            pass                       # the detour under way is decided below, conflict or not
         else:
             decisions.append(Decision(act, peer=p.name, conflict=kind, note=note))
     # The side step under way lasts as long as its negotiation does.
     live = {n.peer for n in negotiations if n.aside}
     if aside is not None and aside.peer not in live:
         aside = None
-    if detour is not None and detour.peer not in {n.peer for n in negotiations}:
-        detour = None
+    if detour is not None:
+        # Kept to its end (or its timeout) even once the conflict is gone: going round the
+        # peer is what ends it, and the straight way would bring it back.
+        decisions.append(detour)
     decision = Decision(GO, note="clear")
     for d in decisions:
         if SEVERITY[d.action] > SEVERITY[decision.action]:
@@ -839,5 +870,6 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
     state = replace(state, negotiations=tuple(negotiations), deadlocks=deadlocks, forfeits=forfeits,
                     forfeits_heard=heard_forfeits, proposals=proposals, yields=yields, aside=aside,
                     detour=detour, detour_since=detour_since if detour is not None else -1.0, detours=detours,
+                    detour_from=detour_from if detour is not None else (),
                     decision=decision.action)
     return state, decision, tuple(out)
