@@ -50,11 +50,16 @@ Protocol (``step``, one robot, one call per mind cycle)
     the lower-priority robot breaks it by backing straight off (``back_off_target``: no
     turn, which the other robot this close would block) or, with no room behind, by
     stepping aside, and tries again every ``deadlock_timeout`` while it lasts;
-  * a side step or back-off for one peer keeps clear of the other robots heard too.
+  * a side step or back-off for one peer keeps clear of the other robots heard too;
+  * the higher-priority robot whose next waypoint lies beyond a yielding robot that has
+    stood on the way for ``detour_after`` s routes round it (``detour_target``: A* on
+    the grid with every standing robot stamped in), to that waypoint, and broadcasts the
+    way round as its intent; a lower-priority robot still waiting where the winner must
+    pass or stop (its station) after ``2 detour_after`` s steps aside anew.
 
-The decision for the mind is one of "go", "wait", "step_aside" (with the
-target pose, the points to drive through, and where to rejoin the path) and
-"replan".
+The decision for the mind is one of "go", "detour" (the points to drive
+through to the next waypoint), "wait", "step_aside" (with the target pose, the
+points to drive through, and where to rejoin the path) and "replan".
 """
 
 from __future__ import annotations
