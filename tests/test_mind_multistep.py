@@ -13,6 +13,7 @@ from troca_drake import factory
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import SUCCEEDED, ActionFeedback
 from troca_drake.mind import multistep as ms
+from troca_drake.navigation import OccupancyGrid
 from troca_drake.mind import plans as pl
 from troca_drake.mind.memories import (DONE, FAILED_PLAN, RUNNING_PLAN, Grant, OpenRequest, Percept,
                                        PerceivedObstacle, PlanProgress)
@@ -179,6 +180,32 @@ def test_a_turn_in_place_towards_a_person_stops_the_robot():
     assert not ms.human_too_close(replace(far, omega=0.8), ms.SECURITY_DISTANCE)     # the swing stays clear
     out, _ = avoid({**CALM, "percept": MemoryObject("Percept", replace(still, omega=0.8))})
     assert out["plan"].value.steps[0].param("hold") is True
+
+
+def test_making_way_for_a_waiting_person_drives_straight_back_without_a_turn(grid):
+    """A person standing beside the front half waits for the robot: after RETREAT_AFTER s of the
+    stop it backs straight off along its heading (a sideways retreat began with a turn whose
+    corners swung nearer the person, paper_factory 1214 s), to more room than it had."""
+    person = PerceivedObstacle(x=6.3, y=5.0 + geo.BASE_WIDTH / 2 + 0.9 + 0.25, radius=0.25, kind="human")
+    p = Percept(time=0.0, x=6.0, y=5.0, theta=0.0, obstacles=(person,), closest_human_distance=0.9)
+    target = ms.retreat_from_humans(p, (person,), grid)
+    assert target == pytest.approx((6.0 - ms.RETREAT_STEP, 5.0))             # straight back, 1 m
+    params = ms.AvoidParams(ms.SECURITY_DISTANCE, grid, None, "")
+    out, memory = ms.avoid_collision_proc({**CALM, "percept": MemoryObject("Percept", p)},
+                                          ms.AvoidCollisionCodelet.memory, params)
+    assert out["plan"].value.purpose == "waiting for a human to pass"
+    later = replace(p, time=ms.RETREAT_AFTER)
+    out, memory = ms.avoid_collision_proc({**CALM, "percept": MemoryObject("Percept", later)}, memory, params)
+    plan = out["plan"].value
+    assert plan.purpose == "making way for a human"
+    move = plan.steps[0]
+    assert (move.param("x"), move.param("y"), move.param("theta")) == pytest.approx((5.0, 5.0, 0.0))
+    # Walled in along the heading (both ways within reach occupied): no retreat, the stop holds.
+    occ = np.array(grid.occupied)
+    r, c = grid.cell_of(6.0, 5.0)
+    occ[r, :] = True
+    occ[r, c] = False
+    assert ms.retreat_from_humans(p, (person,), OccupancyGrid(grid.origin_xy, grid.resolution, occ)) is None
 
 
 def test_a_person_closing_in_fast_stops_the_robot_before_the_security_distance():

@@ -55,7 +55,7 @@ from troca_drake.mind.memories import (DONE, FAILED_PLAN, RUNNING_PLAN, Percept,
 from troca_drake.mind.memory import MemoryObject
 from troca_drake.mind.perception import FactoryMap
 from troca_drake.mind.plans import SYSTEM1_PERIOD, find_progress
-from troca_drake.navigation import OccupancyGrid, plan_route, snap_to_free
+from troca_drake.navigation import OccupancyGrid, line_of_sight, plan_route, snap_to_free
 
 CHARGING_ACTIVATION = 0.9     # while GoToEnergySpot's plan runs after an urgent start
 CHARGED_LEVEL = 0.9           # state of charge at which charging ends
@@ -64,6 +64,7 @@ TRAFFIC_ACTIVATION = 0.95     # giving way to a robot subsumes every errand, bel
 ASK_AFTER = 60.0              # s of a human-care stop before asking an operator to clear the way
 RETREAT_AFTER = 15.0          # s of a stop with the person standing still before backing off from them
 RETREAT_STEP = 1.0            # m, at most
+RETREAT_GAIN = 0.05           # m of room a retreat must add to be worth driving
 STILL_SPEED = 0.1             # m/s
 SECURITY_DISTANCE = 1.0       # m, HumanCare: stop while a human is this close (scenario mind.security_distance)
 CLEAR_MARGIN = 0.3            # m, resume only once the human is this much farther
@@ -480,6 +481,32 @@ def human_too_close(p: Percept, security_distance: float) -> bool:
     return False
 
 
+def retreat_from_humans(p: Percept, humans, grid: OccupancyGrid, static=None) -> tuple[float, float] | None:
+    """Where to back off from people who stand and wait: straight ahead or straight back along
+    the robot's heading (up to RETREAT_STEP; backwards at most the base's reverse reach), so
+    the base makes no turn, whose swinging corners would come nearer them (paper_factory,
+    1214 s: a sideways retreat's turn took troca_1 from 1.17 to 0.98 m of a person).
+    The candidate that leaves the most room to them, if it adds some; None when none does."""
+    from troca_drake.systems.base_driver import REVERSE_MAX
+
+    def gap(pose) -> float:
+        return min(float(geo.outline_distance(((o.x, o.y),), pose)[0]) - o.radius for o in humans)
+    now = gap(p.pose)
+    c, s = math.cos(p.theta), math.sin(p.theta)
+    best, best_gap = None, now + RETREAT_GAIN
+    for k in (1.0, 0.75, 0.5, 0.25):
+        for sign in (-1.0, 1.0):
+            step = k * RETREAT_STEP
+            if sign < 0 and step > REVERSE_MAX:
+                continue
+            target = (p.x + sign * step * c, p.y + sign * step * s)
+            g = gap((target[0], target[1], p.theta))
+            if g > best_gap + 1e-9 and grid.is_free(grid.cell_of(*target)) \
+                    and line_of_sight(grid, (p.x, p.y), target) and keeps_off_structure(static, p.pose[:2], target):
+                best, best_gap = target, g
+    return best
+
+
 def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
     me = "AvoidCollision"
     params = params if isinstance(params, AvoidParams) else AvoidParams(float(params))
@@ -521,10 +548,8 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
                 and params.grid is not None:
             # People give way to robots: one who stands and waits for us is waiting for us to
             # move.  Back off, away from them, to beyond the security distance, and wait there.
-            rims = np.concatenate([obstacle_points(replace(p, obstacles=(o,))) for o in humans])
-            target = mg.clearance_correction(rims, p.pose[:2], security_distance + CLEAR_MARGIN + geo.FOOTPRINT_RADIUS,
-                                             max_step=RETREAT_STEP)
-            if target is not None and params.grid.is_free(params.grid.cell_of(*target)):
+            target = retreat_from_humans(p, humans, params.grid, params.static)
+            if target is not None:
                 hold = PlanStep("MoveToLocation", (("hold", True), ("label", "waiting for a human")),
                                 termination=("human_clear", security_distance + CLEAR_MARGIN))
                 plan, memory = new_plan(memory, me, [move_step(target[0], target[1], p.theta, "making way"), hold],
