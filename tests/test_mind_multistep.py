@@ -200,6 +200,15 @@ def test_making_way_for_a_waiting_person_drives_straight_back_without_a_turn(gri
     assert plan.purpose == "making way for a human"
     move = plan.steps[0]
     assert (move.param("x"), move.param("y"), move.param("theta")) == pytest.approx((5.0, 5.0, 0.0))
+    # Backed off, the person still waits: after RETREAT_AFTER more, back off again (not before).
+    there = replace(later, x=5.0, closest_human_distance=1.1)
+    out, memory = ms.avoid_collision_proc({**CALM, "percept": MemoryObject("Percept", replace(there, time=ms.RETREAT_AFTER + 1))},
+                                          memory, params)
+    assert out["plan"].value.plan_id == plan.plan_id
+    again = replace(there, time=2 * ms.RETREAT_AFTER)
+    out, memory = ms.avoid_collision_proc({**CALM, "percept": MemoryObject("Percept", again)}, memory, params)
+    assert out["plan"].value.plan_id != plan.plan_id and out["plan"].value.purpose == "making way for a human"
+    assert out["plan"].value.steps[0].param("x") == pytest.approx(4.0)
     # Walled in along the heading (both ways within reach occupied): no retreat, the stop holds.
     occ = np.array(grid.occupied)
     r, c = grid.cell_of(6.0, 5.0)

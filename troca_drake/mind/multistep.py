@@ -124,6 +124,7 @@ class MultistepMemory:
     outgoing: tuple = ()          # AvoidCollision: recent (serial, kind, recipient, fields) to send
     hold_since: float = -1.0      # AvoidCollision: when the current human-care stop began
     asked_at: float = -1.0        # AvoidCollision: when it last asked a person to clear the way
+    retreated_at: float = -1.0    # AvoidCollision: when it last made way for a person
 
 
 def number_plan(plan_id: int, requester: str, steps: list[PlanStep], activation: float, purpose: str) -> Plan:
@@ -544,10 +545,13 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
             memory = replace(memory, extra=("hold", errand), note="human", hold_since=p.time)
         humans = [o for o in p.obstacles if o.kind == "human"]
         still = all(math.hypot(o.vx, o.vy) < STILL_SPEED for o in humans)
-        if humans and still and memory.note == "human" and p.time - memory.hold_since >= RETREAT_AFTER \
-                and params.grid is not None:
+        if humans and still and memory.note in ("human", "retreated") and params.grid is not None \
+                and p.time - max(memory.hold_since, memory.retreated_at) >= RETREAT_AFTER:
             # People give way to robots: one who stands and waits for us is waiting for us to
-            # move.  Back off, away from them, to beyond the security distance, and wait there.
+            # move.  Back off, away from them, and wait there; again while they still wait (a
+            # person cornered north of cell_a stood 1.14 m from troca_1 for 800 s, each waiting
+            # for the other, after one retreat).
+            memory = replace(memory, retreated_at=p.time)
             target = retreat_from_humans(p, humans, params.grid, params.static)
             if target is not None:
                 hold = PlanStep("MoveToLocation", (("hold", True), ("label", "waiting for a human")),
@@ -619,7 +623,8 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
                                     f"{decision.action.replace('_', ' ')} for {decision.peer}", origin=(p.x, p.y))
             memory = replace(memory, extra=("traffic", errand), note=repr(key))
         return write(memory.plan, TRAFFIC_ACTIVATION), memory
-    return write(None, activation), replace(memory, plan=None, extra=("", errand), note="", hold_since=-1.0)
+    return write(None, activation), replace(memory, plan=None, extra=("", errand), note="", hold_since=-1.0,
+                                            retreated_at=-1.0)
 
 
 class AvoidCollisionCodelet(Codelet):
