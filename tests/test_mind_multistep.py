@@ -189,7 +189,16 @@ def test_making_way_for_a_waiting_person_drives_straight_back_without_a_turn(gri
     person = PerceivedObstacle(x=6.3, y=5.0 + geo.BASE_WIDTH / 2 + 0.9 + 0.25, radius=0.25, kind="human")
     p = Percept(time=0.0, x=6.0, y=5.0, theta=0.0, obstacles=(person,), closest_human_distance=0.9)
     target = ms.retreat_from_humans(p, (person,), grid)
-    assert target == pytest.approx((6.0 - ms.RETREAT_STEP, 5.0))             # straight back, 1 m
+    from troca_drake.interfaces import MoveToPosition
+    from troca_drake.systems.base_driver import plan_move
+    assert target[0] < 6.0 and target[1] == pytest.approx(5.0)                # straight back
+    plan = plan_move(MoveToPosition(1, *target, 0.0), (6.0, 5.0, 0.0), 0.0)
+    assert plan.reverse and plan.turn1 == 0.0 and plan.turn2 == 0.0            # backwards, no turn
+    # The driver plans from where the base truly is, a few cm off the SLAM pose: a goal 1 m
+    # behind by SLAM can be beyond its reverse reach, and is then driven forwards with a 180
+    # degree turn there and back (troca_1, paper_factory 465 s).  The retreat stays short of it.
+    off = plan_move(MoveToPosition(1, *target, 0.0), (6.03, 5.0, 0.0), 0.0)
+    assert off.reverse and off.turn1 == 0.0
     params = ms.AvoidParams(ms.SECURITY_DISTANCE, grid, None, "")
     out, memory = ms.avoid_collision_proc({**CALM, "percept": MemoryObject("Percept", p)},
                                           ms.AvoidCollisionCodelet.memory, params)
@@ -199,16 +208,20 @@ def test_making_way_for_a_waiting_person_drives_straight_back_without_a_turn(gri
     plan = out["plan"].value
     assert plan.purpose == "making way for a human"
     move = plan.steps[0]
-    assert (move.param("x"), move.param("y"), move.param("theta")) == pytest.approx((5.0, 5.0, 0.0))
+    assert (move.param("x"), move.param("y"), move.param("theta")) == pytest.approx((target[0], 5.0, 0.0))
     # Backed off, the person still waits: after RETREAT_AFTER more, back off again (not before).
-    there = replace(later, x=5.0, closest_human_distance=1.1)
+    there = replace(later, x=target[0], closest_human_distance=1.1)
     out, memory = ms.avoid_collision_proc({**CALM, "percept": MemoryObject("Percept", replace(there, time=ms.RETREAT_AFTER + 1))},
                                           memory, params)
     assert out["plan"].value.plan_id == plan.plan_id
     again = replace(there, time=2 * ms.RETREAT_AFTER)
     out, memory = ms.avoid_collision_proc({**CALM, "percept": MemoryObject("Percept", again)}, memory, params)
     assert out["plan"].value.plan_id != plan.plan_id and out["plan"].value.purpose == "making way for a human"
-    assert out["plan"].value.steps[0].param("x") == pytest.approx(4.0)
+    assert out["plan"].value.steps[0].param("x") == pytest.approx(2 * target[0] - 6.0)
+    # A person beside the rear half: backing off would pass them, so the robot drives on.
+    behind = replace(person, x=5.6)
+    target = ms.retreat_from_humans(replace(p, obstacles=(behind,)), (behind,), grid)
+    assert target[0] > 6.0 and target[1] == pytest.approx(5.0)
     # Walled in along the heading (both ways within reach occupied): no retreat, the stop holds.
     occ = np.array(grid.occupied)
     r, c = grid.cell_of(6.0, 5.0)

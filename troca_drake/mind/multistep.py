@@ -497,13 +497,18 @@ def retreat_from_humans(p: Percept, humans, grid: OccupancyGrid, static=None) ->
     best, best_gap = None, now + RETREAT_GAIN
     for k in (1.0, 0.75, 0.5, 0.25):
         for sign in (-1.0, 1.0):
-            step = k * RETREAT_STEP
-            if sign < 0 and step > REVERSE_MAX:
-                continue
+            # Backwards a little short of the base's reverse reach: the driver plans from the
+            # true pose, a few cm off the SLAM one, and drives a goal beyond its reach forwards,
+            # turning 180 degrees on the spot there and back (troca_1, paper_factory 465 s).
+            step = min(k * RETREAT_STEP, REVERSE_MAX - 0.05) if sign < 0 else k * RETREAT_STEP
             target = (p.x + sign * step * c, p.y + sign * step * s)
             g = gap((target[0], target[1], p.theta))
-            if g > best_gap + 1e-9 and grid.is_free(grid.cell_of(*target)) \
-                    and line_of_sight(grid, (p.x, p.y), target) and keeps_off_structure(static, p.pose[:2], target):
+            if not (g > best_gap + 1e-9 and grid.is_free(grid.cell_of(*target))
+                    and line_of_sight(grid, (p.x, p.y), target) and keeps_off_structure(static, p.pose[:2], target)):
+                continue
+            # Never nearer on the way: driving on past a person beside the robot first closes in.
+            way = np.linspace(0.0, sign * step, int(math.ceil(step / 0.05)) + 1)
+            if min(gap((p.x + u * c, p.y + u * s, p.theta)) for u in way) >= now - 1e-9:
                 best, best_gap = target, g
     return best
 
