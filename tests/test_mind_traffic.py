@@ -63,8 +63,11 @@ class Bot:
     notes: list = field(default_factory=list)
     replans: int = 0
 
+    errand: list | None = None     # what the robot tells (as the mind's errand), if not the path it drives
+
     def intent(self, t):
-        return tr.make_intent(self.name, (self.x, self.y, self.theta), self.path[:4], self.created_at,
+        told = self.path if self.errand is None else self.errand
+        return tr.make_intent(self.name, (self.x, self.y, self.theta), told[:4], self.created_at,
                               self.request_id, self.moving, t)
 
 
@@ -417,6 +420,22 @@ def test_loser_standing_at_the_winners_waypoint_steps_aside_anew():
     assert tr.DETOUR not in a.actions                            # nothing to drive round to
     first = b.actions.index(tr.STEP_ASIDE)
     assert first * DT >= 2 * params.detour_after and set(b.actions[1:first]) == {tr.WAIT}
+    assert closest >= tr.threshold(tr.passing_clearance(params)) - 0.1
+
+
+def test_an_idle_robot_on_a_station_gives_way_whatever_its_request():
+    """A robot going nowhere (no waypoints) loses to one with somewhere to go, even holding the
+    older request, and, standing on the other's station, steps out of its way
+    (paper_factory: troca_3 stood idle at a_side, troca_1 waited to deliver there 1200 s)."""
+    params = tr.TrafficParams()
+    grid = open_floor()
+    a = Bot("robot_a", 1.0, 4.0, [(6.0, 4.0)], created_at=20.0, request_id=2)
+    # Older request, idle: as in the mind, its side step is not an errand and is not told.
+    b = Bot("robot_b", 6.2, 4.1, [], created_at=10.0, request_id=1, errand=[])
+    trace, closest, t = run([a, b], params, grid, t_max=60.0, until=lambda bots, t: not bots[0].path)
+    assert not a.path and math.dist((a.x, a.y), (6.0, 4.0)) < 1e-9
+    assert tr.STEP_ASIDE in b.actions
+    assert not any(n.startswith("yielding") for n in a.notes)          # a held for b, never yielded to it
     assert closest >= tr.threshold(tr.passing_clearance(params)) - 0.1
 
 

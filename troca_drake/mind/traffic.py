@@ -30,7 +30,8 @@ Geometry (``conflict``)
   both robots (head_on first) so both see the same conflict.
 
 Priority (``priority_wins``)
-  The older request first (smaller created_at; no request = +inf), then the
+  A robot going somewhere before one going nowhere (no waypoints); then the
+  older request first (smaller created_at; no request = +inf), then the
   smaller robot name.  Both robots compute it from the same keys, so they agree
   without a round of messages; the messages confirm it and carry the yield.
 
@@ -759,7 +760,9 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
         kind = pair_conflict(me, p, params.clearance, params.horizon)
         if kind is None:
             continue                                   # no conflict (any more): the negotiation ends
-        wins = priority_wins(me, p)
+        # A robot going nowhere gives way to one with somewhere to go, whatever their requests'
+        # ages: an idle robot on a station kept another from it 1200 s (paper_factory, a_side).
+        wins = bool(me.waypoints) if bool(me.waypoints) != bool(p.waypoints) else priority_wins(me, p)
         n = previous.get(p.name)
         if n is None:
             n = Negotiation(p.name, cid, kind, wins, since=t)
