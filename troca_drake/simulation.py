@@ -218,7 +218,7 @@ def mind_metrics(factory: Factory, context) -> dict:
                 out[f"mind.{name}.self.{key}"] = value
         avoid = agent.GetSubsystemByName(f"{name}.AvoidCollisionCodelet")
         traffic = avoid.memory_value(avoid.GetMyContextFromRoot(context)).traffic
-        for key in ("deadlocks", "forfeits", "proposals", "yields"):
+        for key in ("deadlocks", "detours", "forfeits", "proposals", "yields"):
             out[f"mind.{name}.traffic.{key}"] = int(getattr(traffic, key, 0)) if traffic is not None else 0
         drives = factory.traces[f"{name}.mind.drives"].FindLog(context).data()
         for k, cls in enumerate(MOTIVATIONAL_CODELETS):

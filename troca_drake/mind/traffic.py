@@ -75,7 +75,7 @@ from troca_drake import messages as msgs
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import value_type
 from troca_drake.messages import (BOOL, COUNT, FLOAT, MAX_NAME, ROBOT, Field, FieldType, KindSpec, Message)
-from troca_drake.navigation import OccupancyGrid, line_of_sight
+from troca_drake.navigation import OccupancyGrid, line_of_sight, plan_route
 
 INTENT, NEGOTIATE = "intent", "negotiate"
 PROPOSE, YIELD, FORFEIT = "propose", "yield", "forfeit"
@@ -472,7 +472,7 @@ class TrafficState:
     last_intent: float = -math.inf
     last_moving: bool = False
     aside: Decision | None = None  # the side step under way (its Decision), kept until the conflict ends
-    detour: Decision | None = None # the detour under way (its Decision), kept until reached or the conflict ends
+    detour: Decision | None = None # the detour under way (its Decision), kept until reached or timed out
     detour_since: float = -1.0
     detour_from: tuple = ()        # (x, y) where the detour began
     deadlocks: int = 0             # deadlocks detected
@@ -658,11 +658,10 @@ def detour_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams, grid:
 
     Every robot standing still (the peer and `others` not moving) is a disc of radius
     ``threshold(clearance)`` stamped into the inflated grid, which keeps my centre that far
-    from theirs (the conflict's own gap, wider than a squeeze past); A* routes on it.  None when the waypoint is itself inside a disc
-    or no route exists.  The route ends at my next waypoint, so the errand carries on
+    from theirs (the conflict's own gap, wider than a squeeze past); A* routes on it.
+    None when the waypoint is itself inside a disc or no route exists.  The route ends at my next waypoint, so the errand carries on
     from there (its step to that point succeeds at once).
     """
-    from troca_drake.navigation import plan_route
     goal = (float(me.waypoints[0][0]), float(me.waypoints[0][1]))
     radius = threshold(params.clearance)
     occ = np.array(grid.occupied, dtype=bool)
