@@ -470,8 +470,8 @@ def human_too_close(p: Percept, security_distance: float) -> bool:
         closing = ((p.vx - o.vx) * (o.x - p.x) + (p.vy - o.vy) * (o.y - p.y)) / d
         if gap - max(0.0, closing) * HUMAN_LOOKAHEAD <= security_distance:
             return True
-        relative = math.hypot(p.vx - o.vx, p.vy - o.vy)
-        if turning and gap - HUMAN_LOOKAHEAD * (abs(p.omega) * geo.FOOTPRINT_RADIUS + relative) <= security_distance:
+        if turning and gap - HUMAN_LOOKAHEAD * (abs(p.omega) * geo.FOOTPRINT_RADIUS
+                                                + math.hypot(p.vx - o.vx, p.vy - o.vy)) <= security_distance:
             # The outline over the look-ahead, the turn and both motions carried on.
             s = HUMAN_LOOKAHEAD * np.arange(1, TURN_SAMPLES + 1) / TURN_SAMPLES
             for k in s:
