@@ -86,6 +86,10 @@ def test_full_run_writes_its_files(scripted_run):
     assert json.loads((out / "metrics.json").read_text()) == scripted_run.metrics
     timing = json.loads((out / "timing.json").read_text())
     assert {"build_s", "simulate_s", "real_time_factor"} <= set(timing)
+    # At least one step per plant step, and the codelets' updates among them.
+    sim = timing["simulator"]
+    assert sim["steps"] >= scripted_run.scenario.duration / scripted_run.scenario.time_step
+    assert 0 < sim["unrestricted_updates"] <= sim["steps"]
     pngs = sorted(out.glob("*.png"))
     assert len(pngs) >= 2
     for png in pngs:

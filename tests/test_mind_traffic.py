@@ -439,6 +439,37 @@ def test_an_idle_robot_on_a_station_gives_way_whatever_its_request():
     assert closest >= tr.threshold(tr.passing_clearance(params)) - 0.1
 
 
+def test_loser_drives_round_a_winner_that_stands_with_somewhere_to_go():
+    """A winner held where it stands (its own work, a person) with somewhere to go: the loser's
+    deadlock break routes round it to the loser's next waypoint.  Backing off instead, the loser
+    came back to wait again every 7 s for as long as the winner stood (here 120 s, 9 deadlocks)."""
+    params = tr.TrafficParams()
+    grid = open_floor()
+    a = Bot("robot_a", 1.0, 4.0, [(10.0, 4.0)], created_at=20.0, request_id=2)
+    # Older request, going north, but standing: it tells its errand and does not drive it.
+    b = Bot("robot_b", 5.0, 4.0, [], created_at=10.0, request_id=1, errand=[(5.0, 7.0)], theta=math.pi / 2)
+    trace, closest, t = run([a, b], params, grid, t_max=60.0, until=lambda bots, t: not bots[0].path)
+    assert not a.path and (a.x, a.y) == (10.0, 4.0)
+    first = a.actions.index(tr.DETOUR)
+    assert set(a.actions[1:first]) == {tr.WAIT}                   # yielded until the deadlock
+    assert first * DT >= params.deadlock_timeout
+    assert a.state.deadlocks == 1 and a.state.detours == 1 and tr.STEP_ASIDE not in a.actions
+    assert closest >= tr.threshold(params.clearance) - 0.15
+    # The winner starting off cancels the way round: the loser yields again.
+    a2 = Bot("robot_a", 1.0, 4.0, [(10.0, 4.0)], created_at=20.0, request_id=2)
+    b2 = Bot("robot_b", 5.0, 4.0, [], created_at=10.0, request_id=1, errand=[(5.0, 7.0)], theta=math.pi / 2)
+
+    def start_b(bots, t):
+        if tr.DETOUR in bots[0].actions and not bots[1].path and bots[1].y < 7.0:
+            bots[1].path = [(5.0, 7.0)]                           # b drives its errand from now on
+        return False
+    run([a2, b2], params, grid, t_max=12.0, until=start_b)
+    d = a2.actions.index(tr.DETOUR)
+    stop = a2.notes.index("yielding to robot_b: it moves again")    # once b's intent says it moves
+    assert d < stop <= d + 10 and a2.actions[stop] == tr.WAIT and tr.DETOUR not in a2.actions[stop:]
+    assert a2.state.detour is None
+
+
 def test_no_detour_to_a_waypoint_the_peer_stands_on():
     grid = open_floor()
     me = _i("a", (1.0, 4.0, 0.0), [(5.0, 4.0)], moving=False)

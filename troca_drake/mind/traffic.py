@@ -48,9 +48,11 @@ Protocol (``step``, one robot, one call per mind cycle)
   * waiting longer than ``forfeit_after`` s: send ``forfeit``, decision "replan";
   * both robots stopped with a path for ``deadlock_timeout`` s while one waits for
     the other: a deadlock, counted once per conflict in ``TrafficState.deadlocks``;
-    the lower-priority robot breaks it by backing straight off (``back_off_target``: no
-    turn, which the other robot this close would block) or, with no room behind, by
-    stepping aside, and tries again every ``deadlock_timeout`` while it lasts;
+    the lower-priority robot breaks it by routing round the standing winner to its own
+    next waypoint (``detour_target``; dropped if the winner moves off), else by backing
+    straight off (``back_off_target``: no turn, which the other robot this close would
+    block) or, with no room behind, by stepping aside, and tries again every
+    ``deadlock_timeout`` while it lasts;
   * a side step or back-off for one peer keeps clear of the other robots heard too;
   * the higher-priority robot whose next waypoint lies beyond a yielding robot that has
     stood on the way for ``detour_after`` s routes round it (``detour_target``: A* on
@@ -797,6 +799,13 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
                     detour, detour_since, detours = replace(found, conflict=kind), t, detours + 1
                     detour_from = me.xy
                     act, note = DETOUR, found.note
+        elif detour is not None and detour.peer == p.name:
+            # My way round a winner that stood in my way (planned at a deadlock), while it stands.
+            if p.moving:
+                detour = None
+                act, note = WAIT, f"yielding to {p.name}: it moves again"
+            else:
+                act, note = DETOUR, detour.note
         elif n.aside:
             if n.aside_reached or math.hypot(me.x - n.aside[0], me.y - n.aside[1]) <= params.aside_tolerance:
                 n = replace(n, aside_reached=True)
@@ -840,7 +849,18 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
                 deadlocks += 1
             n = replace(n, deadlock=True, stopped_since=t)
             note = f"deadlock with {p.name}"
-            if not wins:
+            found = None
+            if not wins and grid is not None and detour is None:
+                # A way round the winner first: it stands with somewhere to go, so something
+                # else holds it (its own work, a person), and backing off only brings me back
+                # to wait again (a loser backed off and returned every 7 s for minutes).
+                found = detour_target(me, p, params, grid, others(p))
+            if found is not None:
+                detour = replace(found, conflict=kind, note=f"deadlock: {found.note}")
+                detour_since, detours, detour_from = t, detours + 1, me.xy
+                n = replace(n, wait_since=-1.0)
+                act, note = DETOUR, detour.note
+            elif not wins:
                 # Backing straight off first: stopped this close, a side step's turn in place
                 # would sweep into the other robot, and the protective field would hold it.
                 target = (back_off_target(me, p, params, grid, others(p))
