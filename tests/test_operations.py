@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -221,6 +222,31 @@ def test_a_person_kept_waiting_counts_the_time():
         p = hu.walk(p, 1.2, 1.0, robot_ahead)
     assert p.blocked_for == 5.0 > hu.YIELD_PATIENCE and p.x == 0.0
     assert hu.walk(p, 1.2, 1.0, np.zeros((0, 3))).blocked_for == 0.0
+
+
+def test_a_person_kept_waiting_walks_round_the_robot_to_their_goal():
+    """A robot standing end-on in the way: after YIELD_PATIENCE the person walks round it, on
+    the same errand, and never comes within KEEP_CLEAR of its outline (before, they gave the
+    errand up and picked a new goal, often past the same robot)."""
+    from troca_drake.navigation import grid_from_polygons, inflate
+    grid = inflate(grid_from_polygons((20.0, 12.0), [], resolution=hu.HUMAN_GRID), hu.HUMAN_RADIUS + 0.15)
+    robot = np.array([[8.0, 6.0, 0.0]])
+    p = hu.Person(2.0, 6.0, 0.0, route=((15.0, 6.0),), mode="walking", errand=("take", "shelf_x.L0S0"))
+    gaps, rerouted, t = [], 0, 0.0
+    while p.route and t < 60.0:
+        p = hu.walk(p, 1.2, 0.1, robot)
+        if p.blocked_for > hu.YIELD_PATIENCE:
+            way = hu.route_round_robots(grid, p, robot)
+            assert way and way[-1] == (15.0, 6.0)
+            p = dataclasses.replace(p, route=way, blocked_for=0.0)
+            rerouted += 1
+        gaps.append(float(hu.geo.outline_distance(((p.x, p.y),), robot[0])[0]) - hu.HUMAN_RADIUS)
+        t += 0.1
+    assert (p.x, p.y) == (15.0, 6.0) and p.errand == ("take", "shelf_x.L0S0")
+    assert rerouted == 1 and min(gaps) >= hu.KEEP_CLEAR - 1e-9
+    # A goal beside a robot has no way round: the person goes somewhere else, as before.
+    beside = hu.Person(2.0, 6.0, 0.0, route=((9.0, 6.5),), mode="walking")
+    assert hu.route_round_robots(grid, beside, robot) == ()
 
 
 # ---- operators' phones: help questions and operator messages ---------------------------

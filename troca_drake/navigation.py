@@ -81,6 +81,16 @@ class OccupancyGrid:
         ox, oy = self.origin_xy
         return (ox + (c + 0.5) * self.resolution, oy + (r + 0.5) * self.resolution)
 
+    def with_discs(self, centres, radius: float) -> "OccupancyGrid":
+        """This grid with every cell whose centre lies within `radius` of a centre (x, y) occupied."""
+        occ = np.array(self.occupied, dtype=bool)
+        rows, cols = np.indices(occ.shape)
+        xs = self.origin_xy[0] + (cols + 0.5) * self.resolution
+        ys = self.origin_xy[1] + (rows + 0.5) * self.resolution
+        for x, y in centres:
+            occ |= np.hypot(xs - x, ys - y) < radius
+        return OccupancyGrid(self.origin_xy, self.resolution, occ)
+
     def in_bounds(self, cell: Cell) -> bool:
         r, c = cell
         rows, cols = self.occupied.shape

@@ -71,8 +71,6 @@ import math
 from dataclasses import replace
 from typing import Iterable
 
-import numpy as np
-
 from troca_drake import messages as msgs
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import value_type
@@ -666,16 +664,10 @@ def detour_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams, grid:
     """
     goal = (float(me.waypoints[0][0]), float(me.waypoints[0][1]))
     radius = threshold(params.clearance)
-    occ = np.array(grid.occupied, dtype=bool)
-    rows, cols = np.indices(occ.shape)
-    centres_x = grid.origin_xy[0] + (cols + 0.5) * grid.resolution
-    centres_y = grid.origin_xy[1] + (rows + 0.5) * grid.resolution
-    for q in (peer,) + tuple(o for o in others if not o.moving):
-        if math.hypot(goal[0] - q.x, goal[1] - q.y) < radius:
-            return None
-        occ |= np.hypot(centres_x - q.x, centres_y - q.y) < radius
-    stamped = OccupancyGrid(grid.origin_xy, grid.resolution, occ)
-    route = plan_route(stamped, me.xy, goal)
+    standing = (peer,) + tuple(o for o in others if not o.moving)
+    if any(math.hypot(goal[0] - q.x, goal[1] - q.y) < radius for q in standing):
+        return None
+    route = plan_route(grid.with_discs([(q.x, q.y) for q in standing], radius), me.xy, goal)
     if not route:
         return None
     points = [me.xy] + [tuple(w) for w in route]

@@ -7,7 +7,9 @@ discover.  Their bodies are a SceneGraph source (upright cylinders), so the
 lasers and cameras see them; the truth of every perturbation is recorded for
 the metrics.  People keep clear of the robots: a walking person stands while a
 robot's outline is within KEEP_CLEAR ahead of them, and takes no step that
-brings them closer than KEEP_CLEAR to any robot, moving or at rest.  A person
+brings them closer than KEEP_CLEAR to any robot, moving or at rest.  Kept
+waiting YIELD_PATIENCE, they walk round the robots to where they were going, or
+with no way round go somewhere else.  A person
 who carries a package away puts it back on a free shelf slot after
 `humans.keep_s`, and is then free for the next perturbation.
 
@@ -46,9 +48,12 @@ HUMAN_COLOR = [0.95, 0.45, 0.1, 1.0]   # high-visibility vest orange
 # of them, a little beyond the robots' 1 m security distance.
 KEEP_CLEAR = 1.2           # m
 YIELD_HALF_ANGLE = math.radians(90)
-# A person kept waiting this long by a robot (itself stopped for them) turns away
-# and goes somewhere else, which breaks the standoff.
+# A person kept waiting this long by a robot (itself stopped for them) walks round
+# it, or, with no way round, goes somewhere else: either breaks the standoff.
 YIELD_PATIENCE = 4.0       # s
+# The way round keeps every robot's centre this far from the person's: its outline
+# then stays KEEP_CLEAR from their body's edge, whichever way the robot faces.
+ROUND_ROBOT = geo.FOOTPRINT_RADIUS + HUMAN_RADIUS + KEEP_CLEAR
 # People stand this far out from a shelf slot's grasp point to handle its package.
 HANDLING_STANDOFF = 0.55   # m
 # Humans plan on a coarser grid than robots: they are small and patient.
@@ -147,6 +152,20 @@ def walk(person: Person, speed: float, dt: float, robot_poses: np.ndarray) -> Pe
             return replace(person, yaw=heading, blocked_for=person.blocked_for + dt)
     return replace(person, x=nx, y=ny, yaw=heading, route=person.route[1:] if arrives else person.route,
                    blocked_for=0.0)
+
+
+def route_round_robots(grid, person: Person, robot_poses: np.ndarray) -> tuple:
+    """A way from the person to the end of their route that keeps ROUND_ROBOT from every robot
+    (N x 3 base poses), on the people's inflated grid; () when there is none.  The person,
+    standing within that of a robot, first steps out of its disc: the nearest free cell."""
+    if not person.route:
+        return ()
+    goal = person.route[-1]
+    if any(math.hypot(goal[0] - x, goal[1] - y) < ROUND_ROBOT for x, y, _ in robot_poses):
+        return ()                      # the goal itself is beside a robot: nothing to go round
+    route = plan_route(grid.with_discs([(x, y) for x, y, _ in robot_poses], ROUND_ROBOT),
+                       (person.x, person.y), goal, snap_radius=ROUND_ROBOT + HUMAN_GRID)
+    return tuple(tuple(float(v) for v in w) for w in route) if route else ()
 
 
 class HumanOperators(LeafSystem):
@@ -308,7 +327,10 @@ class HumanOperators(LeafSystem):
             elif person.mode == "walking":
                 person = walk(person, self._speed, self._period, robot_poses)
                 if person.blocked_for > YIELD_PATIENCE:
-                    person = replace(person, route=(), errand=(), mode="deciding", blocked_for=0.0)
+                    # Round the robots, on the same errand; else somewhere else.
+                    way = route_round_robots(self._grid, person, robot_poses)
+                    person = (replace(person, route=way, blocked_for=0.0) if way else
+                              replace(person, route=(), errand=(), mode="deciding", blocked_for=0.0))
                 elif not person.route:
                     if person.errand and state.event is None:
                         event = HumanEvent(state.event_seq + 1, k, person.errand[0], person.errand[1])
