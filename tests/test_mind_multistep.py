@@ -16,7 +16,7 @@ from troca_drake.mind import multistep as ms
 from troca_drake.navigation import OccupancyGrid
 from troca_drake.mind import plans as pl
 from troca_drake.mind.memories import (DONE, FAILED_PLAN, RUNNING_PLAN, Grant, OpenRequest, Percept,
-                                       PerceivedObstacle, PlanProgress)
+                                       PerceivedObstacle, Plan, PlanProgress, PlanStep)
 from troca_drake.mind.memory import MemoryObject
 from troca_drake.mind.motivation import drive_memory
 from troca_drake.mind.perception import FactoryMap
@@ -180,6 +180,41 @@ def test_a_turn_in_place_towards_a_person_stops_the_robot():
     assert not ms.human_too_close(replace(far, omega=0.8), ms.SECURITY_DISTANCE)     # the swing stays clear
     out, _ = avoid({**CALM, "percept": MemoryObject("Percept", replace(still, omega=0.8))})
     assert out["plan"].value.steps[0].param("hold") is True
+
+
+def test_a_turn_about_to_swing_the_outline_near_a_person_is_not_started():
+    """The stop's look-ahead uses the measured yaw rate, which a turn only has once begun, and
+    a turn starts slowly: troca_2 (paper_factory, seed 11, 199-200 s) turned 44 degrees beside
+    a person standing 1.19 m away and its corner reached 0.98 m.  The errand's next move is
+    checked before it starts: the base's first turn, swept in 5 degree steps."""
+    # Standing facing +y (as troca_2 did), a person 1.19 m off its front-right corner's side;
+    # the move's goal lies behind-left, so the base turns ~107 degrees counter-clockwise.
+    pose = (18.67, 23.25, math.pi / 2)
+    person = PerceivedObstacle(x=20.39, y=22.89, radius=0.25, kind="human")
+    gap = float(geo.outline_distance(((person.x, person.y),), pose)[0]) - person.radius
+    assert 1.1 < gap < 1.25
+    standing = Percept(x=pose[0], y=pose[1], theta=pose[2], obstacles=(person,), closest_human_distance=gap)
+    assert not ms.human_too_close(standing, ms.SECURITY_DISTANCE)            # at rest it is clear
+    errand = Plan(7, "ProvideTransportation", (ms.move_step(4.55, 18.85, -2.84, "to d_in"),), activation=0.7)
+    assert ms.move_goal(errand, ()) == (4.55, 18.85, -2.84)
+    assert ms.turn_sweeps_near_human(standing, (4.55, 18.85, -2.84), ms.SECURITY_DISTANCE)
+    inputs = {**CALM, "percept": MemoryObject("Percept", standing),
+              "executive_plan": MemoryObject("Plan", errand, 0.7)}
+    out, memory = avoid(inputs)
+    assert out["plan"].value.steps[0].param("hold") is True and memory.note == "human"
+    # A big turn beside a person brings some corner nearer, whichever way it turns (the
+    # corners reach the circumscribed circle); 0.3 m farther, beyond the swing, it is clear.
+    assert ms.turn_sweeps_near_human(standing, (27.0, 18.0, 0.0), ms.SECURITY_DISTANCE)
+    farther = replace(standing, obstacles=(replace(person, x=person.x + 0.3),), closest_human_distance=gap + 0.3)
+    assert not ms.turn_sweeps_near_human(farther, (4.55, 18.85, -2.84), ms.SECURITY_DISTANCE)
+    out, _ = avoid({**inputs, "percept": MemoryObject("Percept", farther)})
+    assert out["plan"] is None                                   # no plan of its own: the errand goes on
+    # A goal straight ahead, or 15 degrees off, needs no turn that reaches them.
+    assert not ms.turn_sweeps_near_human(standing, (18.67, 27.0, math.pi / 2), ms.SECURITY_DISTANCE)
+    assert not ms.turn_sweeps_near_human(standing, (19.5, 27.0, 1.3), ms.SECURITY_DISTANCE)
+    # A hold step drives nowhere.
+    hold = Plan(8, "AvoidCollision", (PlanStep("MoveToLocation", (("hold", True),)),))
+    assert ms.move_goal(hold, ()) is None
 
 
 def test_making_way_for_a_waiting_person_drives_straight_back_without_a_turn(grid):

@@ -224,6 +224,19 @@ def test_a_person_kept_waiting_counts_the_time():
     assert hu.walk(p, 1.2, 1.0, np.zeros((0, 3))).blocked_for == 0.0
 
 
+def test_nobody_starts_beside_a_robot():
+    """Seed 11 of the paper factory put person_0 0.4 m from troca_3's dock at t = 0."""
+    from troca_drake import paths
+    scenario = load_scenario(str(paths.SCENARIOS / "paper_factory.yaml"), overrides=["seed=11"])
+    built = simulation.build(scenario, controller="scripted")
+    people = built.humans.GetOutputPort("humans").Eval(
+        built.humans.GetMyContextFromRoot(built.diagram.CreateDefaultContext())).people
+    assert len(people) == scenario.humans.count
+    for robot in scenario.robots:
+        for person in people:
+            assert math.hypot(person.x - robot.pose[0], person.y - robot.pose[1]) >= hu.ROUND_ROBOT
+
+
 def test_a_person_kept_waiting_walks_round_the_robot_to_their_goal():
     """A robot standing end-on in the way: after YIELD_PATIENCE the person walks round it, on
     the same errand, and never comes within KEEP_CLEAR of its outline (before, they gave the

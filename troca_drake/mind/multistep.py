@@ -74,6 +74,7 @@ CLEAR_MARGIN = 0.3            # m, resume only once the human is this much farth
 HUMAN_LOOKAHEAD = 0.5         # s
 TURNING_RATE = 0.05           # rad/s, yaw rate above which the stop also looks at the turning outline
 TURN_SAMPLES = 5              # outline poses checked over the look-ahead of a turn
+SWEEP_STEP = math.radians(5)  # rad between the outline poses checked over a turn about to be made
 CLEARANCE = geo.FOOTPRINT_RADIUS + 0.15   # m, AvoidCollision keeps obstacle points this far from the centre
 FINAL_APPROACH = 0.6          # m, straight in to a service pose
 MAX_MOVE_RETRIES = 3
@@ -482,6 +483,42 @@ def human_too_close(p: Percept, security_distance: float) -> bool:
     return False
 
 
+def move_goal(plan: Plan | None, progress) -> tuple[float, float, float] | None:
+    """The (x, y, theta) of `plan`'s current step if it drives the base somewhere, else None."""
+    if plan is None:
+        return None
+    record = find_progress(progress or (), plan.plan_id)
+    k = record.current_step if record is not None else plan.current_step
+    if not 0 <= k < len(plan.steps) or plan.steps[k].behavior != "MoveToLocation":
+        return None
+    args = dict(plan.steps[k].params)
+    if args.get("hold") or not {"x", "y", "theta"} <= set(args):
+        return None
+    return (float(args["x"]), float(args["y"]), float(args["theta"]))
+
+
+def turn_sweeps_near_human(p: Percept, goal: tuple[float, float, float], security_distance: float) -> bool:
+    """Whether the turn in place the base makes first on its way to `goal` (to face it, or at
+    the goal to its yaw: systems.base_driver.plan_move, from where the robot stands) would
+    swing the outline within the security distance of a perceived person.  The yaw rate the
+    stop looks ahead with sees a turn only once it has begun, and a turn starts slowly:
+    troca_2 turned 44 degrees beside a person standing 1.19 m away and its corner reached
+    0.98 m before the stop (paper_factory, seed 11, 199-200 s)."""
+    from troca_drake.interfaces import MoveToPosition
+    from troca_drake.systems.base_driver import plan_move
+    swing = geo.FOOTPRINT_RADIUS - geo.BASE_WIDTH / 2 + 0.05   # the most a turn brings the outline nearer
+    near = [o for o in p.obstacles if o.kind == "human"
+            and float(geo.outline_distance(((o.x, o.y),), p.pose)[0]) - o.radius <= security_distance + swing]
+    if not near:
+        return False
+    move = plan_move(MoveToPosition(0, *goal), p.pose, 0.0)
+    turn = move.turn1 if move.distance > 0.0 else move.turn2
+    n = math.ceil(abs(turn) / SWEEP_STEP)
+    points, radii = [(o.x, o.y) for o in near], np.array([o.radius for o in near])
+    return any(float(np.min(geo.outline_distance(points, (p.x, p.y, p.theta + turn * k / n)) - radii))
+               <= security_distance for k in range(1, n + 1))
+
+
 def retreat_from_humans(p: Percept, humans, grid: OccupancyGrid, static=None) -> tuple[float, float] | None:
     """Where to back off from people who stand and wait: straight ahead or straight back along
     the robot's heading (up to RETREAT_STEP; backwards at most the base's reverse reach), so
@@ -540,7 +577,11 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
         return {**_write(me, plan, act), **out_traffic}
     # Human care (its drive is urgent within the security distance): stop and wait
     # until the closest human is beyond the security limit.
+    executing = inputs.get("executive_plan")
+    goal = move_goal(executing.value if isinstance(executing, MemoryObject) and isinstance(executing.value, Plan)
+                     else None, inputs.get("plan_progress"))
     if drive_urgent(human) or human_too_close(p, security_distance) \
+            or (goal is not None and turn_sweeps_near_human(p, goal, security_distance)) \
             or (mode == "hold" and status == RUNNING_PLAN):
         if mode != "hold" or memory.plan is None:
             step = PlanStep("MoveToLocation", (("hold", True), ("label", "waiting for a human")),

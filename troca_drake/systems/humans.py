@@ -200,9 +200,15 @@ class HumanOperators(LeafSystem):
                 scene_graph.RegisterGeometry(self._source_id, frame,
                                              solid_instance(X, shape, f"{person_name(k)}/{name}", HUMAN_COLOR))
 
+        # Nobody starts beside a robot (seed 11 put person_0 0.4 m from troca_3 at t = 0).
+        centres = np.array([self._grid.center_of((int(r), int(c))) for r, c in self._free_cells]).reshape(-1, 2)
+        clear = np.ones(len(centres), dtype=bool)
+        for robot in scenario.robots:
+            clear &= np.hypot(centres[:, 0] - robot.pose[0], centres[:, 1] - robot.pose[1]) >= ROUND_ROBOT
+        start_cells = self._free_cells[clear] if clear.any() else self._free_cells
         people = []
         for k in range(self._n):
-            row, col = self._free_cells[int(self._uniform[k] * len(self._free_cells))]
+            row, col = start_cells[int(self._uniform[k] * len(start_cells))]
             x, y = self._grid.center_of((int(row), int(col)))
             people.append(Person(float(x), float(y), 0.0))
         self._initial = HumansState(tuple(people), counter=self._n)
