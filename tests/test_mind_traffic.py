@@ -94,7 +94,9 @@ def _apply(bot: Bot, d) -> None:
     bot.notes.append(d.note)
     if d.action == tr.STEP_ASIDE:
         if bot.aside_target != d.target:
-            bot.path = list(d.via) + [d.target[:2], d.rejoin] + bot.path[d.rejoin_index:]
+            # Back onto the path afterwards, as the errand resumes; a robot with none stays aside.
+            rest = [d.rejoin] + bot.path[d.rejoin_index:] if bot.path else []
+            bot.path = list(d.via) + [d.target[:2]] + rest
             bot.aside_target = d.target
         bot.moving = _drive(bot)
     elif d.action == tr.DETOUR:
@@ -225,20 +227,23 @@ def test_crossing_lower_priority_waits():
     assert tr.conflict(start_a, start_b, horizon=6.0) == tr.CROSSING
 
 
-def test_blocked_robot_forfeits_after_forfeit_after():
+def test_a_parked_loser_forfeits_after_forfeit_after_and_makes_room():
+    """A robot going nowhere, in the way of one going somewhere, yields from the first propose;
+    after forfeit_after s of waiting it forfeits and steps out of the way, and the winner,
+    which heard the forfeit, drives past to its goal."""
     params = tr.TrafficParams(forfeit_after=5.0)
     a = Bot("a", 0.0, 0.0, [(8.0, 0.0)], created_at=9.0, request_id=3)
-    parked = Bot("b", 4.0, 0.0, [], created_at=1.0, request_id=2)      # older request, standing still
-    _, closest, t = run([a, parked], params=params, t_max=30.0, until=lambda bots, t: bots[0].replans > 0)
-    assert a.replans == 1 and a.state.forfeits == 1
-    first_wait = a.actions.index(tr.WAIT) * DT
-    assert 5.0 <= t - first_wait <= 5.0 + 2 * DT, (first_wait, t)
+    # Older request, standing still; as in the mind, a side step it makes is not told as an errand.
+    parked = Bot("b", 4.0, 0.0, [], created_at=1.0, request_id=2, errand=[])
+    _, closest, t = run([a, parked], params=params, t_max=60.0)
+    assert not a.path and math.dist((a.x, a.y), (8.0, 0.0)) < 1e-9, t
+    assert parked.state.forfeits >= 1 and a.state.forfeits_heard >= 1
+    first_wait = parked.actions.index(tr.WAIT) * DT
+    first_aside = parked.notes.index("forfeit: stepping aside for a") * DT
+    assert params.forfeit_after <= first_aside - first_wait <= params.forfeit_after + 2 * DT
+    assert set(parked.actions[1:parked.notes.index("forfeit: stepping aside for a")]) == {tr.WAIT}
     assert closest >= 2 * R
-    assert a.state.deadlocks == 0                                # a parked robot is an obstacle, not a deadlock
-    # The forfeit reaches the parked robot one step later.
-    inbox = [tr.to_message(tr.negotiation(a.intent(t), "b", tr.FORFEIT), "a", 999, t + DT)]
-    state, _, _ = tr.step(parked.state, parked.intent(t + DT), parked.peers, inbox, t + DT, params)
-    assert state.forfeits_heard >= 1
+    assert a.state.deadlocks == 0 and parked.state.deadlocks == 0   # a parked robot is no deadlock
 
 
 def test_deadlock_is_detected_counted_and_broken():
@@ -468,6 +473,28 @@ def test_loser_drives_round_a_winner_that_stands_with_somewhere_to_go():
     stop = a2.notes.index("yielding to robot_b: it moves again")    # once b's intent says it moves
     assert d < stop <= d + 10 and a2.actions[stop] == tr.WAIT and tr.DETOUR not in a2.actions[stop:]
     assert a2.state.detour is None
+
+
+def test_loser_makes_room_at_its_forfeit_for_a_winner_that_says_it_moves_but_is_held():
+    """A winner held where it stands (its protective field, with the loser this near) still
+    says it moves, so no deadlock is seen: the loser waited 1200 s 0.83 m from it, forfeiting
+    every 20 s (paper_factory, seed 7, troca_2 and troca_3).  At its forfeit it makes room."""
+    params = tr.TrafficParams()
+    grid = open_floor()
+    a = Bot("robot_a", 5.0, 3.0, [(5.0, 7.5)], created_at=10.0, request_id=1, theta=math.pi / 2)
+    b = Bot("robot_b", 3.6, 4.2, [(8.0, 4.2)], created_at=20.0, request_id=2)
+
+    def held(bots, t):
+        bots[0].x, bots[0].y = 5.0, 3.0          # drives (says it moves) but gets nowhere
+        return t >= params.forfeit_after + 5.0
+    trace, closest, t = run([a, b], params, grid, t_max=60.0, until=held)
+    assert a.state.deadlocks == 0 and b.state.deadlocks == 0 and b.state.forfeits == 1
+    first = b.notes.index("forfeit: backing off for robot_a")
+    assert set(b.actions[1:first]) == {tr.WAIT}
+    assert params.forfeit_after <= first * DT <= params.forfeit_after + 2 * DT
+    assert b.notes[-1] == "aside for robot_a"                   # made room, and waits there
+    start = trace[first][2]
+    assert math.hypot(b.x - a.x, b.y - a.y) > math.hypot(start[1] - a.x, start[2] - a.y)
 
 
 def test_no_detour_to_a_waypoint_the_peer_stands_on():

@@ -45,7 +45,9 @@ Protocol (``step``, one robot, one call per mind cycle)
   * the higher-priority robot goes once it has the yield (or a forfeit), or when
     the other is not moving; it still holds while the other's body stands on its
     path within ``threshold + hold_margin`` (it is still getting out of the way);
-  * waiting longer than ``forfeit_after`` s: send ``forfeit``, decision "replan";
+  * waiting longer than ``forfeit_after`` s: send ``forfeit``, decision "replan"; the
+    lower-priority robot then makes room as in a deadlock (back off, else step aside):
+    a winner that says it moves but does not is held, by its protective field or a person;
   * both robots stopped with a path for ``deadlock_timeout`` s while one waits for
     the other: a deadlock, counted once per conflict in ``TrafficState.deadlocks``;
     the lower-priority robot breaks it by routing round the standing winner to its own
@@ -867,6 +869,17 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
             forfeits += 1
             n = replace(n, wait_since=-1.0, stopped_since=-1.0, aside=(), aside_reached=False)
             act, note = REPLAN, f"forfeit to {p.name}: replan"
+            if not wins:
+                # Waited this long for a winner that says it moves: it is held (its protective
+                # field stops it with me this near), so no deadlock is seen.  Make room as in one
+                # (paper_factory seed 7: troca_2 waited 0.83 m from troca_3 for 1200 s, forfeiting
+                # every 20 s, troca_3 creeping in its field).
+                target = (back_off_target(me, p, params, grid, others(p))
+                          or side_step_target(me, p, params, grid, others(p)))
+                if target is not None:
+                    n = replace(n, aside=target.target, aside_reached=False)
+                    aside = replace(target, conflict=kind, note=f"forfeit: {target.note}")
+                    act, note = STEP_ASIDE, aside.note
         negotiations.append(n)
         if act == STEP_ASIDE and aside is not None and aside.peer == p.name:
             decisions.append(replace(aside, note=note))
