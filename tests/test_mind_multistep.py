@@ -88,7 +88,7 @@ def test_go_to_energy_spot_plans_to_the_charger_and_stays_until_charged(fmap, gr
     # the drive falls (the battery charges) but the plan runs on, at the charging activation
     for level in (0.5, 0.85):
         inputs = {"percept": pmo(battery=level, x=dock[0], y=dock[1]), "energy_drive": drive_memory("Energy", 0.1),
-                  "plan_progress": progress(plan, RUNNING_PLAN)}
+                  "plan_progress": progress(plan, RUNNING_PLAN, step=len(plan.steps) - 1)}   # docked: the last step
         out, memory = energy(inputs, memory, fmap, grid)
         assert out["plan"].value.plan_id == plan.plan_id
         assert out["plan"].evaluation >= ms.CHARGING_ACTIVATION
@@ -180,6 +180,31 @@ def test_a_turn_in_place_towards_a_person_stops_the_robot():
     assert not ms.human_too_close(replace(far, omega=0.8), ms.SECURITY_DISTANCE)     # the swing stays clear
     out, _ = avoid({**CALM, "percept": MemoryObject("Percept", replace(still, omega=0.8))})
     assert out["plan"].value.steps[0].param("hold") is True
+
+
+def test_a_leg_the_robot_was_moved_off_is_dropped_when_its_straight_way_crosses_the_map():
+    """MoveToLocation is blind: resuming a leg from off its line drives a straight way no
+    route checked (paper_factory seed 13: a detour cut short by a person left troca_1 1.8 m off
+    its leg, and the resumed 14 m line ran through two shelves)."""
+    occupied = np.zeros((100, 200), dtype=bool)                  # 20 x 10 m at 0.1 m
+    occupied[30:45, 60:140] = True                               # a shelf from x 6 to 14, y 3 to 4.5
+    grid = OccupancyGrid((0.0, 0.0), 0.1, occupied)
+    plan = Plan(3, "Exploration", (ms.move_step(2.0, 6.0, 0.0, "leg 1"), ms.move_step(18.0, 6.0, 0.0, "leg 2")),
+                activation=0.5, origin=(2.0, 2.0))
+    memory = replace(ms.MultistepMemory(), plan=plan)
+    running = progress(plan, RUNNING_PLAN, step=1)
+
+    def kept(x, y, record=running):
+        inputs = {"percept": pmo(x=x, y=y, theta=0.0), "plan_progress": record}
+        return ms.drop_outdated(inputs, memory, grid).plan is not None
+    assert kept(9.0, 6.1)                  # on the leg from (2, 6) to (18, 6)
+    assert not kept(5.0, 2.0)              # moved off it, below the shelf: the way to (18, 6) crosses it
+    assert kept(5.0, 7.5)                  # moved off it, but the straight way on is clear
+    assert ms.drop_outdated({"percept": pmo(x=5.0, y=2.0, theta=0.0), "plan_progress": running},
+                            memory).plan is not None       # without a map nothing is checked
+    # The first leg starts at the plan's origin.
+    first = progress(plan, RUNNING_PLAN, step=0)
+    assert kept(2.0, 4.0, first) and kept(8.0, 1.0, first)       # on it; off it with a clear way
 
 
 def test_a_turn_about_to_swing_the_outline_near_a_person_is_not_started():

@@ -68,6 +68,14 @@ _DIRS = np.stack([np.cos(np.arange(_N_DIRS) * math.pi / _N_DIRS),
 # ---- scan -> points ---------------------------------------------------------------
 
 
+def point_segment(p, a, b) -> tuple[float, float]:
+    """Distance from point p to segment a-b, and the parameter u in [0, 1] of its closest point."""
+    ax, ay = b[0] - a[0], b[1] - a[1]
+    n2 = ax * ax + ay * ay
+    u = 0.0 if n2 < 1e-12 else max(0.0, min(1.0, ((p[0] - a[0]) * ax + (p[1] - a[1]) * ay) / n2))
+    return math.hypot(a[0] + u * ax - p[0], a[1] + u * ay - p[1]), u
+
+
 def scan_points(scan, mount: Sequence[float]) -> np.ndarray:
     """Beam endpoints of `scan` in the robot BASE frame, shape (N, 2), in beam order.
 

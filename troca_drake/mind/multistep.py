@@ -151,11 +151,14 @@ def new_plan(memory: MultistepMemory, requester: str, steps: list[PlanStep], act
     return plan, replace(memory, serial=memory.serial + 1, plan=plan)
 
 
-def drop_outdated(inputs: dict, memory: MultistepMemory) -> MultistepMemory:
+def drop_outdated(inputs: dict, memory: MultistepMemory, grid: OccupancyGrid | None = None) -> MultistepMemory:
     """Forget a plan whose next leg no longer starts where the robot is: one that never started
-    and was made elsewhere (it waited in its slot while stronger plans moved the robot), or one
-    that another errand pre-empted.  MoveToLocation is blind (paper 4.1.6): resuming a far leg
-    from somewhere else would drive a straight line the route never checked."""
+    and was made elsewhere (it waited in its slot while stronger plans moved the robot), one
+    that another errand pre-empted, or (with the `grid`) one whose current leg AvoidCollision
+    moved the robot off, when the straight way from here to the leg's end crosses the map.
+    MoveToLocation is blind (paper 4.1.6): resuming a far leg from somewhere else would drive
+    a straight line the route never checked (seed 13: a detour cut short by a person left
+    troca_1 1.8 m off its leg, and the leg's resumed 14 m line ran through two shelves)."""
     plan, p = memory.plan, _percept(inputs)
     if plan is None or p is None:
         return memory
@@ -169,6 +172,15 @@ def drop_outdated(inputs: dict, memory: MultistepMemory) -> MultistepMemory:
             r.requester not in (plan.requester, "AvoidCollision") and r.step_since > record.step_since
             for r in progress):
         return replace(memory, plan=None)
+    if record.status == RUNNING_PLAN and grid is not None:
+        goal = move_goal(plan, progress)
+        k = record.current_step
+        # Where the leg began: the previous step's goal, or for the first step the plan's origin.
+        previous = move_goal(replace(plan, current_step=k - 1), ()) if k > 0 else None
+        start = previous[:2] if previous is not None else (plan.origin or None) if k == 0 else None
+        if goal is not None and start is not None and mg.point_segment(p.pose[:2], start, goal[:2])[0] > STALE_MOVE \
+                and not line_of_sight(grid, p.pose[:2], goal[:2]):
+            return replace(memory, plan=None)
     return memory
 
 
@@ -335,7 +347,7 @@ def go_to_energy_spot_proc(inputs: dict, memory: MultistepMemory, params):
         return {}, memory
     activation = mean_activation(energy)
     charging = bool(memory.extra and memory.extra[0])
-    memory = drop_outdated(inputs, memory)
+    memory = drop_outdated(inputs, memory, grid)
     status = _status(inputs, memory)
     if charging:
         if p.battery >= CHARGED_LEVEL or status == DONE or \
@@ -753,7 +765,7 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
     activation = mean_activation(drive)
     avoid = tuple(a for a in memory.avoid if a[1] > t)
     memory = replace(memory, avoid=avoid)
-    memory = drop_outdated(inputs, memory)
+    memory = drop_outdated(inputs, memory, grid)
     status = _status(inputs, memory)
     kind = memory.extra[0] if memory.extra else ""
     grant = next((g for g in p.grants if g.request_id == (memory.extra[1] if len(memory.extra) > 1 else -1)),
@@ -927,7 +939,7 @@ def exploration_proc(inputs: dict, memory: MultistepMemory, params):
         return {}, memory
     t = p.time
     activation = mean_activation(curiosity, consistency)
-    memory = drop_outdated(inputs, memory)
+    memory = drop_outdated(inputs, memory, grid)
     status = _status(inputs, memory)
     last_pass = dict(memory.extra) if memory.extra else {}
     if status == RUNNING_PLAN and memory.plan is not None:

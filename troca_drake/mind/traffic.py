@@ -77,6 +77,7 @@ from troca_drake import messages as msgs
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import value_type
 from troca_drake.messages import (BOOL, COUNT, FLOAT, MAX_NAME, ROBOT, Field, FieldType, KindSpec, Message)
+from troca_drake.mind.geometry import point_segment as _point_seg
 from troca_drake.navigation import OccupancyGrid, line_of_sight, plan_route
 
 INTENT, NEGOTIATE = "intent", "negotiate"
@@ -294,14 +295,6 @@ def _path(p: PeerIntent, horizon: float = math.inf) -> list[tuple[float, float]]
         points.append((float(w[0]), float(w[1])))
         left -= d
     return points
-
-
-def _point_seg(p, a, b) -> tuple[float, float]:
-    """Distance from p to segment a-b and the parameter u in [0, 1] of the closest point."""
-    ax, ay = b[0] - a[0], b[1] - a[1]
-    n2 = ax * ax + ay * ay
-    u = 0.0 if n2 < _EPS * _EPS else max(0.0, min(1.0, ((p[0] - a[0]) * ax + (p[1] - a[1]) * ay) / n2))
-    return math.hypot(a[0] + u * ax - p[0], a[1] + u * ay - p[1]), u
 
 
 def _cross(u, v) -> float:
