@@ -246,6 +246,27 @@ def test_a_parked_loser_forfeits_after_forfeit_after_and_makes_room():
     assert a.state.deadlocks == 0 and parked.state.deadlocks == 0   # a parked robot is no deadlock
 
 
+def test_a_winner_held_up_by_a_loser_that_cannot_move_forfeits():
+    """The winner waits while the loser's body stands on its path; a loser that cannot move
+    (held in place, its side steps going nowhere) keeps it waiting, and after forfeit_after s
+    the winner forfeits ("replan"), and the loser hears it."""
+    params = tr.TrafficParams(forfeit_after=5.0)
+    a = Bot("a", 0.0, 0.0, [(8.0, 0.0)], created_at=1.0, request_id=1)
+    b = Bot("b", 3.0, 0.3, [(3.0, 6.0)], created_at=2.0, request_id=2, theta=math.pi / 2)
+
+    def stuck(bots, t):
+        bots[1].x, bots[1].y = 3.0, 0.3          # b gets nowhere, whatever it decides
+        return bots[0].replans > 0
+    _, closest, t = run([a, b], params=params, t_max=30.0, until=stuck)
+    assert a.replans == 1 and a.state.forfeits == 1 and a.notes[-1] == "forfeit to b: replan"
+    first_wait = a.actions.index(tr.WAIT) * DT
+    assert params.forfeit_after <= t - first_wait
+    assert closest >= 2 * R
+    inbox = [tr.to_message(tr.negotiation(a.intent(t), "b", tr.FORFEIT), "a", 999, t + DT)]
+    state, _, _ = tr.step(b.state, b.intent(t + DT), b.peers, inbox, t + DT, params)
+    assert state.forfeits_heard >= 1
+
+
 def test_deadlock_is_detected_counted_and_broken():
     params = tr.TrafficParams(deadlock_timeout=4.0, forfeit_after=30.0)
     a = Bot("a", 0.0, 0.0, [(6.0, 0.0)], created_at=1.0, request_id=1)
