@@ -331,8 +331,8 @@ def run(scenario: Scenario, *, out_dir: str | os.PathLike | None = None, control
     timing = {"build_s": build_s, "simulate_s": sim_s,
               "real_time_factor": scenario.duration / sim_s if sim_s > 0 else None,
               "robots": len(scenario.robots),
-              # The framework's work, whatever the Python costs: every step recollects the
-              # diagram's witness functions after an unrestricted update and re-stamps the time.
+              # The framework's work, whatever the Python costs: every step re-stamps the time,
+              # and one after an unrestricted update recollects every system's witness functions.
               "simulator": {"steps": simulator.get_num_steps_taken(),
                             "unrestricted_updates": simulator.get_num_unrestricted_updates(),
                             "discrete_updates": simulator.get_num_discrete_updates(),

@@ -173,10 +173,10 @@ def drop_outdated(inputs: dict, memory: MultistepMemory, grid: OccupancyGrid | N
             for r in progress):
         return replace(memory, plan=None)
     if record.status == RUNNING_PLAN and grid is not None:
-        goal = move_goal(plan, progress)
         k = record.current_step
+        goal = step_goal(plan, k)
         # Where the leg began: the previous step's goal, or for the first step the plan's origin.
-        previous = move_goal(replace(plan, current_step=k - 1), ()) if k > 0 else None
+        previous = step_goal(plan, k - 1) if k > 0 else None
         start = previous[:2] if previous is not None else (plan.origin or None) if k == 0 else None
         if goal is not None and start is not None and mg.point_segment(p.pose[:2], start, goal[:2])[0] > STALE_MOVE \
                 and not line_of_sight(grid, p.pose[:2], goal[:2]):
@@ -495,18 +495,22 @@ def human_too_close(p: Percept, security_distance: float) -> bool:
     return False
 
 
-def move_goal(plan: Plan | None, progress) -> tuple[float, float, float] | None:
-    """The (x, y, theta) of `plan`'s current step if it drives the base somewhere, else None."""
-    if plan is None:
-        return None
-    record = find_progress(progress or (), plan.plan_id)
-    k = record.current_step if record is not None else plan.current_step
+def step_goal(plan: Plan, k: int) -> tuple[float, float, float] | None:
+    """The (x, y, theta) of `plan`'s step k if it drives the base somewhere, else None."""
     if not 0 <= k < len(plan.steps) or plan.steps[k].behavior != "MoveToLocation":
         return None
     args = dict(plan.steps[k].params)
     if args.get("hold") or not {"x", "y", "theta"} <= set(args):
         return None
     return (float(args["x"]), float(args["y"]), float(args["theta"]))
+
+
+def move_goal(plan: Plan | None, progress) -> tuple[float, float, float] | None:
+    """The (x, y, theta) of `plan`'s current step if it drives the base somewhere, else None."""
+    if plan is None:
+        return None
+    record = find_progress(progress or (), plan.plan_id)
+    return step_goal(plan, record.current_step if record is not None else plan.current_step)
 
 
 def turn_sweeps_near_human(p: Percept, goal: tuple[float, float, float], security_distance: float) -> bool:

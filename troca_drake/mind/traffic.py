@@ -647,6 +647,14 @@ def stands_in_my_way(me: PeerIntent, peer: PeerIntent, params: TrafficParams) ->
     return d < threshold(passing_clearance(params)) and s > _EPS
 
 
+def room_to_make(me: PeerIntent, peer: PeerIntent, params: TrafficParams, grid: OccupancyGrid | None,
+                 others: tuple = ()) -> Decision | None:
+    """How a loser that stands close makes room: straight back off first (stopped this close, a
+    side step's turn in place would sweep into the other robot, and the protective field would
+    hold it), else a side step; None when neither has room."""
+    return back_off_target(me, peer, params, grid, others) or side_step_target(me, peer, params, grid, others)
+
+
 def detour_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams, grid: OccupancyGrid,
                   others: tuple = ()) -> Decision | None:
     """A route around a peer that stands on my way to my next waypoint, to that waypoint.
@@ -848,10 +856,7 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
                 n = replace(n, wait_since=-1.0)
                 act, note = DETOUR, detour.note
             elif not wins:
-                # Backing straight off first: stopped this close, a side step's turn in place
-                # would sweep into the other robot, and the protective field would hold it.
-                target = (back_off_target(me, p, params, grid, others(p))
-                          or side_step_target(me, p, params, grid, others(p)))
+                target = room_to_make(me, p, params, grid, others(p))
                 if target is not None:
                     n = replace(n, aside=target.target, aside_reached=False, wait_since=-1.0)
                     aside = replace(target, conflict=kind, note=f"deadlock: {target.note}")
@@ -867,8 +872,7 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
                 # field stops it with me this near), so no deadlock is seen.  Make room as in one
                 # (paper_factory seed 7: troca_2 waited 0.83 m from troca_3 for 1200 s, forfeiting
                 # every 20 s, troca_3 creeping in its field).
-                target = (back_off_target(me, p, params, grid, others(p))
-                          or side_step_target(me, p, params, grid, others(p)))
+                target = room_to_make(me, p, params, grid, others(p))
                 if target is not None:
                     n = replace(n, aside=target.target, aside_reached=False)
                     aside = replace(target, conflict=kind, note=f"forfeit: {target.note}")
