@@ -237,6 +237,27 @@ def test_nobody_starts_beside_a_robot():
             assert math.hypot(person.x - robot.pose[0], person.y - robot.pose[1]) >= hu.ROUND_ROBOT
 
 
+def test_people_handle_a_shelf_slot_from_its_aisle_side():
+    """Seed 7 put person_2 behind shelf_s2's back panel to take a package from a slot that faces
+    the other way (the stand point was on the grasp's far side): 0.91 m from a robot in the
+    aisle, through the shelf, and unseen by it.  A person now stands where the robots serve the
+    slot from, on free floor, so the robots' lasers see them."""
+    from troca_drake import paths
+    from troca_drake.navigation import grid_from_polygons, inflate
+    from troca_drake.systems.world import static_obstacles
+    scenario = load_scenario(str(paths.SCENARIOS / "paper_factory.yaml"))
+    grid = inflate(grid_from_polygons(scenario.floor.size, [p for _, p in static_obstacles(scenario)],
+                                      resolution=hu.HUMAN_GRID), hu.HUMAN_RADIUS + 0.15)
+    slots = [loc for loc in locations(scenario) if loc.kind == "shelf_slot"]
+    assert slots
+    for loc in slots:
+        x, y = hu.stand_point(loc)
+        gx, gy = loc.grasp[:2]
+        ax, ay = loc.approach[:2]
+        assert (x - gx) * (ax - gx) + (y - gy) * (ay - gy) > 0, loc.name
+        assert grid.is_free(grid.cell_of(x, y)), loc.name
+
+
 def test_a_person_kept_waiting_walks_round_the_robot_to_their_goal():
     """A robot standing end-on in the way: after YIELD_PATIENCE the person walks round it, on
     the same errand, and never comes within KEEP_CLEAR of its outline (before, they gave the

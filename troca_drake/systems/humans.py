@@ -54,8 +54,9 @@ YIELD_PATIENCE = 4.0       # s
 # The way round keeps every robot's centre this far from the person's: its outline
 # then stays KEEP_CLEAR from their body's edge, whichever way the robot faces.
 ROUND_ROBOT = geo.FOOTPRINT_RADIUS + HUMAN_RADIUS + KEEP_CLEAR
-# People stand this far out from a shelf slot's grasp point to handle its package.
-HANDLING_STANDOFF = 0.55   # m
+# People stand this far out in front of a shelf slot's grasp point (0.5 m from its face) to
+# handle its package.
+HANDLING_STANDOFF = 0.65   # m
 # Humans plan on a coarser grid than robots: they are small and patient.
 HUMAN_GRID = 0.2           # m
 UNIFORM_TABLE = 1 << 14
@@ -152,6 +153,14 @@ def walk(person: Person, speed: float, dt: float, robot_poses: np.ndarray) -> Pe
             return replace(person, yaw=heading, blocked_for=person.blocked_for + dt)
     return replace(person, x=nx, y=ny, yaw=heading, route=person.route[1:] if arrives else person.route,
                    blocked_for=0.0)
+
+
+def stand_point(loc: Location) -> tuple[float, float]:
+    """Where a person stands to handle the package at `loc`: in front of it, on the side the
+    robots serve it from (a grasp's yaw points out of the shelf, to the aisle).  Behind a
+    shelf slot is its back panel, which nobody reaches through."""
+    x, y, _, yaw = loc.grasp
+    return (x + HANDLING_STANDOFF * math.cos(yaw), y + HANDLING_STANDOFF * math.sin(yaw))
 
 
 def route_round_robots(grid, person: Person, robot_poses: np.ndarray) -> tuple:
@@ -259,11 +268,6 @@ class HumanOperators(LeafSystem):
     def _u(self, state: HumansState) -> tuple[float, HumansState]:
         return float(self._uniform[state.counter % UNIFORM_TABLE]), replace(state, counter=state.counter + 1)
 
-    def _stand_point(self, loc: Location) -> tuple[float, float]:
-        x, y, _, yaw = loc.grasp
-        # The package faces the aisle with its yaw + pi side; stand in the aisle.
-        return (x - HANDLING_STANDOFF * math.cos(yaw), y - HANDLING_STANDOFF * math.sin(yaw))
-
     def _route(self, person: Person, goal) -> tuple:
         route = plan_route(self._grid, (person.x, person.y), goal)
         return tuple(tuple(float(v) for v in w) for w in route) if route else ()
@@ -277,7 +281,7 @@ class HumanOperators(LeafSystem):
             if free:
                 u, state = self._u(state)
                 target = free[int(u * len(free))]
-                return replace(person, route=self._route(person, self._stand_point(target)), mode="walking",
+                return replace(person, route=self._route(person, stand_point(target)), mode="walking",
                                errand=("put", target.name)), state
         due = (state.next_perturbation < len(self._schedule) and t >= self._schedule[state.next_perturbation]
                and state.next_perturbation % max(self._n, 1) == k and person.carrying < 0)
@@ -287,7 +291,7 @@ class HumanOperators(LeafSystem):
             if stocked:
                 u, state = self._u(state)
                 target = stocked[int(u * len(stocked))]
-                return replace(person, route=self._route(person, self._stand_point(target)), mode="walking",
+                return replace(person, route=self._route(person, stand_point(target)), mode="walking",
                                errand=("take", target.name)), state
         u, state = self._u(state)
         row, col = self._free_cells[int(u * len(self._free_cells))]
