@@ -376,12 +376,27 @@ _kind("rejected", G, RP, "The message ref_msg_id was refused, and why.",
       Field("ref_msg_id", COUNT), Field("about", TEXT), Field("reason", TEXT))
 
 
+# A verdict is a pure function of an immutable message, and the robots read a window of the
+# same message objects every cycle: verdicts are kept by the message's identity.  An entry
+# holds its message, so the id cannot be reused while it is kept.
+_VERDICTS: dict[int, tuple[Message, str | None]] = {}
+_VERDICTS_MAX = 1024
+
+
 def validate(message: Any) -> str | None:
     """Why `message` is malformed (naming the attribute or key), or None. Never raises."""
+    hit = _VERDICTS.get(id(message))
+    if hit is not None and hit[0] is message:
+        return hit[1]
     try:
-        return _validate(message)
+        verdict = _validate(message)
     except Exception as error:  # a value whose comparison or repr misbehaves
-        return f"cannot be checked: {type(error).__name__}"
+        verdict = f"cannot be checked: {type(error).__name__}"
+    if type(message) is Message:
+        if len(_VERDICTS) >= _VERDICTS_MAX:
+            _VERDICTS.clear()
+        _VERDICTS[id(message)] = (message, verdict)
+    return verdict
 
 
 def _validate(m: Any) -> str | None:

@@ -419,8 +419,11 @@ def perceive_obstacles(laser, pose, previous: tuple, dt: float, fmap: FactoryMap
         return (), np.zeros((0, 2))
     pts_w = mg.to_world(laser.points, pose)
     r = np.hypot(pts_w[:, 0] - pose[0], pts_w[:, 1] - pose[1])
-    free = np.where(r <= FAR_RANGE, mg.unexplained(pts_w, fmap.grid, MAP_MARGIN),
-                    mg.unexplained(pts_w, fmap.grid, FAR_MARGIN)) & (r <= MAX_OBSTACLE_RANGE)
+    near = r <= FAR_RANGE
+    free = np.zeros(len(pts_w), dtype=bool)
+    free[near] = mg.unexplained(pts_w[near], fmap.grid, MAP_MARGIN)
+    far = ~near & (r <= MAX_OBSTACLE_RANGE)
+    free[far] = mg.unexplained(pts_w[far], fmap.grid, FAR_MARGIN)
     clusters = mg.cluster_points(pts_w[free], CLUSTER_GAP)
     tracked = mg.track(previous, clusters, dt if dt > 0 else SYSTEM1_PERIOD)
     return tracked, pts_w[free]
