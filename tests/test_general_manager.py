@@ -148,6 +148,26 @@ def test_malformed_messages_are_named(bad, words):
     assert words in validate(bad)
 
 
+def test_a_verdict_is_kept_per_message_object_and_dropped_when_a_kind_is_registered():
+    """validate keeps each message object's verdict (robots re-read a window of the same messages
+    every cycle); the same malformed object is rejected every time, an equal object is judged on
+    its own, and registering a kind forgets verdicts, so a message of a kind unknown until then is
+    judged again."""
+    bad = Message(1, "a", "gm", "status", (("x", 1.0), ("y", math.inf), ("theta", 0.0), ("battery", 0.5),
+                                           ("task", 0)))
+    assert validate(bad) == validate(bad) and "y must be finite" in validate(bad)
+    good = M.make("status", "troca_1", "gm", 2, 0.0, x=1.0, y=2.0, theta=0.0, battery=0.5, task=0)
+    assert validate(good) is None and validate(replace(good)) is None
+    early = Message(3, "troca_1", "troca_2", "pass_by", (("until", 3.0),), 0.0)
+    assert "kind" in validate(early)
+    try:
+        M.register_kind(M.KindSpec("pass_by", ("robot",), ("robot",), (M.Field("until", M.FLOAT),), "robot <-> robot"))
+        assert validate(early) is None
+    finally:
+        SCHEMAS.pop("pass_by", None)
+        M._VERDICTS.clear()
+
+
 def test_schema_table_is_open():
     spec = M.KindSpec("yield_way", ("robot",), ("robot",), (M.Field("until", M.FLOAT),), "robot <-> robot")
     try:

@@ -277,6 +277,13 @@ class KindSpec:
 SCHEMAS: dict[str, KindSpec] = {}
 
 
+# A verdict is a pure function of an immutable message, and the robots read a window of the
+# same message objects every cycle: verdicts are kept by the message's identity.  An entry
+# holds its message, so the id cannot be reused while it is kept.
+_VERDICTS: dict[int, tuple[Message, str | None]] = {}
+_VERDICTS_MAX = 1024
+
+
 def register_kind(spec: KindSpec) -> KindSpec:
     """Add a message kind to the schema table (for example robot <-> robot kinds)."""
     if spec.kind in SCHEMAS and SCHEMAS[spec.kind] != spec:
@@ -285,6 +292,7 @@ def register_kind(spec: KindSpec) -> KindSpec:
     if len(set(names)) != len(names):
         raise ValueError(f"message kind {spec.kind!r} has duplicate field names")
     SCHEMAS[spec.kind] = spec
+    _VERDICTS.clear()      # a message of a kind unknown until now may be valid now
     return spec
 
 
@@ -374,13 +382,6 @@ _kind("accepted", G, RP, "The message ref_msg_id was applied.",
       Field("ref_msg_id", COUNT), Field("about", NAME))
 _kind("rejected", G, RP, "The message ref_msg_id was refused, and why.",
       Field("ref_msg_id", COUNT), Field("about", TEXT), Field("reason", TEXT))
-
-
-# A verdict is a pure function of an immutable message, and the robots read a window of the
-# same message objects every cycle: verdicts are kept by the message's identity.  An entry
-# holds its message, so the id cannot be reused while it is kept.
-_VERDICTS: dict[int, tuple[Message, str | None]] = {}
-_VERDICTS_MAX = 1024
 
 
 def validate(message: Any) -> str | None:
