@@ -26,7 +26,7 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, DiscreteTimeDelay
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report_header import header  # noqa: E402
+from report_header import emit, header  # noqa: E402
 
 PERIOD = 0.1
 STAGES = 8
@@ -120,10 +120,7 @@ def main() -> None:
               "", f"(b) paper_factory: {systems} codelet and memory-container systems, {rate:.0f} periodic "
               f"unrestricted updates per simulated s: about {rate * (unrestricted - quiet) / updates:.0f} "
               "ms of Drake's per simulated s at the cost in (a), before any codelet's work."]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        args.out.write_text(text)
+    emit(lines, args.out)
 
 
 if __name__ == "__main__":

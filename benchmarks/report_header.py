@@ -27,3 +27,12 @@ def cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def emit(lines: list[str], out=None) -> str:
+    """Print a result's markdown lines, and write them to `out` (a Path) when given."""
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if out:
+        out.write_text(text)
+    return text

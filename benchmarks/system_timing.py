@@ -34,7 +34,7 @@ import troca_drake
 from troca_drake import paths, simulation
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report_header import header  # noqa: E402
+from report_header import emit, header  # noqa: E402
 
 # The shell methods whose time belongs to the codelet (or container) class they run for.
 PER_INSTANCE = ("_update", "read_inputs", "read_slots")
@@ -122,10 +122,7 @@ def main() -> None:
     for key, s in timers.own.most_common(args.top):
         lines.append(f"| {s:.2f} | {s / wall:.1%} | {timers.calls[key]} | {1e6 * s / timers.calls[key]:.0f} "
                      f"| {1e3 * s / robots / args.duration:.1f} | {key} |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        args.out.write_text(text)
+    emit(lines, args.out)
 
 
 if __name__ == "__main__":
