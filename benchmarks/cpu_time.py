@@ -23,7 +23,7 @@ from troca_drake import paths, simulation
 from troca_drake.factory import build
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from report_header import header  # noqa: E402
+from report_header import emit, header  # noqa: E402
 
 
 def main() -> None:
@@ -31,6 +31,7 @@ def main() -> None:
     ap.add_argument("--scenario", default="paper_factory", help="a name under scenarios/ or a path")
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--out", type=Path, help="also write the table here (markdown)")
     args = ap.parse_args()
     path = Path(args.scenario)
     if not path.exists():
@@ -50,7 +51,7 @@ def main() -> None:
         simulator.AdvanceTo(args.duration)
         c2 = time.process_time()
         lines.append(f"| {k + 1} | {load:.2f} | {c1 - c0:.2f} | {c2 - c1:.2f} | {args.duration / (c2 - c1):.2f} |")
-    print("\n".join(lines))
+    emit(lines, args.out)
 
 
 if __name__ == "__main__":

@@ -243,11 +243,9 @@ def test_people_handle_a_shelf_slot_from_its_aisle_side():
     aisle, through the shelf, and unseen by it.  A person now stands where the robots serve the
     slot from, on free floor, so the robots' lasers see them."""
     from troca_drake import paths
-    from troca_drake.navigation import grid_from_polygons, inflate
     from troca_drake.systems.world import static_obstacles
     scenario = load_scenario(str(paths.SCENARIOS / "paper_factory.yaml"))
-    grid = inflate(grid_from_polygons(scenario.floor.size, [p for _, p in static_obstacles(scenario)],
-                                      resolution=hu.HUMAN_GRID), hu.HUMAN_RADIUS + 0.15)
+    grid = hu.walking_grid(scenario.floor.size, [p for _, p in static_obstacles(scenario)])
     slots = [loc for loc in locations(scenario) if loc.kind == "shelf_slot"]
     assert slots
     for loc in slots:
@@ -262,8 +260,7 @@ def test_a_person_kept_waiting_walks_round_the_robot_to_their_goal():
     """A robot standing end-on in the way: after YIELD_PATIENCE the person walks round it, on
     the same errand, and never comes within KEEP_CLEAR of its outline (before, they gave the
     errand up and picked a new goal, often past the same robot)."""
-    from troca_drake.navigation import grid_from_polygons, inflate
-    grid = inflate(grid_from_polygons((20.0, 12.0), [], resolution=hu.HUMAN_GRID), hu.HUMAN_RADIUS + 0.15)
+    grid = hu.walking_grid((20.0, 12.0), [])
     robot = np.array([[8.0, 6.0, 0.0]])
     p = hu.Person(2.0, 6.0, 0.0, route=((15.0, 6.0),), mode="walking", errand=("take", "shelf_x.L0S0"))
     gaps, rerouted, t = [], 0, 0.0

@@ -176,8 +176,11 @@ def drop_outdated(inputs: dict, memory: MultistepMemory, grid: OccupancyGrid | N
         k = record.current_step
         goal = step_goal(plan, k)
         # Where the leg began: the previous step's goal, or for the first step the plan's origin.
-        previous = step_goal(plan, k - 1) if k > 0 else None
-        start = previous[:2] if previous is not None else (plan.origin or None) if k == 0 else None
+        if k > 0:
+            previous = step_goal(plan, k - 1)
+            start = previous[:2] if previous is not None else None
+        else:
+            start = plan.origin or None
         if goal is not None and start is not None and mg.point_segment(p.pose[:2], start, goal[:2])[0] > STALE_MOVE \
                 and not line_of_sight(grid, p.pose[:2], goal[:2]):
             return replace(memory, plan=None)

@@ -35,7 +35,7 @@ from pydrake.systems.framework import LeafSystem
 
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import value_type, abstract_value
-from troca_drake.navigation import grid_from_polygons, inflate, plan_route
+from troca_drake.navigation import OccupancyGrid, grid_from_polygons, inflate, plan_route
 from troca_drake.noise import rng_for
 from troca_drake.scenario import Location, Scenario
 from troca_drake.systems.world import solid_instance
@@ -155,6 +155,12 @@ def walk(person: Person, speed: float, dt: float, robot_poses: np.ndarray) -> Pe
                    blocked_for=0.0)
 
 
+def walking_grid(floor_size, polygons) -> OccupancyGrid:
+    """The floor people plan their walks on: HUMAN_GRID cells, the obstacles grown by a
+    body's radius and a hand's breadth."""
+    return inflate(grid_from_polygons(floor_size, polygons, resolution=HUMAN_GRID), HUMAN_RADIUS + 0.15)
+
+
 def stand_point(loc: Location) -> tuple[float, float]:
     """Where a person stands to handle the package at `loc`: in front of it, on the side the
     robots serve it from (a grasp's yaw points out of the shelf, to the aisle).  Behind a
@@ -190,8 +196,7 @@ class HumanOperators(LeafSystem):
         self._robots = list(robot_body_indices)
         self._tags = tuple(package_tags)
         self._slots = tuple(loc for loc in locations if loc.kind == "shelf_slot")
-        self._grid = inflate(grid_from_polygons(scenario.floor.size, [p for _, p in obstacles],
-                                                resolution=HUMAN_GRID), HUMAN_RADIUS + 0.15)
+        self._grid = walking_grid(scenario.floor.size, [p for _, p in obstacles])
         free = np.argwhere(~self._grid.occupied)
         self._free_cells = free[np.lexsort((free[:, 1], free[:, 0]))]
         self._uniform = rng_for(scenario.seed, "humans").random(UNIFORM_TABLE)
