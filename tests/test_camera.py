@@ -424,3 +424,32 @@ def test_scene_tags_repose_moving_geometry_from_their_frames(tag_cache):
     assert len(expected) >= 10 and len(occluders.centres) == len(expected)
     assert np.allclose(np.sort(occluders.centres, axis=0), np.sort(np.array(expected), axis=0), atol=1e-12)
     assert np.abs(occluders.centres[:, :2] - [1.3, -0.7]).max() < 1.5    # posed with the robot, not at the origin
+
+
+def test_every_shelf_slot_tag_is_read_on_its_shelf_pass():
+    """The Exploration codelet's inventory pass reads every slot tag of the shelf it drives
+    along, the lowest level too (its tag once reached into the floor, which hid it)."""
+    from troca_drake import paths
+    from troca_drake.factory import build
+    from troca_drake.mind.multistep import shelf_passes
+    from troca_drake.scenario import load_scenario, locations
+
+    scenario = load_scenario(str(paths.SCENARIOS / "paper_factory.yaml"))
+    factory = build(scenario, controller="none")
+    detector = next(s for s in factory.diagram.GetSystems() if isinstance(s, camera.GeometricTagDetector))
+    context = factory.diagram.CreateDefaultContext()
+    plant_context = factory.plant.GetMyMutableContextFromRoot(context)
+    base = factory.robots["troca_1"].handles.base
+    slots = {loc.tag: loc.name for loc in locations(scenario) if loc.kind == "shelf_slot"}
+    fmap = types.SimpleNamespace(locations={loc.name: loc for loc in locations(scenario)})
+    for shelf, start, end in shelf_passes(fmap):
+        read = set()
+        for f in np.linspace(0.0, 1.0, 9):
+            pose = np.array(start) + f * (np.array(end) - np.array(start))
+            factory.plant.SetPositions(plant_context, base, pose)
+            after = context.Clone()
+            factory.diagram.CalcForcedUnrestrictedUpdate(context, after.get_mutable_state())
+            detections = detector.GetMyContextFromRoot(after).get_abstract_state(0).get_value()
+            read |= {slots[d.id] for d in detections.left + detections.right if d.id in slots}
+        expected = {name for name in slots.values() if name.startswith(shelf + ".")}
+        assert expected <= read, f"{shelf}: the pass never reads {sorted(expected - read)}"

@@ -208,11 +208,11 @@ def test_no_go_regions_and_overlap_geometry():
 def test_overrides_top_level_nested_and_list_index():
     s = load_scenario(str(ONE_CELL), overrides=[
         "duration=5", "seed=3", "output.replay_fps=2", "robots[0].battery.initial=0.2",
-        "robots.0.pose=[6, 6, 90]", "name=3", "warehouse.shelves[0].levels[2]=0.55"])
+        "robots.0.pose=[6, 6, 90]", "name=3", "warehouse.shelves[0].levels[2]=0.62"])
     assert s.duration == 5.0 and s.seed == 3 and s.output.replay_fps == 2.0
     assert s.robots[0].battery.initial == 0.2 and s.robots[0].battery.capacity_wh == 960.0
     assert s.robots[0].pose == [6.0, 6.0, 90.0] and s.name == "3"
-    assert s.warehouse.shelves[0].levels == [0.10, 0.35, 0.55]
+    assert s.warehouse.shelves[0].levels == [0.15, 0.40, 0.62]
     assert s.cells[0].spots[1].name == "a_out", "the rest of the file is untouched"
 
 
@@ -296,9 +296,16 @@ MALFORMED = {
         "location: shelf_1.L0S0,", "location: a_in,",
         ["packages[1].location: location 'a_in' already holds packages[0]"]),
     "slot out of reach": (
-        "levels: [0.10, 0.35, 0.60]", "levels: [0.10, 0.35, 1.6]",
+        "levels: [0.15, 0.40, 0.65]", "levels: [0.15, 0.40, 1.6]",
         ["warehouse.shelves[0].levels[2]: slot shelf_1.L2S0 is out of the UR5's reach",
          "1.72 m", "reachable"]),
+    "slot tags below the floor": (
+        "levels: [0.15, 0.40, 0.65]", "levels: [0.10, 0.35, 0.60]",
+        ["warehouse.shelves[0].levels[0]: the slot tags sit on a 0.12 m lip", "below the floor",
+         "must be >= 0.12 m, got 0.1"]),
+    "spot tag below the floor": (
+        "role: both, height: 0.5}\n      - {name: a_out", "role: both, height: 0.1}\n      - {name: a_out",
+        ["cells[0].spots[0].height: the spot's tag", "below the floor", ">= 0.14 m, got 0.1"]),
     "spot out of reach": (
         "role: both, height: 0.5}\n      - {name: a_out", "role: both, height: 1.4}\n      - {name: a_out",
         ["cells[0].spots[0].height: spot 'a_in' is out of the UR5's reach"]),

@@ -73,7 +73,7 @@ class Shelf:
     pose: list[float] = dc.field(default_factory=list)
     length: float = 2.0           # m, along the face
     depth: float = 0.5            # m
-    levels: list[float] = dc.field(default_factory=lambda: [0.10, 0.35, 0.60])  # slot surface heights, m
+    levels: list[float] = dc.field(default_factory=lambda: [0.15, 0.40, 0.65])  # slot surface heights, m
     slots_per_level: int = 3
     first_tag: int = -1           # slot tags: first_tag + level * slots_per_level + index
 
@@ -245,6 +245,13 @@ SLOT_INSET = 0.15
 MIN_SHELF_DEPTH = 2 * SLOT_INSET
 # Levels must leave room for a package and the gripper fingers above it.
 MIN_LEVEL_GAP = 0.2
+# Location tags (systems/world.py builds them): a slot's tag is centred on the board
+# lip below the slot, a spot's this far below its table top.  Both must stand clear
+# of the floor, or its edge hides the marker's border from every camera.
+TAG_SIDE_LOCATION = 0.10   # m, tags on spot tables, shelf lips and chargers
+SHELF_LIP = 0.12           # m, height of the board edge that carries the slot tag
+SPOT_TAG_DROP = 0.08       # m, a spot tag's centre below its table top
+MIN_TAG_HEIGHT = TAG_SIDE_LOCATION / 2 + 0.01   # m, lowest centre of an upright location tag
 # Each slot must be wider than a package, with room for the fingers.
 MIN_SLOT_WIDTH = PACKAGE_SIZE[0] + 0.04
 # AR tags: every id must fit one 4x4 ArUco dictionary.
@@ -947,6 +954,10 @@ def _check_shapes(s: Scenario) -> None:
             sp = f"{path}.spots[{j}]"
             _check_pose(spot.pose, f"{sp}.pose")
             _check_positive(spot.height, f"{sp}.height", " (m)")
+            if spot.height - SPOT_TAG_DROP < MIN_TAG_HEIGHT:
+                _fail(f"{sp}.height", f"the spot's tag hangs {SPOT_TAG_DROP} m below its table top and "
+                      f"would reach below the floor: the height must be >= "
+                      f"{SPOT_TAG_DROP + MIN_TAG_HEIGHT:.2f} m, got {spot.height}")
             if spot.role not in SPOT_ROLES:
                 _fail(f"{sp}.role", f"unknown role '{spot.role}'; use one of "
                                     f"{', '.join(SPOT_ROLES)}")
@@ -969,6 +980,10 @@ def _check_shapes(s: Scenario) -> None:
         for k, height in enumerate(shelf.levels):
             if not (_number(height) and height >= 0):
                 _fail(f"{path}.levels[{k}]", f"must be a height >= 0 m, got {height}")
+            if height - SHELF_LIP / 2 < MIN_TAG_HEIGHT:
+                _fail(f"{path}.levels[{k}]", f"the slot tags sit on a {SHELF_LIP} m lip below the level and "
+                      f"would reach below the floor, where no camera reads them: a level must be >= "
+                      f"{SHELF_LIP / 2 + MIN_TAG_HEIGHT:.2f} m, got {height}")
             if k and height - shelf.levels[k - 1] < MIN_LEVEL_GAP:
                 _fail(f"{path}.levels[{k}]", f"levels must rise by at least {MIN_LEVEL_GAP} m, "
                       f"got {shelf.levels[k - 1]} then {height}")

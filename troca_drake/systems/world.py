@@ -21,7 +21,8 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
 
 from troca_drake import robot_geometry as geo
-from troca_drake.scenario import (CHARGER_GAP, CHARGER_SIZE, SPOT_TABLE_SIZE, Location, Scenario,
+from troca_drake.scenario import (CHARGER_GAP, CHARGER_SIZE, SHELF_LIP, SPOT_TABLE_SIZE, SPOT_TAG_DROP,
+                                  TAG_SIDE_LOCATION, Location, Scenario,
                                   _triangles, all_tags, charger_rectangle, locations, no_go_regions,
                                   spot_table_rectangle)
 from troca_drake.systems import tags
@@ -35,9 +36,7 @@ SHELF_FRAME_COLOR = [0.15, 0.3, 0.65, 1.0]
 SHELF_BOARD_COLOR = [0.75, 0.6, 0.4, 1.0]
 CHARGER_COLOR = [0.95, 0.8, 0.1, 1.0]
 
-TAG_SIDE_LOCATION = 0.10   # m, tags on spot tables, shelf lips and chargers
 SPOT_TABLE = SPOT_TABLE_SIZE[0]  # m, square spot table
-SHELF_LIP = 0.12           # m, height of the board edge that carries the slot tag
 SHELF_BOARD = 0.03         # m, board thickness
 
 
@@ -166,7 +165,7 @@ def location_tag_point(loc) -> tuple[float, float, float, float]:
     that serves it, and its tag faces that way."""
     gx, gy, gz, yaw = loc.grasp
     top = gz - geo.PACKAGE_SIZE[2]
-    d, z = (SPOT_TABLE / 2 + 0.002, top - 0.08) if loc.kind == "spot" else (0.15 + 0.002, top - SHELF_LIP / 2)
+    d, z = (SPOT_TABLE / 2 + 0.002, top - SPOT_TAG_DROP) if loc.kind == "spot" else (0.15 + 0.002, top - SHELF_LIP / 2)
     return gx + math.cos(yaw) * d, gy + math.sin(yaw) * d, z, yaw
 
 
