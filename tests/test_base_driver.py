@@ -431,3 +431,22 @@ def test_rejected_request_during_a_move_keeps_feedback_on_the_latest_id():
     assert ids[10] == 2 and mode.feedback.status == FAILED
     # Feedback is for the latest request: its id never goes back to an older one.
     assert all(b >= a for a, b in zip(ids, ids[1:])), sorted(set(ids))
+
+
+def test_a_small_first_turn_is_steered_along_the_drive():
+    """Backing 0.5 m off with a 1 deg heading correction: no turn on the spot (whose
+    protective field is the circle it may sweep), the yaw eases along the drive, and the
+    move ends at the goal; a 10 deg correction still turns first."""
+    start = (5.0, 5.0, 0.0)
+    goal = (5.0 - 0.5 * math.cos(math.radians(1)), 5.0 - 0.5 * math.sin(math.radians(1)), 0.0)
+    plan = bd.plan_move(MoveToPosition(1, *goal), start, t0=0.0)
+    assert plan.reverse and abs(plan.turn1) == pytest.approx(math.radians(1))
+    profile = bd.MoveProfile(plan)
+    assert profile.durations[0] == 0.0 and profile.phase_at(0.01) == bd.DRIVING
+    t = np.linspace(0.0, profile.durations[1], 200)
+    yaw = np.array([profile.sample(ti)[2] for ti in t])
+    assert np.all(np.diff(yaw) * np.sign(plan.turn1) >= -1e-12)          # monotonic, no overshoot
+    end = profile.sample(profile.duration)
+    assert end[:2] == pytest.approx(goal[:2], abs=1e-9) and wrap_angle(end[2]) == pytest.approx(0.0, abs=1e-9)
+    wide = bd.MoveProfile(bd.plan_move(MoveToPosition(2, 5.0 - 0.5, 5.0 - 0.09, 0.0), start, t0=0.0))
+    assert wide.durations[0] > 0.0 and wide.phase_at(0.01) == bd.TURNING

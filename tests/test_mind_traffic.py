@@ -652,3 +652,29 @@ def test_negotiations_are_handled_once_and_step_is_pure():
     assert not any(dict(f).get("action") == "yield" for _, _, f in out2)
     # Pure: same inputs, same outputs.
     assert tr.step(tr.TrafficState(), me, (peer,), [propose], 0.1, params) == (state, d1, out1)
+
+
+def test_a_winner_held_on_its_way_round_backs_straight_off():
+    """paper_factory seed 23, 176 s (moved to this floor): the winner's way round the
+    loser and the loser's side step were each held by the protective field, the two robots
+    1 m apart, for 1600 s; neither waited, so no deadlock was seen.  Both held still with
+    somewhere to go is a deadlock whatever each tries, and the winner then backs straight
+    off (no turn), away from the loser, to make room for both."""
+    params = tr.TrafficParams(horizon=2.5, hold_margin=0.05, pass_clearance=0.05)   # the mind's
+    a = Bot("troca_1", 5.84, 5.72, [(7.33, 5.25), (7.33, 4.65)], created_at=8.0, request_id=8, theta=-0.31)
+    b = Bot("troca_3", 6.0, 4.74, [(6.0, 5.25), (-0.33, 7.25)], created_at=14.0, request_id=14,
+            theta=-math.pi / 2)
+    poses = [(bot.x, bot.y, bot.theta) for bot in (a, b)]
+
+    def held(bots, t):                     # whatever they are told, neither gets anywhere
+        for bot, (x, y, theta) in zip(bots, poses):
+            bot.x, bot.y, bot.theta, bot.moving = x, y, theta, False
+        return a.actions[-1] == tr.STEP_ASIDE and a.notes[-1].startswith("deadlock")
+    run([a, b], params=params, grid=open_floor(), t_max=30.0, until=held)
+    assert a.state.deadlocks == 1 and a.notes[-1] == "deadlock: backing off for troca_3"
+    assert tr.DETOUR in a.actions                  # it had tried the way round first
+    target, d = a.state.retreat, math.hypot(5.84 - 6.0, 5.72 - 4.74)
+    assert target.reverse and target.target[2] == pytest.approx(-0.31)
+    back = (5.84 - target.target[0], 5.72 - target.target[1])
+    assert back[0] * math.sin(-0.31) - back[1] * math.cos(-0.31) == pytest.approx(0.0, abs=1e-9)   # straight back
+    assert math.hypot(target.target[0] - 6.0, target.target[1] - 4.74) > d

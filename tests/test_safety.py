@@ -16,8 +16,8 @@ def driving(heading=0.0, speed=1.0):
     return np.array([sf.DRIVING, heading, speed])
 
 
-def turning(heading=0.0):
-    return np.array([sf.TURNING, heading, 0.0])
+def turning(heading=0.0, angle=math.pi):
+    return np.array([sf.TURNING, heading, angle])
 
 
 def state(x, y, yaw=0.0):
@@ -61,6 +61,23 @@ def test_turning_field_is_the_swept_circle():
     r = np.hypot(field[:, 0] - 2.0, field[:, 1] - 3.0)
     assert r == pytest.approx(np.full(len(field), geo.FOOTPRINT_RADIUS + sf.TURN_MARGIN))
     assert len(field) >= 8
+
+
+def test_a_small_turn_fields_only_what_its_corners_sweep():
+    """A 1 deg turn is fielded by the footprint grown by the arc its corners travel, not by
+    the whole circle a half turn sweeps: a robot standing 0.15 m beside the base leaves it
+    free to make the small turn and stops the half turn."""
+    small = sf.protective_field(0.0, 0.0, turning(angle=math.radians(1)), yaw=math.radians(30))
+    grow = sf.TURN_MARGIN + geo.FOOTPRINT_RADIUS * math.radians(1)
+    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
+    along, across = small @ [c, s], small @ [-s, c]
+    assert along.max() == pytest.approx(geo.BASE_LENGTH / 2 + grow)
+    assert across.max() == pytest.approx(geo.BASE_WIDTH / 2 + grow)
+    beside = [state(0.0, 0.0), state(0.0, -(geo.BASE_WIDTH + 0.15))]
+    assert sf.field_violations(beside, [turning(0.0, math.radians(1)), IDLE]) == [False, False]
+    assert sf.field_violations(beside, [turning(0.0, math.pi), IDLE]) == [True, False]
+    wide = sf.protective_field(0.0, 0.0, turning(angle=sf.FULL_SWEEP))
+    assert np.hypot(wide[:, 0], wide[:, 1]) == pytest.approx(np.full(len(wide), geo.FOOTPRINT_RADIUS + sf.TURN_MARGIN))
 
 
 def test_robot_ahead_inside_the_field_stops_behind_does_not():

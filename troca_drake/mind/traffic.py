@@ -49,12 +49,17 @@ Protocol (``step``, one robot, one call per mind cycle)
     lower-priority robot then makes room as in a deadlock (back off, else step aside):
     a winner that says it moves but does not is held, by its protective field or a person;
   * both robots stopped with a path for ``deadlock_timeout`` s while one waits for
-    the other: a deadlock, counted once per conflict in ``TrafficState.deadlocks``;
+    the other, or tries to get round or out of its way and is held there: a
+    deadlock, counted once per conflict in ``TrafficState.deadlocks``;
     the lower-priority robot breaks it by routing round the standing winner to its own
     next waypoint (``detour_target``; dropped if the winner moves off), else by backing
     straight off (``back_off_target``: no turn, which the other robot this close would
     block) or, with no room behind, by stepping aside, and tries again every
     ``deadlock_timeout`` while it lasts;
+  * a robot held still on its way round a standing peer for ``deadlock_timeout`` s
+    (each one's turn stopped by the protective field, the other this near) backs straight
+    off from it (``TrafficState.retreat``: no turn, the point may lie on the peer's path),
+    a deadlock too, and plans its way round anew from there;
   * a side step or back-off for one peer keeps clear of the other robots heard too;
   * the higher-priority robot whose next waypoint lies beyond a yielding robot that has
     stood on the way for ``detour_after`` s routes round it (``detour_target``: A* on
@@ -470,6 +475,8 @@ class TrafficState:
     detour: Decision | None = None # the detour under way (its Decision), kept until reached or timed out
     detour_since: float = -1.0
     detour_from: tuple = ()        # (x, y) where the detour began
+    retreat: Decision | None = None  # a straight back-off of my own from a held detour (below)
+    held_since: float = -1.0       # I stand still with a detour or retreat under way since, -1 when not
     deadlocks: int = 0             # deadlocks detected
     detours: int = 0               # detours planned
     forfeits: int = 0              # forfeits sent
@@ -592,12 +599,14 @@ def side_step_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = T
 
 
 def back_off_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = TrafficParams(),
-                    grid: OccupancyGrid | None = None, others: tuple = ()) -> Decision | None:
+                    grid: OccupancyGrid | None = None, others: tuple = (),
+                    clear_of_path: bool = True) -> Decision | None:
     """Where to back off to break a deadlock (two robots stopped close, each on the
     other's way): straight back along my heading, keeping it, to the nearest point (every
     side_step_increment m, up to back_max) that is free, in line of sight, and as clear of
     the peer and its path as a side step's target, and of the ``others`` (side_step_target).
-    None if none.
+    None if none.  ``clear_of_path=False`` asks only for room to turn: the point may lie on
+    the peer's path (a winner backing off along it, which it then leaves by a detour).
 
     Straight back, because the base then drives backwards without turning: a turn in
     place sweeps a circle that the other robot, this close, is inside of, and the
@@ -614,7 +623,7 @@ def back_off_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = Tr
         k += 1
         if math.hypot(target[0] - peer.x, target[1] - peer.y) < room:
             continue
-        if len(theirs) > 1 and _polyline_distance(target, theirs)[0] < room:
+        if clear_of_path and len(theirs) > 1 and _polyline_distance(target, theirs)[0] < room:
             continue
         if not _free(grid, target) or not _sight(grid, (me.x, me.y), target):
             continue
@@ -742,6 +751,12 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
     if detour is not None and (math.hypot(me.x - detour.target[0], me.y - detour.target[1]) <= 2 * params.aside_tolerance
                                or t - detour_since >= params.detour_timeout):
         detour = None                  # reached (the errand goes on from there) or given up
+    retreat = state.retreat
+    held = (detour is not None or retreat is not None) and not me.moving
+    held_since = (state.held_since if state.held_since >= 0 else t) if held else -1.0
+    if retreat is not None and (math.hypot(me.x - retreat.target[0], me.y - retreat.target[1])
+                                <= params.aside_tolerance or (held and t - held_since >= params.deadlock_timeout)):
+        retreat, held_since = None, -1.0   # backed off (or held there too): the errand goes on
     if detour is not None:
         # What I tell the others is the way round, so the robot I pass sees it is out of my way.
         me = replace(me, waypoints=_ahead(detour_from, detour.via + (detour.target[:2],), me.xy)[:MAX_WAYPOINTS])
@@ -834,8 +849,12 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
                     aside = replace(target, conflict=kind, note=f"out of {p.name}'s way: {target.note}")
                     act, note = STEP_ASIDE, aside.note
         n = replace(n, wait_since=(n.wait_since if n.wait_since >= 0 else t) if act == WAIT else -1.0)
-        # Deadlock: both stopped with somewhere to go, one waiting for the other.
-        stopped = act == WAIT and not me.moving and not p.moving and bool(me.waypoints) and bool(p.waypoints)
+        # Deadlock: both stopped with somewhere to go, one waiting for the other or trying to
+        # get round or out of its way and held there (paper_factory seed 23: a winner's detour
+        # and a loser's side step, each turn stopped by the protective field with the other
+        # 1 m off, stood for 1600 s).  A robot at work on its errand (GO) is not stuck.
+        stopped = act in (WAIT, DETOUR, STEP_ASIDE) and not me.moving and not p.moving \
+            and bool(me.waypoints) and bool(p.waypoints)
         n = replace(n, stopped_since=(n.stopped_since if n.stopped_since >= 0 else t) if stopped else -1.0)
         # Counted once per conflict; broken again every deadlock_timeout while it lasts (a
         # robot that found no room may find some once the other has moved or turned).
@@ -888,10 +907,25 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
     live = {n.peer for n in negotiations if n.aside}
     if aside is not None and aside.peer not in live:
         aside = None
+    passed = next((q for q in fresh if detour is not None and q.name == detour.peer), None)
+    if passed is not None and not passed.moving and held_since >= 0 and t - held_since >= params.deadlock_timeout:
+        # Held on my way round a robot that stands too (paper_factory seed 23: each one's turn
+        # stopped by the protective field with the other 1 m off, for 1600 s, the detour
+        # planned anew every detour_timeout): a deadlock, which I break by backing straight
+        # off (no turn), away from it, until a turn clears it; the way round is planned
+        # anew from there, and the other robot has room too.
+        if not any(n.peer == passed.name and n.deadlock for n in negotiations):
+            deadlocks += 1
+        target = back_off_target(me, passed, params, grid, others(passed), clear_of_path=False)
+        detour, held_since = None, t
+        if target is not None:
+            retreat = replace(target, note=f"deadlock: {target.note}")
     if detour is not None:
         # Kept to its end (or its timeout) even once the conflict is gone: going round the
         # peer is what ends it, and the straight way would bring it back.
         decisions.append(detour)
+    if retreat is not None:
+        decisions.append(retreat)
     decision = Decision(GO, note="clear")
     for d in decisions:
         if SEVERITY[d.action] > SEVERITY[decision.action]:
@@ -899,6 +933,7 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
     state = replace(state, negotiations=tuple(negotiations), deadlocks=deadlocks, forfeits=forfeits,
                     forfeits_heard=heard_forfeits, proposals=proposals, yields=yields, aside=aside,
                     detour=detour, detour_since=detour_since if detour is not None else -1.0, detours=detours,
+                    retreat=retreat, held_since=held_since,
                     detour_from=detour_from if detour is not None else (),
                     decision=decision.action)
     return state, decision, tuple(out)

@@ -14,7 +14,8 @@ Ports:
            protective_stop (1: 1.0 while the S300 protective field is violated)
   outputs  desired_state (6), move_feedback (abstract ActionFeedback),
            motion_intent (3: phase 0 idle / 1 turning / 2 driving, heading rad,
-           planned speed m/s) for the protective field,
+           planned speed m/s, or while turning the turn's angle rad) for the
+           protective field,
            odometry (3: x, y, theta in the odometry frame, which starts at the
            robot's initial pose)
 """
@@ -49,6 +50,11 @@ BLOCKED_TIMEOUT = 30.0  # s
 # Goals at most this far behind the robot are reached driving backwards.
 REVERSE_MAX = 1.0  # m
 REVERSE_SPEED = 0.3  # m/s, backwards (the rear scanner's field covers it)
+# A first turn this small is steered along the drive (the yaw eases to the drive's as
+# the base goes straight, slipping sideways by at most sin 3 deg of its speed), not
+# turned on the spot: a 1 deg turn before backing off from a robot 1 m away put the
+# base in its turning field, which that robot held (paper_factory seed 23).
+STEER_TURN = math.radians(3.0)  # rad
 
 
 @value_type
@@ -141,8 +147,9 @@ class MoveProfile:
     def __init__(self, plan: MovePlan):
         self.plan = plan
         turn = (geo.MAX_YAW_RATE, geo.MAX_YAW_ACCEL, geo.MAX_YAW_JERK)
+        self.steered = plan.distance > 0 and abs(plan.turn1) <= STEER_TURN
         self.phases = [
-            Profile1D(plan.turn1, *turn) if abs(plan.turn1) > 1e-9 else None,
+            Profile1D(plan.turn1, *turn) if abs(plan.turn1) > 1e-9 and not self.steered else None,
             Profile1D(plan.distance, REVERSE_SPEED if plan.reverse else geo.MAX_SPEED, geo.MAX_ACCEL,
                       geo.MAX_JERK) if plan.distance > 0 else None,
             Profile1D(plan.turn2, *turn) if abs(plan.turn2) > 1e-9 else None,
@@ -174,6 +181,9 @@ class MoveProfile:
         s -= d1
         if s < d2:
             p, v = self.phases[1].at_time(s)
+            if self.steered:
+                k = plan.turn1 / plan.distance
+                return np.array([x0 + c * p, y0 + sn * p, yaw0 + k * p, c * v, sn * v, k * v])
             return np.array([x0 + c * p, y0 + sn * p, yaw_heading, c * v, sn * v, 0.0])
         s -= d2
         xe, ye = x0 + c * plan.distance, y0 + sn * plan.distance
@@ -289,7 +299,8 @@ class BaseDriver(LeafSystem):
             np.array([base[0], base[1], base[2], float((counter + 2) % self._noise.size)]))
 
     def intent(self, mode: BaseDriverState) -> np.ndarray:
-        """[phase, heading, planned speed] of the running plan, held while it is paused."""
+        """[phase, heading, planned speed] of the running plan, held while it is paused;
+        while turning, the turn's whole angle (rad) in place of the speed."""
         if mode.plan is None:
             return np.zeros(3)
         profile = self.profile(mode.plan)
@@ -297,6 +308,8 @@ class BaseDriver(LeafSystem):
         speed = 0.0
         if phase == DRIVING:
             speed = abs(profile.phases[1].at_time(mode.progress - profile.durations[0])[1])
+        elif phase == TURNING:
+            speed = abs(mode.plan.turn1 if mode.progress < profile.durations[0] else mode.plan.turn2)
         return np.array([float(phase), mode.plan.heading, speed])
 
     def step(self, t: float, mode: BaseDriverState, command, base: np.ndarray, battery: float,

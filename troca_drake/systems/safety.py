@@ -12,11 +12,15 @@ are switched by the commanded motion: while driving, a rectangle ahead of the
 base in its direction of travel, as wide as the base plus a margin and as long
 as the distance needed to stop plus an EN ISO 13855 style supplement,
 v * T_response + v^2 / (2 a) + Z, with v never below a creep speed so a paused
-robot keeps its field; while turning in place, the circle it sweeps.
+robot keeps its field; while turning in place, what the turn sweeps: the circle of
+the footprint's corners, or for a turn of less than FULL_SWEEP the footprint grown by
+the arc its corners travel (a 1 deg correction before a straight back-off swept the
+whole circle, and a robot 1 m off held it there for good).
 
 Ports:
   inputs   <robot>.base_state (6) and <robot>.motion_intent (3: phase, heading,
-           planned speed) per robot; human_poses (2 x people: x, y of each person)
+           planned speed, or the turn's angle while turning) per robot; human_poses
+           (2 x people: x, y of each person)
   outputs  <robot>.protective_stop (1: 1.0 while the field is violated), from state
 """
 
@@ -38,6 +42,7 @@ FIELD_SUPPLEMENT = 0.25   # m, fixed supplement beyond the stopping distance
 FIELD_MARGIN = 0.10       # m, each side of the base
 CREEP_SPEED = 0.3         # m/s: the smallest speed a driving field is sized for
 TURN_MARGIN = 0.10        # m beyond the footprint circle while turning
+FULL_SWEEP = math.pi / 3  # rad: a turn this large is fielded by the whole circle it may sweep
 IDLE, TURNING, DRIVING = 0, 1, 2
 
 
@@ -45,8 +50,9 @@ def field_length(speed: float) -> float:
     return speed * RESPONSE_TIME + speed * speed / (2 * BRAKE_DECEL) + FIELD_SUPPLEMENT
 
 
-def protective_field(x: float, y: float, intent: np.ndarray) -> np.ndarray | None:
-    """The field polygon of a base at (x, y) with motion intent [phase, heading, speed]."""
+def protective_field(x: float, y: float, intent: np.ndarray, yaw: float = 0.0) -> np.ndarray | None:
+    """The field polygon of a base at (x, y, yaw) with motion intent [phase, heading, speed]
+    (while turning, [phase, heading, |turn angle|])."""
     phase, heading, speed = int(intent[0]), float(intent[1]), float(intent[2])
     if phase == DRIVING:
         length = field_length(max(speed, CREEP_SPEED))
@@ -54,6 +60,9 @@ def protective_field(x: float, y: float, intent: np.ndarray) -> np.ndarray | Non
         cx = x + math.cos(heading) * (front + length / 2)
         cy = y + math.sin(heading) * (front + length / 2)
         return rectangle(cx, cy, heading, length, geo.BASE_WIDTH + 2 * FIELD_MARGIN)
+    if phase == TURNING and speed < FULL_SWEEP:
+        grow = TURN_MARGIN + geo.FOOTPRINT_RADIUS * speed     # no corner moves farther than this
+        return rectangle(x, y, yaw, geo.BASE_LENGTH + 2 * grow, geo.BASE_WIDTH + 2 * grow)
     if phase == TURNING:
         r = geo.FOOTPRINT_RADIUS + TURN_MARGIN
         angles = np.linspace(0, 2 * math.pi, 16, endpoint=False)
@@ -84,7 +93,7 @@ def field_violations(states: list[np.ndarray], intents: list[np.ndarray],
         return prints[j]
     stops = []
     for i, (s, intent) in enumerate(zip(states, intents)):
-        field = protective_field(float(s[0]), float(s[1]), intent)
+        field = protective_field(float(s[0]), float(s[1]), intent, float(s[2]))
         hit = False
         if field is not None:
             reach = float(np.max(np.hypot(field[:, 0] - s[0], field[:, 1] - s[1])))
