@@ -29,7 +29,7 @@ warehouse:
       pose: [8.0, 9.75, -90.0]
       length: 4.0
       depth: 0.5
-      levels: [0.15, 0.40, 0.65]
+      levels: [0.12, 0.39, 0.66]
       slots_per_level: 3
       first_tag: 10
 

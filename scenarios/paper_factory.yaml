@@ -58,18 +58,18 @@ warehouse:
   shelves:
     # North row: backs on the north wall, faces south into the aisle.
     - {name: shelf_n1, pose: [20.0, 24.75, -90.0], length: 4.0, depth: 0.5,
-       levels: [0.15, 0.40, 0.65], slots_per_level: 3, first_tag: 100}
+       levels: [0.12, 0.39, 0.66], slots_per_level: 3, first_tag: 100}
     - {name: shelf_n2, pose: [25.0, 24.75, -90.0], length: 4.0, depth: 0.5,
-       levels: [0.15, 0.40, 0.65], slots_per_level: 3, first_tag: 110}
+       levels: [0.12, 0.39, 0.66], slots_per_level: 3, first_tag: 110}
     - {name: shelf_n3, pose: [30.0, 24.75, -90.0], length: 4.0, depth: 0.5,
-       levels: [0.15, 0.40, 0.65], slots_per_level: 3, first_tag: 120}
+       levels: [0.12, 0.39, 0.66], slots_per_level: 3, first_tag: 120}
     # South row: faces north into the same aisle (faces 4.5 m apart).
     - {name: shelf_s1, pose: [20.0, 19.75, 90.0], length: 4.0, depth: 0.5,
-       levels: [0.15, 0.40, 0.65], slots_per_level: 3, first_tag: 130}
+       levels: [0.12, 0.39, 0.66], slots_per_level: 3, first_tag: 130}
     - {name: shelf_s2, pose: [25.0, 19.75, 90.0], length: 4.0, depth: 0.5,
-       levels: [0.15, 0.40, 0.65], slots_per_level: 3, first_tag: 140}
+       levels: [0.12, 0.39, 0.66], slots_per_level: 3, first_tag: 140}
     - {name: shelf_s3, pose: [30.0, 19.75, 90.0], length: 4.0, depth: 0.5,
-       levels: [0.15, 0.40, 0.65], slots_per_level: 3, first_tag: 150}
+       levels: [0.12, 0.39, 0.66], slots_per_level: 3, first_tag: 150}
 
 chargers:
   # Dock poses: the robot faces the wall; the station stands between them.

@@ -426,12 +426,17 @@ def test_scene_tags_repose_moving_geometry_from_their_frames(tag_cache):
     assert np.abs(occluders.centres[:, :2] - [1.3, -0.7]).max() < 1.5    # posed with the robot, not at the origin
 
 
-def test_every_shelf_slot_tag_is_read_on_its_shelf_pass():
-    """The Exploration codelet's inventory pass reads every slot tag of the shelf it drives
-    along, the lowest level too (its tag once reached into the floor, which hid it)."""
+def test_every_shelf_slot_is_checked_on_its_shelf_pass():
+    """The Exploration codelet's inventory pass along a shelf puts every slot of it in close
+    view (mind/perception.locations_viewed: its tag read, and a package standing there in
+    clear view of the cameras), empty or not.  It once checked only the top level: the
+    lowest level's tags reached into the floor, which hid them, and the lip of the level
+    above hid the package face below it (levels 0.25 m apart, and the check asked for the
+    tag's white border too)."""
     from troca_drake import paths
-    from troca_drake.factory import build
+    from troca_drake.factory import build, static_map
     from troca_drake.mind.multistep import shelf_passes
+    from troca_drake.mind.perception import FactoryMap, locations_viewed
     from troca_drake.scenario import load_scenario, locations
 
     scenario = load_scenario(str(paths.SCENARIOS / "paper_factory.yaml"))
@@ -440,16 +445,16 @@ def test_every_shelf_slot_tag_is_read_on_its_shelf_pass():
     context = factory.diagram.CreateDefaultContext()
     plant_context = factory.plant.GetMyMutableContextFromRoot(context)
     base = factory.robots["troca_1"].handles.base
-    slots = {loc.tag: loc.name for loc in locations(scenario) if loc.kind == "shelf_slot"}
-    fmap = types.SimpleNamespace(locations={loc.name: loc for loc in locations(scenario)})
+    fmap = FactoryMap.from_scenario(scenario, "troca_1", static_map(scenario))
+    slots = {loc.name for loc in locations(scenario) if loc.kind == "shelf_slot"}
     for shelf, start, end in shelf_passes(fmap):
-        read = set()
-        for f in np.linspace(0.0, 1.0, 9):
+        viewed = set()
+        for f in np.linspace(0.0, 1.0, 11):
             pose = np.array(start) + f * (np.array(end) - np.array(start))
             factory.plant.SetPositions(plant_context, base, pose)
             after = context.Clone()
             factory.diagram.CalcForcedUnrestrictedUpdate(context, after.get_mutable_state())
             detections = detector.GetMyContextFromRoot(after).get_abstract_state(0).get_value()
-            read |= {slots[d.id] for d in detections.left + detections.right if d.id in slots}
-        expected = {name for name in slots.values() if name.startswith(shelf + ".")}
-        assert expected <= read, f"{shelf}: the pass never reads {sorted(expected - read)}"
+            viewed |= {name for name, _ in locations_viewed(detections, tuple(pose), fmap)}
+        expected = {name for name in slots if name.startswith(shelf + ".")}
+        assert expected <= viewed, f"{shelf}: the pass never checks {sorted(expected - viewed)}"

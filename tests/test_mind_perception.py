@@ -124,10 +124,13 @@ def test_a_location_in_close_view_for_three_frames_is_checked(fmap):
     near, far = (gx - 0.5, gy - 2.4, math.radians(30)), (gx - 0.5, gy - 4.5, math.radians(30))
     assert pc.locations_viewed(location_tag_seen(fmap, name, near).value, near, fmap) == ((name, 0),)
     assert pc.locations_viewed(location_tag_seen(fmap, name, far).value, far, fmap) == ()
-    # From 1.3 m the lip of the level above hides the top of a package's front tag (the
-    # geometric camera does not detect it there either): no check.
+    # From 1.3 m the lip of the level above hides the white border above a package's marker,
+    # not the marker (the geometric camera reads it there too): checked.  From 0.8 m it hides
+    # the marker's top: no check.
     close = (gx - 0.5, gy - 1.3, math.radians(30))
-    assert pc.locations_viewed(location_tag_seen(fmap, name, close).value, close, fmap) == ()
+    assert pc.locations_viewed(location_tag_seen(fmap, name, close).value, close, fmap) == ((name, 0),)
+    closer = (gx - 0.3, gy - 0.8, math.radians(30))
+    assert pc.locations_viewed(location_tag_seen(fmap, name, closer).value, closer, fmap) == ()
     # A package standing there is matched to the location from the two tags of one frame, even
     # when SLAM's position is off by 30 cm (the association from world positions would fail).
     seen = location_tag_seen(fmap, name, near, package=300).value

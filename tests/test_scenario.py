@@ -212,7 +212,7 @@ def test_overrides_top_level_nested_and_list_index():
     assert s.duration == 5.0 and s.seed == 3 and s.output.replay_fps == 2.0
     assert s.robots[0].battery.initial == 0.2 and s.robots[0].battery.capacity_wh == 960.0
     assert s.robots[0].pose == [6.0, 6.0, 90.0] and s.name == "3"
-    assert s.warehouse.shelves[0].levels == [0.15, 0.40, 0.62]
+    assert s.warehouse.shelves[0].levels == [0.12, 0.39, 0.62]
     assert s.cells[0].spots[1].name == "a_out", "the rest of the file is untouched"
 
 
@@ -296,11 +296,11 @@ MALFORMED = {
         "location: shelf_1.L0S0,", "location: a_in,",
         ["packages[1].location: location 'a_in' already holds packages[0]"]),
     "slot out of reach": (
-        "levels: [0.15, 0.40, 0.65]", "levels: [0.15, 0.40, 1.6]",
+        "levels: [0.12, 0.39, 0.66]", "levels: [0.12, 0.39, 1.6]",
         ["warehouse.shelves[0].levels[2]: slot shelf_1.L2S0 is out of the UR5's reach",
          "1.72 m", "reachable"]),
     "slot tags below the floor": (
-        "levels: [0.15, 0.40, 0.65]", "levels: [0.10, 0.35, 0.60]",
+        "levels: [0.12, 0.39, 0.66]", "levels: [0.10, 0.35, 0.60]",
         ["warehouse.shelves[0].levels[0]: the slot tags sit on a 0.12 m lip", "below the floor",
          "must be >= 0.12 m, got 0.1"]),
     "spot tag below the floor": (

@@ -73,7 +73,7 @@ class Shelf:
     pose: list[float] = dc.field(default_factory=list)
     length: float = 2.0           # m, along the face
     depth: float = 0.5            # m
-    levels: list[float] = dc.field(default_factory=lambda: [0.15, 0.40, 0.65])  # slot surface heights, m
+    levels: list[float] = dc.field(default_factory=lambda: [0.12, 0.39, 0.66])  # slot surface heights, m
     slots_per_level: int = 3
     first_tag: int = -1           # slot tags: first_tag + level * slots_per_level + index
 
@@ -954,7 +954,7 @@ def _check_shapes(s: Scenario) -> None:
             sp = f"{path}.spots[{j}]"
             _check_pose(spot.pose, f"{sp}.pose")
             _check_positive(spot.height, f"{sp}.height", " (m)")
-            if spot.height - SPOT_TAG_DROP < MIN_TAG_HEIGHT:
+            if spot.height - SPOT_TAG_DROP < MIN_TAG_HEIGHT - 1e-9:
                 _fail(f"{sp}.height", f"the spot's tag hangs {SPOT_TAG_DROP} m below its table top and "
                       f"would reach below the floor: the height must be >= "
                       f"{SPOT_TAG_DROP + MIN_TAG_HEIGHT:.2f} m, got {spot.height}")
@@ -980,7 +980,7 @@ def _check_shapes(s: Scenario) -> None:
         for k, height in enumerate(shelf.levels):
             if not (_number(height) and height >= 0):
                 _fail(f"{path}.levels[{k}]", f"must be a height >= 0 m, got {height}")
-            if height - SHELF_LIP / 2 < MIN_TAG_HEIGHT:
+            if height - SHELF_LIP / 2 < MIN_TAG_HEIGHT - 1e-9:
                 _fail(f"{path}.levels[{k}]", f"the slot tags sit on a {SHELF_LIP} m lip below the level and "
                       f"would reach below the floor, where no camera reads them: a level must be >= "
                       f"{SHELF_LIP / 2 + MIN_TAG_HEIGHT:.2f} m, got {height}")

@@ -339,11 +339,13 @@ _TAG_SAMPLES = np.array([(u, v) for u in (-1.0, 0.0, 1.0) for v in (-1.0, 0.0, 1
 
 def _structure_hides(p_WC: np.ndarray, tag, boxes) -> bool:
     """Does a box of `boxes` cross a line of sight from the camera at p_WC to the centre,
-    corners or edge midpoints of the upright tag at (x, y, z, facing yaw)?"""
+    corners or edge midpoints of the black marker of the upright tag at (x, y, z, facing
+    yaw)?  The marker's, as the cameras' own occlusion test (systems/camera.py): a lip
+    that hides only the white border above it does not keep the tag from being read."""
     if not boxes:
         return False
     x, y, z, yaw = tag
-    half = PACKAGE_TAG_SIDE / 2
+    half = _MARKER / 2
     across = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
     points = np.array([x, y, z]) + half * (_TAG_SAMPLES[:, :1] * across + _TAG_SAMPLES[:, 1:] * (0.0, 0.0, 1.0))
     # Stop 5 mm short: the tag stands proud of the package face, and the lip of its own
