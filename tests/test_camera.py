@@ -428,33 +428,13 @@ def test_scene_tags_repose_moving_geometry_from_their_frames(tag_cache):
 
 def test_every_shelf_slot_is_checked_on_its_shelf_pass():
     """The Exploration codelet's inventory pass along a shelf puts every slot of it in close
-    view (mind/perception.locations_viewed: its tag read, and a package standing there in
-    clear view of the cameras), empty or not.  It once checked only the top level: the
-    lowest level's tags reached into the floor, which hid them, and the lip of the level
-    above hid the package face below it (levels 0.25 m apart, and the check asked for the
-    tag's white border too)."""
+    view (troca_drake.shelf_checks), empty or not.  It once checked only the top level and
+    a few of the middle one (22 of 54 slots): the lowest level's tags reached into the
+    floor, which hid them, and the lip of the level above hid the package face below it
+    (levels 0.25 m apart, and the check asked for the tag's white border too)."""
     from troca_drake import paths
-    from troca_drake.factory import build, static_map
-    from troca_drake.mind.multistep import shelf_passes
-    from troca_drake.mind.perception import FactoryMap, locations_viewed
-    from troca_drake.scenario import load_scenario, locations
+    from troca_drake.scenario import load_scenario
+    from troca_drake.shelf_checks import pass_checks
 
-    scenario = load_scenario(str(paths.SCENARIOS / "paper_factory.yaml"))
-    factory = build(scenario, controller="none")
-    detector = next(s for s in factory.diagram.GetSystems() if isinstance(s, camera.GeometricTagDetector))
-    context = factory.diagram.CreateDefaultContext()
-    plant_context = factory.plant.GetMyMutableContextFromRoot(context)
-    base = factory.robots["troca_1"].handles.base
-    fmap = FactoryMap.from_scenario(scenario, "troca_1", static_map(scenario))
-    slots = {loc.name for loc in locations(scenario) if loc.kind == "shelf_slot"}
-    for shelf, start, end in shelf_passes(fmap):
-        viewed = set()
-        for f in np.linspace(0.0, 1.0, 11):
-            pose = np.array(start) + f * (np.array(end) - np.array(start))
-            factory.plant.SetPositions(plant_context, base, pose)
-            after = context.Clone()
-            factory.diagram.CalcForcedUnrestrictedUpdate(context, after.get_mutable_state())
-            detections = detector.GetMyContextFromRoot(after).get_abstract_state(0).get_value()
-            viewed |= {name for name, _ in locations_viewed(detections, tuple(pose), fmap)}
-        expected = {name for name in slots if name.startswith(shelf + ".")}
-        assert expected <= viewed, f"{shelf}: the pass never checks {sorted(expected - viewed)}"
+    for shelf, (checked, slots) in pass_checks(load_scenario(str(paths.SCENARIOS / "paper_factory.yaml"))).items():
+        assert len(slots) == 9 and checked == slots, f"{shelf}: the pass never checks {sorted(slots - checked)}"
