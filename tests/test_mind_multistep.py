@@ -269,6 +269,13 @@ def test_making_way_for_a_waiting_person_drives_straight_back_without_a_turn(gri
     assert plan.purpose == "making way for a human"
     move = plan.steps[0]
     assert (move.param("x"), move.param("y"), move.param("theta")) == pytest.approx((target[0], 5.0, 0.0))
+    # A person coming up while the retreat drives stops it: the plain stop again (paper_factory
+    # seed 13, 716 s: the retreat's turn swung a corner to 0.98 m of a person who had come up).
+    up = replace(later, time=ms.RETREAT_AFTER + 0.5, obstacles=(replace(person, y=person.y - 0.3),),
+                 closest_human_distance=0.6)
+    out_up, memory_up = ms.avoid_collision_proc({**CALM, "percept": MemoryObject("Percept", up),
+                                                 "executive_plan": MemoryObject("Plan", plan, 1.0)}, memory, params)
+    assert out_up["plan"].value.purpose == "waiting for a human to pass" and memory_up.note == "human"
     # Backed off, the person still waits: after RETREAT_AFTER more, back off again (not before).
     there = replace(later, x=target[0], closest_human_distance=1.1)
     out, memory = ms.avoid_collision_proc({**CALM, "percept": MemoryObject("Percept", replace(there, time=ms.RETREAT_AFTER + 1))},

@@ -65,6 +65,7 @@ ASK_AFTER = 60.0              # s of a human-care stop before asking an operator
 RETREAT_AFTER = 15.0          # s of a stop with the person standing still before backing off from them
 RETREAT_STEP = 1.0            # m, at most
 RETREAT_GAIN = 0.05           # m of room a retreat must add to be worth driving
+REVERSE_SPARE = 0.25          # m a backward retreat stays short of the base's reverse reach
 STILL_SPEED = 0.1             # m/s
 SECURITY_DISTANCE = 1.0       # m, HumanCare: stop while a human is this close (scenario mind.security_distance)
 CLEAR_MARGIN = 0.3            # m, resume only once the human is this much farther
@@ -553,10 +554,12 @@ def retreat_from_humans(p: Percept, humans, grid: OccupancyGrid, static=None) ->
     best, best_gap = None, now + RETREAT_GAIN
     for k in (1.0, 0.75, 0.5, 0.25):
         for sign in (-1.0, 1.0):
-            # Backwards a little short of the base's reverse reach: the driver plans from the
-            # true pose, a few cm off the SLAM one, and drives a goal beyond its reach forwards,
-            # turning 180 degrees on the spot there and back (troca_1, paper_factory 465 s).
-            step = min(k * RETREAT_STEP, REVERSE_MAX - 0.05) if sign < 0 else k * RETREAT_STEP
+            # Backwards well short of the base's reverse reach: the driver plans from the true
+            # pose, off the SLAM one, and drives a goal beyond its reach forwards, turning 180
+            # degrees on the spot there and back (troca_1, paper_factory 465 s; with 5 cm to
+            # spare, seed 13 at 704 s was 13 cm off, and the turn back swung a corner to 0.98 m
+            # of a person who had come up meanwhile).
+            step = min(k * RETREAT_STEP, REVERSE_MAX - REVERSE_SPARE) if sign < 0 else k * RETREAT_STEP
             target = (p.x + sign * step * c, p.y + sign * step * s)
             g = gap((target[0], target[1], p.theta))
             if not (g > best_gap + 1e-9 and grid.is_free(grid.cell_of(*target))
@@ -599,10 +602,11 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
     executing = inputs.get("executive_plan")
     goal = move_goal(executing.value if isinstance(executing, MemoryObject) and isinstance(executing.value, Plan)
                      else None, inputs.get("plan_progress"))
-    if drive_urgent(human) or human_too_close(p, security_distance) \
-            or (goal is not None and turn_sweeps_near_human(p, goal, security_distance)) \
-            or (mode == "hold" and status == RUNNING_PLAN):
-        if mode != "hold" or memory.plan is None:
+    near_human = drive_urgent(human) or human_too_close(p, security_distance) \
+        or (goal is not None and turn_sweeps_near_human(p, goal, security_distance))
+    if near_human or (mode == "hold" and status == RUNNING_PLAN):
+        # A retreat's move stops too when a person comes near while it drives or turns.
+        if mode != "hold" or memory.plan is None or (near_human and memory.note == "retreated" and goal is not None):
             step = PlanStep("MoveToLocation", (("hold", True), ("label", "waiting for a human")),
                             termination=("all", ("move_succeeded", "?"),
                                          ("human_clear", security_distance + CLEAR_MARGIN)))
