@@ -33,9 +33,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--out", type=Path, help="also write the table here (markdown)")
     args = ap.parse_args()
-    path = Path(args.scenario)
-    if not path.exists():
-        path = paths.SCENARIOS / f"{args.scenario}.yaml"
+    path = paths.scenario(args.scenario)
     lines = header(f"CPU time: {path.stem}, {args.duration:g} s", "cpu_time.py", sys.argv[1:])
     lines += [f"- code: {Path(simulation.__file__).resolve().parent.parent}", "",
               "| run | load at start | build CPU s | simulate CPU s | CPU real-time factor |",

@@ -221,10 +221,7 @@ class Run:
 
 
 def load_scenario(name: str, duration: float):
-    path = Path(name)
-    if not path.exists():
-        path = paths.SCENARIOS / f"{name}.yaml"
-    return simulation.load(path, overrides=[f"duration={duration}", "sensing.camera=geometric"])
+    return simulation.load(paths.scenario(name), overrides=[f"duration={duration}", "sensing.camera=geometric"])
 
 
 def measure(scenario_name: str, case: str, controller: str, senses: bool, duration: float,

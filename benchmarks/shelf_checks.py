@@ -31,9 +31,7 @@ def main() -> None:
     ap.add_argument("--levels", nargs="*", default=[], help="comma-separated slot heights, m")
     ap.add_argument("--out", type=Path, help="also write the table here (markdown)")
     args = ap.parse_args()
-    path = Path(args.scenario)
-    if not path.exists():
-        path = paths.SCENARIOS / f"{args.scenario}.yaml"
+    path = paths.scenario(args.scenario)
     scenario = load_scenario(str(path))
     lines = header(f"Slots checked on an inventory pass: {path.stem}", "shelf_checks.py", sys.argv[1:])
     lines += ["", "| levels (m) | checked, all shelves | by level (lowest first) |", "| --- | ---: | --- |"]

@@ -95,9 +95,7 @@ def main() -> None:
     ap.add_argument("--top", type=int, default=40)
     ap.add_argument("--out", type=Path, help="also write the table here (markdown)")
     args = ap.parse_args()
-    path = Path(args.scenario)
-    if not path.exists():
-        path = paths.SCENARIOS / f"{args.scenario}.yaml"
+    path = paths.scenario(args.scenario)
     scenario = simulation.load(path, overrides=[f"duration={args.duration}", "sensing.camera=geometric"])
     timers = Timers()
     wrapped = instrument(timers)

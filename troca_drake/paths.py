@@ -13,6 +13,14 @@ SCENARIOS = ROOT / "scenarios"
 MIR100_URDF = MODELS / "mir100" / "mir100.urdf"
 UR5_URDF = MODELS / "ur5" / "ur5.urdf"
 
+
+
+def scenario(name_or_path) -> Path:
+    """A scenario file: the path as given when it exists, else scenarios/<name>.yaml."""
+    path = Path(name_or_path)
+    return path if path.exists() else SCENARIOS / f"{name_or_path}.yaml"
+
+
 if not MIR100_URDF.exists():  # a non-editable install copies the package without models/
     raise ImportError(f"troca_drake cannot find its robot models at {MODELS}: install it from the "
                       "repository in editable mode (pip install -e .)")
