@@ -109,6 +109,35 @@ def test_unexplained_flags_box_not_on_map_only():
     assert unexplained(np.zeros((0, 2)), grid, 0.2).shape == (0,)
 
 
+def test_align_to_map_undoes_a_small_pose_error_and_refuses_a_large_one():
+    # A room corner: walls x in [4.9, 5.1] and y in [3.9, 4.1] (x < 5); the robot at (3, 2).
+    grid = grid_from_polygons([10.0, 6.0], [np.array([[4.9, 0], [5.1, 0], [5.1, 4.1], [4.9, 4.1]]),
+                                            np.array([[0, 3.9], [5.0, 3.9], [5.0, 4.1], [0, 4.1]])], 0.1)
+    field = geometry.signed_distance(grid)
+    assert field is geometry.signed_distance(grid)                     # cached
+    assert field[grid.cell_of(3.0, 2.0)] == pytest.approx(1.9, abs=0.06)    # 1.9 m from either face
+    assert field[grid.cell_of(5.0, 2.0)] < 0.0                              # inside structure
+    faces = np.vstack([np.stack([np.full(60, 4.9), np.linspace(0.5, 3.8, 60)], axis=1),
+                       np.stack([np.linspace(1.0, 4.8, 60), np.full(60, 3.9)], axis=1)])
+    centre = (3.0, 2.0)
+    # The estimate's error, undone below.  It puts both faces nearer the robot, as on seed 13
+    # (in front of structure: a point inside a wall two cells thick feels no pull either way).
+    error = (0.04, 0.12, 0.01)
+    seen = geometry.move_points(faces, centre, (-error[0], -error[1], 0.0))
+    seen = geometry.move_points(seen, (centre[0] - error[0], centre[1] - error[1]), (0.0, 0.0, -error[2]))
+    dx, dy, dth = geometry.align_to_map(seen, (centre[0] - error[0], centre[1] - error[1]), grid)
+    back = geometry.move_points(seen, (centre[0] - error[0], centre[1] - error[1]), (dx, dy, dth))
+    assert np.abs(back - faces).max() < 0.02
+    assert not unexplained(back, grid, 0.15).any() and unexplained(seen, grid, 0.15).sum() > 10
+    # From the answer as the start it stays there (the next cycle's warm start).
+    assert geometry.align_to_map(seen, (centre[0] - error[0], centre[1] - error[1]), grid, (dx, dy, dth)) == \
+        pytest.approx((dx, dy, dth), abs=1e-3)
+    # 0.35 m off is no pose error SLAM makes: no correction; nor from a handful of points.
+    assert geometry.align_to_map(faces - (0.25, 0.25), centre, grid) is None
+    assert geometry.align_to_map(faces - (0.15, 0.15), centre, grid) == pytest.approx((0.15, 0.15, 0.0), abs=0.01)
+    assert geometry.align_to_map(faces[:10], centre, grid) is None
+
+
 # ---- clusters ---------------------------------------------------------------------------
 
 

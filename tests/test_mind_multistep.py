@@ -297,6 +297,31 @@ def test_making_way_for_a_waiting_person_drives_straight_back_without_a_turn(gri
     assert ms.retreat_from_humans(p, (person,), OccupancyGrid(grid.origin_xy, grid.resolution, occ)) is None
 
 
+def test_a_person_who_keeps_blocking_is_reported_to_an_operator_through_the_retreats(grid):
+    """A stop broken by retreats is one stop: after ASK_AFTER s of it the robot asks an operator
+    to clear the way (paper 'communication with human operators').  Each retreat the person's
+    coming up broke off restarted the clock, so on seed 13 no operator was asked in 1200 s."""
+    person = PerceivedObstacle(x=6.3, y=5.0 + geo.BASE_WIDTH / 2 + 0.9 + 0.25, radius=0.25, kind="human")
+    params = ms.AvoidParams(ms.SECURITY_DISTANCE, grid, None, ROBOT)
+    memory, plan, retreats, asked = ms.AvoidCollisionCodelet.memory, None, 0, []
+    t = 0.0
+    while t <= ms.ASK_AFTER + 1.0 and not asked:
+        p = Percept(time=t, x=6.0, y=5.0, theta=0.0, obstacles=(person,), closest_human_distance=0.9)
+        inputs = {**CALM, "percept": MemoryObject("Percept", p)}
+        if plan is not None:
+            inputs["executive_plan"] = MemoryObject("Plan", plan, 1.0)
+        out, memory = ms.avoid_collision_proc(inputs, memory, params)
+        plan = out["plan"].value if out.get("plan") is not None else plan
+        retreats += plan.purpose == "making way for a human" and memory.note == "retreated"
+        asked = [m for m in memory.outgoing if m[1] == "help_request"]
+        t = round(t + 0.5, 6)
+    assert retreats >= 3                             # it backed off, and the person came up again, each time
+    assert asked and t - 0.5 >= ms.ASK_AFTER         # asked once the stop had lasted ASK_AFTER s, not before
+    fields = dict(asked[0][3])
+    assert asked[0][2] == "gm" and fields["situation"] == "passage_blocked"
+    assert fields["options"] == ("wait", "ask_person")
+
+
 def test_a_person_closing_in_fast_stops_the_robot_before_the_security_distance():
     """The stop anticipates HUMAN_LOOKAHEAD s of closing: a person 1.6 m from the outline
     is far enough for a robot at rest, too close for one driving at them at 1.5 m/s."""

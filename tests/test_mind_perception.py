@@ -283,6 +283,54 @@ def test_an_unmapped_cluster_near_the_robot_is_an_obstacle_and_mapped_structure_
     assert p.closest_human_distance == math.inf and out["humans"].closest_human_distance == math.inf
 
 
+def scan_of(fmap, pose, person=None, beams=541, reach=8.0):
+    """The base-frame scan points a scanner at `pose` would return from the map's structure
+    (marched in 1 cm steps), and from a person (x, y, radius) if given."""
+    a = pose[2] + np.linspace(-0.75 * math.pi, 0.75 * math.pi, beams)
+    d = np.arange(0.05, reach, 0.01)
+    xs = pose[0] + np.cos(a)[:, None] * d
+    ys = pose[1] + np.sin(a)[:, None] * d
+    hit = fmap.grid.occupied_at(np.stack([xs.ravel(), ys.ravel()], axis=1)).reshape(xs.shape)
+    r = np.where(hit.any(axis=1), d[np.argmax(hit, axis=1)], np.inf)
+    if person is not None:
+        px, py, pr = person[0] - pose[0], person[1] - pose[1], person[2]
+        along = np.cos(a) * px + np.sin(a) * py
+        miss = np.cos(a) * py - np.sin(a) * px
+        inside = (np.abs(miss) < pr) & (along > 0)
+        r = np.where(inside, np.minimum(r, along - np.sqrt(np.maximum(pr ** 2 - miss ** 2, 0.0))), r)
+    ok = np.isfinite(r)
+    world = np.stack([pose[0] + r[ok] * np.cos(a[ok]), pose[1] + r[ok] * np.sin(a[ok])], axis=1)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    rel = world - pose[:2]
+    return np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], axis=1)
+
+
+def test_structure_seen_through_a_pose_error_is_no_obstacle_and_a_person_beside_it_still_is(fmap):
+    """The SLAM pose 13 cm off (seed 13, 650 s) put a shelf face's returns 14 cm in front of
+    it, outside the map's margin: a standing 'person' the robot waited on for 1200 s.  The
+    scan laid onto the map first explains them; a real person beside the shelf stays."""
+    truth = (10.0, 8.45, math.pi / 2)                  # 1 m south of the shelf face (y = 9.48)
+    estimate = (10.046, 8.322, math.pi / 2 - 0.0017)   # the SLAM pose: seed 13's error at 650 s
+    scan = scan_of(fmap, truth)
+    out, memory = perceive(fmap, t=0.0, pose=estimate, laser=laser(scan))
+    p = out["percept"].value
+    assert p.obstacles == () and p.closest_human_distance == math.inf
+    dx, dy, dth = memory.map_correction
+    # The correction undoes the pose error (in the world frame, at the robot): to a few mm.
+    assert (dx, dy) == pytest.approx((truth[0] - estimate[0], truth[1] - estimate[1]), abs=0.01)
+    assert dth == pytest.approx(truth[2] - estimate[2], abs=0.002)
+    # Without the fit, the shelf face is an obstacle (what the old code saw).
+    pts_w = pc.mg.to_world(scan, estimate)
+    assert pc.mg.unexplained(pts_w, fmap.grid, pc.MAP_MARGIN).sum() > 20
+    # A person 0.3 m in front of the shelf face, right ahead: one human, where they stand.
+    person = (10.2, 9.48 - 0.3 - 0.25, 0.25)
+    out, _ = perceive(fmap, t=0.0, pose=estimate, laser=laser(scan_of(fmap, truth, person)))
+    (o,) = out["percept"].value.obstacles
+    assert o.kind == "human"
+    seen_at = np.array(estimate[:2]) + (np.array(person[:2]) - truth[:2])   # in the robot's own frame
+    assert math.hypot(o.x - seen_at[0], o.y - seen_at[1]) < 0.25
+
+
 def test_a_quarter_metre_cluster_is_a_human_at_the_right_distance(fmap):
     pose = (6.0, 5.0, 0.5)
     centre_b = np.array([1.5, 0.4])

@@ -145,6 +145,106 @@ def unexplained(points_world: np.ndarray, grid: OccupancyGrid, margin: float) ->
     return ~_inflated(grid, margin).occupied_at(pts) & inside
 
 
+# ---- scan-to-map alignment -----------------------------------------------------------
+
+# The scan is fitted to the map inside this reach of structure, with a Cauchy kernel
+# of this scale: a person or a robot beside a wall pulls the fit little.
+ALIGN_REACH = 0.35        # m
+ALIGN_SCALE = 0.10        # m
+ALIGN_MIN_POINTS = 20     # fewer points near structure: too little to fit to
+ALIGN_MAX_SHIFT = 0.30    # m, a larger correction is no pose error SLAM makes here...
+ALIGN_MAX_TURN = math.radians(3.0)   # ... nor a larger heading error
+ALIGN_ITERATIONS = 6
+
+_FIELDS: dict[int, tuple[OccupancyGrid, np.ndarray]] = {}
+
+
+def signed_distance(grid: OccupancyGrid) -> np.ndarray:
+    """Per cell of `grid` (rows, cols): the distance (m) from its centre to the nearest
+    structure edge, negative inside structure.  Cell edges sit half a cell from the
+    centres the Euclidean transform measures between.  Cached per grid."""
+    from scipy.ndimage import distance_transform_edt
+    hit = _FIELDS.get(id(grid))
+    if hit is not None and hit[0] is grid:
+        return hit[1]
+    occ = grid.occupied
+    r = grid.resolution
+    outside = distance_transform_edt(~occ) * r - r / 2      # free cells: to the nearest occupied centre
+    inside = distance_transform_edt(occ) * r - r / 2        # occupied: to the nearest free centre
+    field = np.where(occ, -inside, outside)
+    field.setflags(write=False)
+    if len(_FIELDS) >= _INFLATED_MAX:
+        _FIELDS.pop(next(iter(_FIELDS)))
+    _FIELDS[id(grid)] = (grid, field)
+    return field
+
+
+def _field_at(field: np.ndarray, grid: OccupancyGrid, pts: np.ndarray):
+    """Bilinear value and gradient (d/dx, d/dy) of a cell-centred field at world points."""
+    ox, oy = grid.origin_xy
+    r = grid.resolution
+    u = (pts[:, 0] - ox) / r - 0.5
+    v = (pts[:, 1] - oy) / r - 0.5
+    rows, cols = field.shape
+    c0 = np.clip(np.floor(u).astype(np.int64), 0, cols - 2)
+    r0 = np.clip(np.floor(v).astype(np.int64), 0, rows - 2)
+    fu, fv = np.clip(u - c0, 0.0, 1.0), np.clip(v - r0, 0.0, 1.0)
+    f00, f01 = field[r0, c0], field[r0, c0 + 1]
+    f10, f11 = field[r0 + 1, c0], field[r0 + 1, c0 + 1]
+    value = (f00 * (1 - fu) + f01 * fu) * (1 - fv) + (f10 * (1 - fu) + f11 * fu) * fv
+    gx = ((f01 - f00) * (1 - fv) + (f11 - f10) * fv) / r
+    gy = ((f10 - f00) * (1 - fu) + (f11 - f01) * fu) / r
+    return value, gx, gy
+
+
+def move_points(points_world: np.ndarray, centre, correction) -> np.ndarray:
+    """Points (N, 2) turned by correction's angle about `centre` (x, y), then shifted by its (dx, dy)."""
+    dx, dy, dth = correction
+    c, s = math.cos(dth), math.sin(dth)
+    rel = np.asarray(points_world, dtype=float).reshape(-1, 2) - (centre[0], centre[1])
+    out = np.empty_like(rel)
+    out[:, 0] = centre[0] + dx + c * rel[:, 0] - s * rel[:, 1]
+    out[:, 1] = centre[1] + dy + s * rel[:, 0] + c * rel[:, 1]
+    return out
+
+
+def align_to_map(points_world: np.ndarray, centre, grid: OccupancyGrid,
+                 start=(0.0, 0.0, 0.0)) -> tuple[float, float, float] | None:
+    """The small rigid correction (dx, dy, dtheta about `centre`) that lays a scan, put in
+    the world with the robot's pose estimate, onto the structure of `grid`; None when too
+    few points lie near structure, or the fit wants more than a pose error (ALIGN_MAX_*).
+
+    A pose estimate a few centimetres off puts a wall's returns beside the wall, where
+    the static map no longer explains them: seed 13, 650 s, SLAM 13 cm off, a shelf
+    face seen 14 cm in front of itself read as a person standing still, and the robot
+    waited for them to pass for the rest of the run.  Gauss-Newton on the signed
+    distance to structure of the points within ALIGN_REACH of it, Cauchy-weighted, from
+    `start` (the last cycle's correction: the pose error changes slowly).  Points deep in a
+    thin wall, where the field is flat, do not pull; they are explained anyway."""
+    pts = np.asarray(points_world, dtype=float).reshape(-1, 2)
+    if len(pts) < ALIGN_MIN_POINTS:
+        return None
+    field = signed_distance(grid)
+    x = np.array(start, dtype=float)
+    for _ in range(ALIGN_ITERATIONS):
+        q = move_points(pts, centre, x)
+        value, gx, gy = _field_at(field, grid, q)
+        near = np.abs(value) < ALIGN_REACH
+        if int(near.sum()) < ALIGN_MIN_POINTS:
+            return None
+        rel = q[near] - (centre[0] + x[0], centre[1] + x[1])
+        J = np.column_stack((gx[near], gy[near], gy[near] * rel[:, 0] - gx[near] * rel[:, 1]))
+        w = 1.0 / (1.0 + (value[near] / ALIGN_SCALE) ** 2)
+        H = (J * w[:, None]).T @ J + 1e-6 * np.eye(3)
+        step = -np.linalg.solve(H, (J * w[:, None]).T @ value[near])
+        x += step
+        if math.hypot(x[0], x[1]) > ALIGN_MAX_SHIFT or abs(x[2]) > ALIGN_MAX_TURN:
+            return None
+        if np.abs(step).max() < 1e-4:
+            break
+    return float(x[0]), float(x[1]), float(x[2])
+
+
 # ---- lines of sight ---------------------------------------------------------------------
 
 

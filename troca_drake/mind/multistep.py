@@ -611,7 +611,10 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
                             termination=("all", ("move_succeeded", "?"),
                                          ("human_clear", security_distance + CLEAR_MARGIN)))
             plan, memory = new_plan(memory, me, [step], 1.0, "waiting for a human to pass", origin=(p.x, p.y))
-            memory = replace(memory, extra=("hold", errand), note="human", hold_since=p.time)
+            # A retreat broken off is the same stop: its clock runs on, or no operator would ever
+            # be asked (seed 13: a retreat every 15-50 s restarted it for 1200 s).
+            since = memory.hold_since if mode == "hold" and memory.hold_since >= 0.0 else p.time
+            memory = replace(memory, extra=("hold", errand), note="human", hold_since=since)
         humans = [o for o in p.obstacles if o.kind == "human"]
         still = all(math.hypot(o.vx, o.vy) < STILL_SPEED for o in humans)
         if humans and still and memory.note in ("human", "retreated") and params.grid is not None \

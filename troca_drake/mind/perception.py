@@ -60,6 +60,7 @@ FAR_MARGIN = 0.30          # m, ... beyond FAR_RANGE, where a small heading erro
 FAR_RANGE = 2.5            # m
 CLUSTER_GAP = 0.2          # m
 MAX_OBSTACLE_RANGE = 5.0   # m, farther clusters are not tracked
+ALIGN_STRIDE = 4           # every 4th beam fits the scan to the map (as well as all: 3 mm, 6 times cheaper)
 COVERAGE_CELL = 0.5        # m, cells of the exploration coverage grid
 COVERAGE_RANGE = 6.0       # m, a beam sweeps the floor up to this range
 COVERAGE_EVERY = 5         # cycles between coverage updates (2 Hz at 10 Hz)
@@ -153,6 +154,7 @@ class PerceptionMemory:
     last_time: float = -1.0
     last_pose: tuple = ()
     obstacles: tuple = ()                 # geometry.TrackedObstacle
+    map_correction: tuple | None = None   # the scan-to-map fit of the last cycle that had one
     known_tags: tuple = ()                # PerceivedTag by id
     tag_info: tuple = ()                  # (tag, kind, name, location) from the GM
     queried: tuple = ()                   # unresolved tags already listed once
@@ -415,20 +417,32 @@ def perceive_tags(camera, pose, t: float, fmap: FactoryMap, tag_info: tuple,
     return visible, tuple(merged[k] for k in sorted(merged))
 
 
-def perceive_obstacles(laser, pose, previous: tuple, dt: float, fmap: FactoryMap):
-    """(tracked obstacles, points of them in the world frame) from the laser points."""
+def perceive_obstacles(laser, pose, previous: tuple, dt: float, fmap: FactoryMap, correction=None):
+    """(tracked obstacles, points of them in the world frame, the scan-to-map correction or
+    None) from the laser points; `correction` is the last cycle's, to start the fit from."""
     if laser is None or laser.points is None or len(laser.points) == 0:
-        return (), np.zeros((0, 2))
+        return (), np.zeros((0, 2)), correction
     pts_w = mg.to_world(laser.points, pose)
     r = np.hypot(pts_w[:, 0] - pose[0], pts_w[:, 1] - pose[1])
     near = r <= FAR_RANGE
-    free = np.zeros(len(pts_w), dtype=bool)
-    free[near] = mg.unexplained(pts_w[near], fmap.grid, MAP_MARGIN)
     far = ~near & (r <= MAX_OBSTACLE_RANGE)
-    free[far] = mg.unexplained(pts_w[far], fmap.grid, FAR_MARGIN)
+
+    def unexplained(pts):
+        out = np.zeros(len(pts), dtype=bool)
+        out[near] = mg.unexplained(pts[near], fmap.grid, MAP_MARGIN)
+        out[far] = mg.unexplained(pts[far], fmap.grid, FAR_MARGIN)
+        return out
+    free = unexplained(pts_w)
+    if free.any():
+        # Judged against the map with the scan laid onto it: the SLAM pose may be a few cm off,
+        # and structure seen beside itself is no obstacle.  The points keep the SLAM frame,
+        # the robot's own, so the obstacles' distances to it stay as sensed.
+        correction = mg.align_to_map(pts_w[::ALIGN_STRIDE], pose[:2], fmap.grid, correction or (0.0, 0.0, 0.0))
+        if correction is not None:
+            free &= unexplained(mg.move_points(pts_w, pose[:2], correction))
     clusters = mg.cluster_points(pts_w[free], CLUSTER_GAP)
     tracked = mg.track(previous, clusters, dt if dt > 0 else SYSTEM1_PERIOD)
-    return tracked, pts_w[free]
+    return tracked, pts_w[free], correction
 
 
 def nearest_edge(points: np.ndarray, centre, radius: float, pose) -> float:
@@ -666,7 +680,8 @@ def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
     sent = dict((mid, key) for key, mid in (feedback.sent if feedback else ()))
     mem = _apply_messages(memory, socket, sent, t)
     mem = _apply_feedback(mem, feedback)
-    tracked, obstacle_points = perceive_obstacles(laser, pose, memory.obstacles, dt, fmap)
+    tracked, obstacle_points, correction = perceive_obstacles(laser, pose, memory.obstacles, dt, fmap,
+                                                              memory.map_correction)
     peers, negotiations = (), ()
     if socket is not None:
         from troca_drake.mind import traffic
@@ -726,7 +741,8 @@ def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
         unknown_fraction=unknown, oldest_visit_age=age, stale_region=stale, frontiers=frontier, attended=mem.attended,
         mean_attend_time=mem.attend_total / mem.attended if mem.attended else 0.0,
         self_stats=self_stats(mem))
-    mem = replace(mem, cycle=mem.cycle + 1, last_time=t, last_pose=pose, obstacles=tracked, known_tags=known)
+    mem = replace(mem, cycle=mem.cycle + 1, last_time=t, last_pose=pose, obstacles=tracked, known_tags=known,
+                  map_correction=correction)
     counts = {"missing": 0, "wrong": 0, "unexpected": 0}
     for d in discrepancies:
         counts[d.kind] += 1
