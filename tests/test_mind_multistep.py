@@ -553,6 +553,29 @@ def test_a_pick_that_finds_no_package_reports_it_missing_and_asks(transport):
     assert steps[1].param("situation") == "package_missing"
 
 
+def test_a_blocked_move_makes_no_pick_a_retry_nor_a_first_miss_a_missing_package(transport):
+    """Moves and picks are counted apart: one move failure on the way had made the first pick a
+    retry (at the side sighting's pose, 11 cm off) and its miss a 'missing' report (seed 23,
+    138 s: the package stood on its slot)."""
+    grant = Grant(8, 201, "shelf_1.L0S0", "a_out")
+    memory = replace(ms.ProvideTransportationCodelet.memory, extra=("claim", 8))
+    weak = drive_memory("Transportation", 0.1)
+    out, memory = serve(transport, {"percept": pmo(grants=(grant,)), "transportation_drive": weak}, memory)
+    out, memory = serve(transport, {"percept": pmo(time=1.0, grants=(grant,)), "transportation_drive": weak,
+                                    "plan_progress": progress(memory.plan, FAILED_PLAN,
+                                                              "move 99 failed: blocked: protective field violated")},
+                        memory)
+    first = next(s for s in out["plan"].value.steps if s.behavior == "Pick")
+    assert first.param("retry") is False                   # at the map's grasp point
+    out, memory = serve(transport, {"percept": pmo(time=2.0, grants=(grant,)), "transportation_drive": weak,
+                                    "plan_progress": progress(memory.plan, FAILED_PLAN,
+                                                              "pick 70 failed: no package within 3 cm")}, memory)
+    steps = out["plan"].value.steps
+    assert "inventory_report" not in [s.param("kind") for s in steps]
+    assert next(s for s in steps if s.behavior == "Pick").param("retry") is True
+    assert (memory.retries, memory.misses) == (1, 1)
+
+
 def test_provide_transportation_does_not_reclaim_a_rejected_request(transport):
     out, memory = serve(transport, {"percept": pmo(open_requests=REQUESTS), "transportation_drive":
                                     drive_memory("Transportation", 0.8, True)}, ms.ProvideTransportationCodelet.memory)

@@ -113,7 +113,8 @@ def mean_activation(*drives) -> float:
 class MultistepMemory:
     serial: int = 0               # plans built so far
     plan: Plan | None = None      # the plan in the slot
-    retries: int = 0
+    retries: int = 0              # failed moves of the current errand
+    misses: int = 0               # ProvideTransportation: failed picks of the current request
     note: str = ""                # what the codelet is after (e.g. a request id, a target)
     avoid: tuple = ()             # (thing, until): targets not to try again for a while
     extra: tuple = ()             # codelet-specific small state
@@ -794,18 +795,22 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
         # A person answered: try once more, or give the request back.
         choice = next((a[2] for a in reversed(p.help_answers) if a[0] == grant.request_id), "skip")
         if choice == "retry":
-            memory = replace(memory, retries=0, plan=None, extra=("", grant.request_id))
+            memory = replace(memory, retries=0, misses=0, plan=None, extra=("", grant.request_id))
             kind, status = "", ""
         else:
             plan, memory = new_plan(memory, me, [failure_step(grant.request_id, "pick failed twice; operator: skip")],
                                     COMMITTED_ACTIVATION, f"give up request {grant.request_id}", origin=(p.x, p.y))
             memory = replace(memory, plan=plan, extra=("fail", grant.request_id),
-                             avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0)
+                             avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0, misses=0)
             return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
     if status == FAILED_PLAN and kind == "serve" and grant is not None:
         why = _reason(inputs, memory)
-        limit = MAX_PICK_RETRIES if "pick" in why else MAX_MOVE_RETRIES
-        if "no package" in why and memory.retries >= 1:
+        # Picks and moves fail for different reasons, and are counted apart: a move blocked on
+        # the way had made the first pick a retry, at a side sighting's pose 11 cm off, whose
+        # miss then reported the package missing (seed 23, 138 s; it stood on its slot).
+        pick = "pick" in why
+        tries, limit = (memory.misses, MAX_PICK_RETRIES) if pick else (memory.retries, MAX_MOVE_RETRIES)
+        if "no package" in why and memory.misses >= 1:
             # The package is not where the GM says: tell it (an inventory report of the
             # pickup, checked and empty), ask a person, and give the request back.
             pickup = fmap.locations.get(grant.pickup)
@@ -822,9 +827,9 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
             plan, memory = new_plan(memory, me, steps, COMMITTED_ACTIVATION, f"report {grant.tag} missing",
                                     origin=(p.x, p.y))
             memory = replace(memory, plan=plan, extra=("fail", grant.request_id),
-                             avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0)
+                             avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0, misses=0)
             return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
-        if "pick" in why and memory.retries >= limit and not memory.extra[2:]:
+        if pick and tries >= limit and not memory.extra[2:]:
             # Paper: communication with human operators to solve problems.
             step = PlanStep("Communication", (("kind", "help_request"), ("request_id", grant.request_id),
                                               ("situation", "pick_failed"),
@@ -836,19 +841,21 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
                                     origin=(p.x, p.y))
             memory = replace(memory, plan=plan, extra=("ask", grant.request_id, "asked"))
             return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
-        if memory.retries >= limit:
+        if tries >= limit:
             plan, memory = new_plan(memory, me, [failure_step(grant.request_id, why)], COMMITTED_ACTIVATION,
                                     f"give up request {grant.request_id}", origin=(p.x, p.y))
             memory = replace(memory, plan=plan, extra=("fail", grant.request_id),
-                             avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0)
+                             avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0, misses=0)
             return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
-        memory = replace(memory, retries=memory.retries + 1, plan=None)
+        memory = replace(memory, retries=memory.retries + (not pick), misses=memory.misses + pick, plan=None)
     elif status in (DONE, FAILED_PLAN):
         if kind == "claim" and status == FAILED_PLAN:
             memory = replace(memory, avoid=memory.avoid + ((memory.extra[1], t + CLAIM_AVOID),))
         if kind == "serve" and status == DONE:
             memory = replace(memory, avoid=memory.avoid + ((memory.extra[1], t + CLAIM_AVOID),))
-        memory = replace(memory, plan=None, extra=("",), retries=0 if kind != "serve" else memory.retries)
+        serving = kind == "serve"
+        memory = replace(memory, plan=None, extra=("",), retries=memory.retries if serving else 0,
+                         misses=memory.misses if serving else 0)
 
     # A granted request: serve it (the package may already be on board).
     if grant is not None and not any(a[0] == grant.request_id for a in memory.avoid):
@@ -862,7 +869,7 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
         if plan is None:
             if slot < 0:
                 return _write(me, None, activation), memory
-            steps = transport_steps(grid, p, fmap, grant, slot, carrying, retry=memory.retries > 0)
+            steps = transport_steps(grid, p, fmap, grant, slot, carrying, retry=memory.misses > 0)
             if steps is None:
                 plan, memory = new_plan(memory, me, [failure_step(grant.request_id, "no route")],
                                         COMMITTED_ACTIVATION, f"give up request {grant.request_id}", origin=(p.x, p.y))
@@ -872,7 +879,7 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
                                     f"deliver {grant.tag} from {grant.pickup} to {grant.destination}",
                                     origin=(p.x, p.y))
         else:
-            if memory.retries > 0:     # System 2 knows nothing of the miss: the retry flag is ours
+            if memory.misses > 0:      # System 2 knows nothing of the miss: the retry flag is ours
                 plan = replace(plan, steps=tuple(
                     replace(s, params=tuple((k, True if k == "retry" else v) for k, v in s.params))
                     if s.behavior == "Pick" else s for s in plan.steps))
