@@ -124,6 +124,16 @@ def test_a_location_in_close_view_for_three_frames_is_checked(fmap):
     near, far = (gx - 0.5, gy - 2.4, math.radians(30)), (gx - 0.5, gy - 4.5, math.radians(30))
     assert pc.locations_viewed(location_tag_seen(fmap, name, near).value, near, fmap) == ((name, 0),)
     assert pc.locations_viewed(location_tag_seen(fmap, name, far).value, far, fmap) == ()
+    # A person or a robot standing in the line of sight: no check (seed 19, 778 s: a package
+    # behind a passing robot was reported missing); one standing aside does not matter.
+    from troca_drake.systems.packages import front_tag_point
+    c, s = math.cos(near[2]), math.sin(near[2])
+    cam = (near[0] + c * geo.CAMERA_LEFT[0] - s * geo.CAMERA_LEFT[1], near[1] + s * geo.CAMERA_LEFT[0] + c * geo.CAMERA_LEFT[1])
+    tx, ty = front_tag_point(fmap.locations[name].grasp)[:2]
+    between = ((cam[0] + tx) / 2, (cam[1] + ty) / 2)
+    seen_near = location_tag_seen(fmap, name, near).value
+    assert pc.locations_viewed(seen_near, near, fmap, bodies=((*between, 0.25),)) == ()
+    assert pc.locations_viewed(seen_near, near, fmap, bodies=((between[0] + 1.0, between[1], 0.25),)) == ((name, 0),)
     # From 1.3 m the lip of the level above hides the white border above a package's marker,
     # not the marker (the geometric camera reads it there too): checked.  From 0.8 m it hides
     # the marker's top: no check.

@@ -78,6 +78,7 @@ CHECK_WIDTH_PX = 14.0      # px, the package marker's narrow side (the cameras d
 CHECK_INCIDENCE = math.radians(50.0)
 CHECK_MARGIN_PX = 40.0
 CHECK_VIEWS = 3
+BODY_MARGIN = 0.10         # m, a line of sight this near a person's or robot's outline is blocked
 # A package tag stands at the location when it lies on the camera's line of sight to where the
 # map puts one: within CHECK_MATCH across that line and CHECK_MATCH_DEPTH along it.  The
 # detections' error is mostly along the line (6-9 cm each at 3-4 m, against a few mm
@@ -266,9 +267,11 @@ _IMAGE = (IMAGE_WIDTH, IMAGE_HEIGHT)
 _MARKER = tag_marker_side(PACKAGE_TAG_SIDE)
 
 
-def locations_viewed(camera, pose, fmap: FactoryMap) -> tuple[tuple[str, int], ...]:
+def locations_viewed(camera, pose, fmap: FactoryMap, bodies: tuple = ()) -> tuple[tuple[str, int], ...]:
     """(location, package tag or 0) for each location this camera frame had in close view
-    (see CHECK_RANGE), with the package tag seen standing there, 0 for none.
+    (see CHECK_RANGE), with the package tag seen standing there, 0 for none.  `bodies`
+    are the people and robots about, (x, y, radius) in the world frame: one standing in
+    a line of sight keeps the slot from counting as checked.
 
     Where a package there would show its tags comes from the map (the location's
     tag, a package's front tag and its top tag stand at known offsets), placed
@@ -322,6 +325,12 @@ def locations_viewed(camera, pose, fmap: FactoryMap) -> tuple[tuple[str, int], .
             p_WC = np.array([tx, ty, tz]) - R_CW.T @ p_CL
             if _structure_hides(p_WC, (px, py, pz, yaw), fmap.structure.get(loc.owner, ())):
                 continue
+            # Past the people and robots about, in the SLAM frame they were sensed in: the
+            # camera there, and the tag where the detection puts it from the camera.
+            cam = (pose[0] + c * CAMERA_P_BC[side][0] - s * CAMERA_P_BC[side][1],
+                   pose[1] + s * CAMERA_P_BC[side][0] + c * CAMERA_P_BC[side][1])
+            if _bodies_hide(cam, (cam[0] + px - p_WC[0], cam[1] + py - p_WC[1]), bodies):
+                continue
             out.setdefault(name, 0)
     return tuple(sorted(out.items()))
 
@@ -357,17 +366,32 @@ def _structure_hides(p_WC: np.ndarray, tag, boxes) -> bool:
     return any(bool(mg.segments_hit_box(starts, ends, centre, size).any()) for centre, size in boxes)
 
 
+def _bodies_hide(cam, target, bodies, margin: float = BODY_MARGIN) -> bool:
+    """Does a body (x, y, radius) stand across the floor-plan line of sight from `cam` to
+    `target`, short of the target?  People and robots are taller than the shelves' slots:
+    seed 19, 778 s, a package on its slot behind a passing robot was reported missing."""
+    dx, dy = target[0] - cam[0], target[1] - cam[1]
+    length = math.hypot(dx, dy)
+    if length < 1e-9:
+        return False
+    for x, y, r in bodies:
+        along = ((x - cam[0]) * dx + (y - cam[1]) * dy) / length
+        if 0.0 < along < length - 0.05 and abs((y - cam[1]) * dx - (x - cam[0]) * dy) / length < r + margin:
+            return True
+    return False
+
+
 def _own_packages(mem: PerceptionMemory, cargo: tuple) -> set[int]:
     """Tags on board or granted to this robot: its own errand, not inventory."""
     return set(cargo) | {g.tag for g in mem.grants}
 
 
-def _look(mem: PerceptionMemory, camera, pose, fmap: FactoryMap, t: float) -> PerceptionMemory:
+def _look(mem: PerceptionMemory, camera, pose, fmap: FactoryMap, t: float, bodies: tuple = ()) -> PerceptionMemory:
     """A new camera frame's close views: a package seen standing at a location is a sighting
     there; a location in close view without one CHECK_VIEWS times is checked (empty) now."""
     if camera is None or camera.stamp == mem.camera_stamp:
         return mem
-    viewed = locations_viewed(camera, pose, fmap)
+    viewed = locations_viewed(camera, pose, fmap, bodies)
     mine = _own_packages(mem, mem.cargo)
     sightings = mem.sightings
     for name, tag in viewed:
@@ -693,7 +717,11 @@ def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
                                                         for q in peers) else o for o in tracked)
     before = {k.id for k in mem.known_tags}
     visible, known = perceive_tags(camera, pose, t, fmap, mem.tag_info, mem.known_tags)
-    mem = _look(mem, camera, pose, fmap, t)
+    # What may stand in a camera's way: the laser's people, robots and things (not the big
+    # clusters: structure), and the robots that say where they are.
+    bodies = tuple((o.x, o.y, o.radius) for o in tracked if o.radius <= mg.ROBOT_MAX_RADIUS) + \
+        tuple((q.x, q.y, geo.FOOTPRINT_RADIUS) for q in peers)
+    mem = _look(mem, camera, pose, fmap, t, bodies)
     n, total, low, high = mem.identified
     for tag in visible:
         if tag.id not in before:      # first identified now: the paper's distance-to-identification
