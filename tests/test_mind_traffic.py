@@ -8,7 +8,7 @@ one-step delay (and optionally lost), 0.1 s per step as the mind's cycle.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pytest
@@ -363,6 +363,40 @@ def test_back_off_when_no_side_step_fits():
     cx = origin[0] + (np.arange(60) + 0.5) * res
     X, _ = np.meshgrid(cx, cx)
     assert tr.back_off_target(me, peer, grid=OccupancyGrid(origin, res, X < -0.1)) is None
+
+
+def test_held_beside_a_winner_the_loser_pulls_straight_ahead_and_the_winner_goes():
+    """Seed 13, 940-1115 s: troca_1 (loser, heading 60 deg) stood 1.1 m east of troca_2
+    (winner, heading south, its way north then west).  troca_1's side step began with a
+    96 degree turn its protective field stopped, and backing off would have come nearer
+    troca_2; troca_2 waited for it as for a robot 'still on my path'.  Both stood 180 s."""
+    params = tr.TrafficParams()
+    # As they announced themselves at 1000 s.
+    loser = _i("troca_1", (32.4742, 20.6466, 1.0495), [(31.65, 21.25), (25.0, 21.25)], moving=False,
+               created_at=4.0, request_id=4)
+    winner = _i("troca_2", (31.3362, 20.6466, -1.5722), [(31.3371, 21.2456), (17.65, 20.75)], moving=False,
+                created_at=1.0, request_id=1)
+    d = tr.back_off_target(loser, winner, params)
+    assert d.straight and not d.reverse and d.note == "pulling ahead for troca_2"
+    assert d.target[2] == loser.theta and d.via == ()                    # no turn on the way
+    ahead = (d.target[0] - loser.x) * math.cos(loser.theta) + (d.target[1] - loser.y) * math.sin(loser.theta)
+    assert ahead > 0.0 and math.hypot(d.target[0] - winner.x, d.target[1] - winner.y) > \
+        math.hypot(loser.x - winner.x, loser.y - winner.y)
+    assert tr.room_to_make(loser, winner, params, None).note == d.note   # before a side step
+    # The winner holds for the loser while it moves (it is getting out of the way) and a
+    # little after it stops; then it goes, the loser being off the way to its next waypoint.
+    assert tr.on_my_path(winner, loser, params.clearance, params.horizon, 99.0)
+    assert not tr.stands_in_my_way(winner, loser, params)
+    state, t = tr.TrafficState(), 0.0
+    actions = []
+    for k in range(int(3 * params.detour_after / 0.1)):
+        t = round(k * 0.1, 6)
+        heard = replace(loser, moving=t < 1.0, heard_at=t)                # it stops at 1 s
+        state, decision, _ = tr.step(state, winner, (heard,), (), t, params)
+        actions.append((t, decision.action, decision.note))
+    held = [t for t, a, note in actions if a == tr.WAIT and "still on my path" in note]
+    assert held and max(held) < 1.0 + params.detour_after + 0.2         # held while it moved, and a little after
+    assert actions[-1][1] == tr.GO
 
 
 def test_giving_way_never_backs_or_steps_into_a_third_robot():

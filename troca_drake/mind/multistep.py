@@ -678,11 +678,13 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
             hold = PlanStep("MoveToLocation", (("hold", True), ("label", f"giving way to {decision.peer}")),
                             termination=("never",))
             steps = [hold]
-            if decision.action == "step_aside" and decision.target is not None and decision.reverse:
-                # Backing off: backwards through the retreat's points, the heading kept (no turn).
+            if decision.action == "step_aside" and decision.target is not None and (decision.reverse or
+                                                                                   decision.straight):
+                # Backing off (or pulling ahead): straight through the points, the heading kept (no turn).
                 tx, ty, tt = decision.target
-                steps = [move_step(x, y, tt, "backing off") for x, y in decision.via]
-                steps += [move_step(tx, ty, tt, "backing off"), hold]
+                label = "backing off" if decision.reverse else "pulling ahead"
+                steps = [move_step(x, y, tt, label) for x, y in decision.via]
+                steps += [move_step(tx, ty, tt, label), hold]
             elif decision.action == "step_aside" and decision.target is not None:
                 tx, ty, tt = decision.target
                 steps = [move_step(x, y, math.atan2(y - p.y, x - p.x), "stepping aside") for x, y in decision.via]

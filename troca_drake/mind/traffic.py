@@ -44,7 +44,9 @@ Protocol (``step``, one robot, one call per mind cycle)
     then waits there);
   * the higher-priority robot goes once it has the yield (or a forfeit), or when
     the other is not moving; it still holds while the other's body stands on its
-    path within ``threshold + hold_margin`` (it is still getting out of the way);
+    path within ``threshold + hold_margin`` and moves, or stopped less than
+    ``detour_after`` s ago (it is still getting out of the way), or stands in the way
+    to its next waypoint;
   * waiting longer than ``forfeit_after`` s: send ``forfeit``, decision "replan"; the
     lower-priority robot then makes room as in a deadlock (back off, else step aside):
     a winner that says it moves but does not is held, by its protective field or a person;
@@ -53,8 +55,8 @@ Protocol (``step``, one robot, one call per mind cycle)
     deadlock, counted once per conflict in ``TrafficState.deadlocks``;
     the lower-priority robot breaks it by routing round the standing winner to its own
     next waypoint (``detour_target``; dropped if the winner moves off), else by backing
-    straight off (``back_off_target``: no turn, which the other robot this close would
-    block) or, with no room behind, by stepping aside, and tries again every
+    straight off or, with no room behind, pulling straight ahead (``back_off_target``: no
+    turn, which the other robot this close would block), else by stepping aside, and tries again every
     ``deadlock_timeout`` while it lasts;
   * a robot held still on its way round a standing peer for ``deadlock_timeout`` s
     (each one's turn stopped by the protective field, the other this near) backs straight
@@ -463,6 +465,7 @@ class Decision:
     conflict: str = ""
     note: str = ""
     reverse: bool = False          # step_aside: drive there backwards, keeping the heading (back_off_target)
+    straight: bool = False         # step_aside: straight along my heading, back or ahead, no turn (back_off_target)
 
 
 @value_type
@@ -604,23 +607,25 @@ def back_off_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = Tr
     """Where to back off to break a deadlock (two robots stopped close, each on the
     other's way): straight back along my heading, keeping it, to the nearest point (every
     side_step_increment m, up to back_max) that is free, in line of sight, and as clear of
-    the peer and its path as a side step's target, and of the ``others`` (side_step_target).
-    None if none.  ``clear_of_path=False`` asks only for room to turn: the point may lie on
-    the peer's path (a winner backing off along it, which it then leaves by a detour).
+    the peer and its path as a side step's target, and of the ``others`` (side_step_target);
+    else, the same way, straight ahead.  None if none.  ``clear_of_path=False`` asks only
+    for room to turn: the point may lie on the peer's path (a winner backing off along it,
+    which it then leaves by a detour).
 
-    Straight back, because the base then drives backwards without turning: a turn in
-    place sweeps a circle that the other robot, this close, is inside of, and the
-    protective field would stop it.  The base reaches goals up to 1 m behind it that way,
-    so the retreat goes through points BACK_OFF_STEP apart."""
+    Straight, because the base then drives without turning: a turn in place sweeps a
+    circle that the other robot, this close, is inside of, and the protective field would
+    stop it.  The base reaches goals up to 1 m behind it that way, so the retreat goes
+    through points BACK_OFF_STEP apart.  Ahead, when the peer stands behind my side:
+    seed 13, 940 s, troca_1's side step began with a 96 degree turn its field stopped, the
+    winner 1.1 m off, and backing would have come nearer it; both stood for 180 s."""
     room = threshold(passing_clearance(params)) + params.aside_tolerance
     inc = max(0.05, params.side_step_increment)
     theirs = _path(peer)
-    ux, uy = -math.cos(me.theta), -math.sin(me.theta)
-    k = 1
-    while k * inc <= params.back_max + _EPS:
+    steps = int(math.floor(params.back_max / inc + _EPS))
+    for sign, k in [(-1.0, k) for k in range(1, steps + 1)] + [(1.0, k) for k in range(1, steps + 1)]:
         d = k * inc
+        ux, uy = sign * math.cos(me.theta), sign * math.sin(me.theta)
         target = (me.x + ux * d, me.y + uy * d)
-        k += 1
         if math.hypot(target[0] - peer.x, target[1] - peer.y) < room:
             continue
         if clear_of_path and len(theirs) > 1 and _polyline_distance(target, theirs)[0] < room:
@@ -631,10 +636,11 @@ def back_off_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = Tr
         if not _clear_of_others((peer,) + tuple(others), target, (((me.x, me.y), target),), room,
                                 threshold(params.clearance)):
             continue
-        n = math.ceil(d / BACK_OFF_STEP - _EPS)
+        n = math.ceil(d / BACK_OFF_STEP - _EPS) if sign < 0 else 1
         via = tuple((float(me.x + ux * d * i / n), float(me.y + uy * d * i / n)) for i in range(1, n))
+        note = f"backing off for {peer.name}" if sign < 0 else f"pulling ahead for {peer.name}"
         return Decision(STEP_ASIDE, (float(target[0]), float(target[1]), float(me.theta)), via,
-                        (float(me.x), float(me.y)), 0, peer.name, "", f"backing off for {peer.name}", reverse=True)
+                        (float(me.x), float(me.y)), 0, peer.name, "", note, reverse=sign < 0, straight=True)
     return None
 
 
@@ -648,12 +654,14 @@ def _ahead(start, points: tuple, xy) -> tuple:
 
 
 def stands_in_my_way(me: PeerIntent, peer: PeerIntent, params: TrafficParams) -> bool:
-    """The peer's body stands on my path to my next waypoint, where I cannot pass it."""
+    """The peer's body stands on my path to my next waypoint, where I cannot pass it: nearest
+    to the leg some way along it (aside_tolerance), not abeam of where I stand, whose leg
+    then only takes me farther from it."""
     if not me.waypoints:
         return False
     leg = [me.xy, tuple(me.waypoints[0])]
     d, s, _ = _polyline_distance(peer.xy, leg)
-    return d < threshold(passing_clearance(params)) and s > _EPS
+    return d < threshold(passing_clearance(params)) and s > params.aside_tolerance
 
 
 def room_to_make(me: PeerIntent, peer: PeerIntent, params: TrafficParams, grid: OccupancyGrid | None,
@@ -794,8 +802,14 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
         if wins:
             act = GO if (n.yielded or not p.moving) else WAIT
             note = "has right of way" if act == GO else f"awaiting {p.name}'s answer"
+            # A peer on my path near me is still getting out of my way while it moves, and a
+            # little after; one that stands, and is not in the way itself (the detour below is
+            # for that), does not hold me: seed 13, 940 s, a winner waited 180 s for a loser
+            # whose side step its field held, the loser 1.1 m off its path's start.
+            getting_out = p.moving or (n.still_since >= 0 and t - n.still_since < params.detour_after)
             if act == GO and on_my_path(me, p, params.clearance, params.horizon,
-                                        threshold(passing_clearance(params)) + params.hold_margin):
+                                        threshold(passing_clearance(params)) + params.hold_margin) \
+                    and (getting_out or stands_in_my_way(me, p, params)):
                 act, note = WAIT, f"{p.name} still on my path"
             # A yielding robot that stays on my way (it found no room, or a third robot holds
             # it): I go round it rather than stand behind it (paper_factory: troca_3 waited on
