@@ -467,6 +467,32 @@ def test_winner_routes_round_a_yielding_robot_that_stays_on_its_way():
     assert tr.DETOUR not in a2.actions and a2.path
 
 
+def test_a_winner_backs_off_from_a_boxed_in_loser_at_the_second_deadlock():
+    """Seed 23, 1050-1800 s: troca_1 (loser) stood between a shelf and troca_3 (winner) 0.96 m
+    behind it; its turns were held by the protective fields and nothing lay straight ahead or
+    behind, and troca_3 waited for it to the end of the run.  Now, the loser having had its
+    turn at the first deadlock, the winner backs straight off at the next."""
+    params = tr.TrafficParams()
+    grid = open_floor()                                 # walls at y = 7.8 (inflated to ~7.27)
+    loser = _i("b", (5.0, 7.0, math.pi / 2), [(5.0, 3.0)], moving=False, created_at=20.0, request_id=2)
+    # The winner's next waypoint is where the loser stands (its station): no way round.
+    winner = _i("a", (4.91, 6.04, 0.39), [(5.3, 7.2)], moving=False, created_at=10.0, request_id=1)
+    assert tr.back_off_target(loser, winner, params, grid) is None        # boxed in
+    assert tr.detour_target(winner, loser, params, grid) is None
+    state, decisions = tr.TrafficState(), []
+    for k in range(int(3 * params.deadlock_timeout / 0.1)):
+        t = round(k * 0.1, 6)
+        state, d, _ = tr.step(state, winner, (replace(loser, heard_at=t),), (), t, params, grid)
+        decisions.append((t, d))
+    making = [(t, d) for t, d in decisions if d.note == "deadlock: making room for b"]
+    assert making and making[0][0] >= 2 * params.deadlock_timeout - 0.1    # the second deadlock, not the first
+    d = making[0][1]
+    assert d.action == tr.STEP_ASIDE and d.reverse and d.target[2] == winner.theta
+    behind = (d.target[0] - winner.x) * math.cos(winner.theta) + (d.target[1] - winner.y) * math.sin(winner.theta)
+    assert behind < 0.0 and state.deadlocks == 1
+    assert all(d.action != tr.STEP_ASIDE for t, d in decisions if t < making[0][0])
+
+
 def test_loser_standing_at_the_winners_waypoint_steps_aside_anew():
     """A loser waiting where the winner must stop (its next waypoint: a station) cannot be
     driven round: after twice detour_after it steps aside anew, clear of the winner's path

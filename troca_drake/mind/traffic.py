@@ -58,6 +58,9 @@ Protocol (``step``, one robot, one call per mind cycle)
     straight off or, with no room behind, pulling straight ahead (``back_off_target``: no
     turn, which the other robot this close would block), else by stepping aside, and tries again every
     ``deadlock_timeout`` while it lasts;
+  * a winner still stopped by the same deadlock ``deadlock_timeout`` s after the loser had
+    its turn to make room backs straight off itself (``TrafficState.retreat``), so the loser
+    has room to turn;
   * a robot held still on its way round a standing peer for ``deadlock_timeout`` s
     (each one's turn stopped by the protective field, the other this near) backs straight
     off from it (``TrafficState.retreat``: no turn, the point may lie on the peer's path),
@@ -873,10 +876,20 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
         # Counted once per conflict; broken again every deadlock_timeout while it lasts (a
         # robot that found no room may find some once the other has moved or turned).
         if stopped and t - n.stopped_since >= params.deadlock_timeout:
+            again = n.deadlock
             if not n.deadlock:
                 deadlocks += 1
             n = replace(n, deadlock=True, stopped_since=t)
             note = f"deadlock with {p.name}"
+            if wins and again and grid is not None and detour is None and retreat is None:
+                # The loser had its turn to make room and stands still: boxed in, its turns held
+                # by the protective fields this near, no room straight ahead or behind.  I back
+                # straight off to give it room to turn (seed 23, 1050-1800 s: troca_1 between a
+                # shelf and troca_3 0.96 m off; three robots stood at the aisle's mouth).
+                target = back_off_target(me, p, params, grid, others(p), clear_of_path=False)
+                if target is not None:
+                    retreat, held_since = replace(target, conflict=kind, note=f"deadlock: making room for {p.name}"), -1.0
+                    note = retreat.note
             found = None
             if not wins and grid is not None and detour is None:
                 # A way round the winner first: it stands with somewhere to go, so something
