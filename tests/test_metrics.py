@@ -211,3 +211,23 @@ def test_tag_metrics_count_detections_and_first_identification_distance():
     assert out["tags.distance_to_identification_m.min"] == 1.0   # tag 8
     assert out["tags.distance_to_identification_m.max"] == 5.0   # tag 7, first seen at 5 m
     assert out["robots.r1.tags_identified"] == 2
+
+
+def test_inventory_metrics_time_a_moved_package_from_its_take():
+    """A moved package is missing from its place from the moment it is taken: a robot's
+    'missing' report while the person still carries it is a report (it was not counted, the
+    perturbation being stamped at the put-down), and the delay runs from the take."""
+    from collections import namedtuple
+    from troca_drake.simulation import REPORT_WITHIN, inventory_metrics
+    from troca_drake.systems.humans import Perturbation
+    report = namedtuple("Report", "time tag")
+    moved = Perturbation(160.0, 0, 201, "moved", "shelf_1.L0S0", "shelf_1.L1S2", taken_at=100.0)
+    removed = Perturbation(1000.0, 1, 202, "removed", "shelf_1.L0S1")
+    late = Perturbation(1400.0, 1, 203, "removed", "shelf_1.L0S2")
+    assert moved.start == 100.0 and removed.start == 1000.0
+    m = inventory_metrics((moved, removed, late), (report(130.0, 201), report(90.0, 202)), 1700.0)
+    assert m["inventory.reported"] == 1 and m["inventory.report_delay_s.max"] == 30.0
+    # The report of 202 came before it was taken: not a report of this perturbation.  203 is
+    # younger than REPORT_WITHIN at the end: not due yet.
+    assert m["inventory.perturbations"] == 3 and m["inventory.due"] == 2
+    assert 1700.0 - late.start < REPORT_WITHIN <= 1700.0 - removed.start

@@ -167,19 +167,20 @@ REPORT_WITHIN = 600.0   # s, a perturbation counts as reported when a robot repo
 def inventory_metrics(perturbations, discrepancies, t_end: float) -> dict:
     """How many of the people's perturbations the robots reported to the GM, and how fast.
 
-    A perturbation of package P at time t is reported by the first robot
+    A perturbation of package P begun at time t (``Perturbation.start``: a moved
+    package's take, when its place went empty) is reported by the first robot
     discrepancy about P (missing where it was, misplaced where it went) at or
     after t; within REPORT_WITHIN it counts as reported.  Perturbations younger
     than REPORT_WITHIN at the end of the run and not yet reported are left out
     of `inventory.due` (they still had time)."""
     delays, due = [], 0
     for p in perturbations:
-        first = min((d.time for d in discrepancies if d.tag == p.package and d.time >= p.time), default=None)
-        delay = None if first is None else first - p.time
+        first = min((d.time for d in discrepancies if d.tag == p.package and d.time >= p.start), default=None)
+        delay = None if first is None else first - p.start
         if delay is not None and delay <= REPORT_WITHIN:
             delays.append(delay)
             due += 1
-        elif t_end - p.time >= REPORT_WITHIN:
+        elif t_end - p.start >= REPORT_WITHIN:
             due += 1
     out = {"inventory.perturbations": len(perturbations), "inventory.due": due,
            "inventory.reported": len(delays)}

@@ -89,6 +89,12 @@ class Perturbation:
     kind: str          # "moved", "removed" or "returned" (put back after being carried away)
     source: str
     target: str = ""   # for "moved" and "returned"
+    taken_at: float = -1.0   # "moved": when it was taken from `source` (its place was empty from then)
+
+    @property
+    def start(self) -> float:
+        """When the registry went wrong: a moved package was missing from its place since its take."""
+        return self.taken_at if self.taken_at >= 0.0 else self.time
 
 
 @value_type
@@ -104,6 +110,7 @@ class Person:
     keeps: bool = False        # a taken package is carried away rather than moved
     keep_until: float = 0.0    # s, when a carried-away package is put back
     taken_from: str = ""       # where the package in hand came from, for the record
+    taken_at: float = 0.0      # s, when it was taken
     blocked_for: float = 0.0   # s spent standing aside for a robot
 
 
@@ -324,14 +331,16 @@ class HumanOperators(LeafSystem):
                         keeps = u < 0.5
                         record = Perturbation(t, k, tag, "removed", event.location) if keeps else None
                         person = replace(person, carrying=tag, keeps=keeps, keep_until=t + self._keep,
-                                         taken_from=event.location, mode="lingering", until=t + self._pause)
+                                         taken_from=event.location, taken_at=t, mode="lingering",
+                                         until=t + self._pause)
                         state = replace(state, perturbations=state.perturbations + ((record,) if record else ()))
                     else:
                         person = replace(person, mode="lingering", until=t + self._pause)
                 else:
                     if status.success:
                         record = Perturbation(t, k, person.carrying, "returned" if person.keeps else "moved",
-                                              person.taken_from, event.location)
+                                              person.taken_from, event.location,
+                                              -1.0 if person.keeps else person.taken_at)
                         state = replace(state, perturbations=state.perturbations + (record,))
                         person = replace(person, carrying=-1, keeps=False, taken_from="")
                     person = replace(person, mode="lingering", until=t + self._pause)
