@@ -493,6 +493,27 @@ def test_a_winner_backs_off_from_a_boxed_in_loser_at_the_second_deadlock():
     assert all(d.action != tr.STEP_ASIDE for t, d in decisions if t < making[0][0])
 
 
+def test_each_break_of_the_same_deadlock_backs_off_farther():
+    """Seed 23, 1000-1800 s: three robots in a column at the aisle's mouth, each loser backing
+    off just clear of its winner, which then had no room to back off from the robot boxed in
+    before it.  Each later break of the same deadlock backs off BREAK_EXTRA farther."""
+    params = tr.TrafficParams()
+    grid = open_floor()
+    # The loser's next waypoint is beside the winner (no way round to it); the winner goes north.
+    loser = _i("b", (4.0, 4.0, 0.0), [(5.4, 4.3)], moving=False, created_at=20.0, request_id=2)
+    winner = _i("a", (5.2, 4.4, math.pi / 2), [(5.2, 7.5)], moving=False, created_at=10.0, request_id=1)
+    state, targets = tr.TrafficState(), []
+    for k in range(int(4 * params.deadlock_timeout / 0.1)):
+        t = round(k * 0.1, 6)
+        state, d, _ = tr.step(state, loser, (replace(winner, heard_at=t),), (), t, params, grid)
+        if d.note.startswith("deadlock: backing off") and (not targets or d.target != targets[-1]):
+            targets.append(d.target)
+    gaps = [math.hypot(x - winner.x, y - winner.y) for x, y, _ in targets]
+    assert len(gaps) >= 3 and gaps[0] < gaps[1] < gaps[2]
+    assert gaps[1] - gaps[0] >= tr.BREAK_EXTRA - params.side_step_increment
+    assert all(th == 0.0 for *_, th in targets)                          # straight back, no turn
+
+
 def test_loser_standing_at_the_winners_waypoint_steps_aside_anew():
     """A loser waiting where the winner must stop (its next waypoint: a station) cannot be
     driven round: after twice detour_after it steps aside anew, clear of the winner's path

@@ -97,6 +97,7 @@ BLOCKING, HEAD_ON, CROSSING = "blocking", "head_on", "crossing"
 GO, DETOUR, WAIT, STEP_ASIDE, REPLAN = "go", "detour", "wait", "step_aside", "replan"
 SEVERITY = {GO: 0, DETOUR: 1, WAIT: 2, STEP_ASIDE: 3, REPLAN: 4}
 MAX_WAYPOINTS = 4
+BREAK_EXTRA = 0.75              # m farther back at each later break of the same deadlock
 R = geo.FOOTPRINT_RADIUS
 NO_REQUEST = math.inf            # created_at of a robot without a request
 
@@ -453,6 +454,7 @@ class Negotiation:
     aside_reached: bool = False
     still_since: float = -1.0      # the peer stands (not moving) since, -1 while it moves
     in_way_since: float = -1.0     # (loser) I stand in the winner's way since, -1 when not
+    breaks: int = 0                # deadlock breaks in this conflict so far
 
 
 @value_type
@@ -606,7 +608,7 @@ def side_step_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = T
 
 def back_off_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = TrafficParams(),
                     grid: OccupancyGrid | None = None, others: tuple = (),
-                    clear_of_path: bool = True) -> Decision | None:
+                    clear_of_path: bool = True, extra: float = 0.0) -> Decision | None:
     """Where to back off to break a deadlock (two robots stopped close, each on the
     other's way): straight back along my heading, keeping it, to the nearest point (every
     side_step_increment m, up to back_max) that is free, in line of sight, and as clear of
@@ -620,8 +622,11 @@ def back_off_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = Tr
     stop it.  The base reaches goals up to 1 m behind it that way, so the retreat goes
     through points BACK_OFF_STEP apart.  Ahead, when the peer stands behind my side:
     seed 13, 940 s, troca_1's side step began with a 96 degree turn its field stopped, the
-    winner 1.1 m off, and backing would have come nearer it; both stood for 180 s."""
+    winner 1.1 m off, and backing would have come nearer it; both stood for 180 s.
+    ``extra`` m more room from the peer: a deadlock that a first back-off did not break
+    may need the peer to back off too, and it needs room behind it."""
     room = threshold(passing_clearance(params)) + params.aside_tolerance
+    peer_room = room + extra
     inc = max(0.05, params.side_step_increment)
     theirs = _path(peer)
     steps = int(math.floor(params.back_max / inc + _EPS))
@@ -629,7 +634,7 @@ def back_off_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams = Tr
         d = k * inc
         ux, uy = sign * math.cos(me.theta), sign * math.sin(me.theta)
         target = (me.x + ux * d, me.y + uy * d)
-        if math.hypot(target[0] - peer.x, target[1] - peer.y) < room:
+        if math.hypot(target[0] - peer.x, target[1] - peer.y) < peer_room:
             continue
         if clear_of_path and len(theirs) > 1 and _polyline_distance(target, theirs)[0] < room:
             continue
@@ -668,11 +673,14 @@ def stands_in_my_way(me: PeerIntent, peer: PeerIntent, params: TrafficParams) ->
 
 
 def room_to_make(me: PeerIntent, peer: PeerIntent, params: TrafficParams, grid: OccupancyGrid | None,
-                 others: tuple = ()) -> Decision | None:
+                 others: tuple = (), extra: float = 0.0) -> Decision | None:
     """How a loser that stands close makes room: straight back off first (stopped this close, a
     side step's turn in place would sweep into the other robot, and the protective field would
-    hold it), else a side step; None when neither has room."""
-    return back_off_target(me, peer, params, grid, others) or side_step_target(me, peer, params, grid, others)
+    hold it), else a side step; None when neither has room.  ``extra``: farther back first
+    (back_off_target)."""
+    return (back_off_target(me, peer, params, grid, others, extra=extra)
+            or (back_off_target(me, peer, params, grid, others) if extra > 0.0 else None)
+            or side_step_target(me, peer, params, grid, others))
 
 
 def detour_target(me: PeerIntent, peer: PeerIntent, params: TrafficParams, grid: OccupancyGrid,
@@ -879,7 +887,8 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
             again = n.deadlock
             if not n.deadlock:
                 deadlocks += 1
-            n = replace(n, deadlock=True, stopped_since=t)
+            breaks = n.breaks
+            n = replace(n, deadlock=True, stopped_since=t, breaks=n.breaks + 1)
             note = f"deadlock with {p.name}"
             if wins and again and grid is not None and detour is None and retreat is None:
                 # The loser had its turn to make room and stands still: boxed in, its turns held
@@ -902,7 +911,10 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
                 n = replace(n, wait_since=-1.0)
                 act, note = DETOUR, detour.note
             elif not wins:
-                target = room_to_make(me, p, params, grid, others(p))
+                # Each break of the same deadlock backs off farther (BREAK_EXTRA), so a winner
+                # boxed in by a third robot gets room to back off in turn (seed 23, 1000-1800 s:
+                # three robots in a column at the aisle's mouth, each backing off just clear).
+                target = room_to_make(me, p, params, grid, others(p), extra=BREAK_EXTRA * min(breaks, 2))
                 if target is not None:
                     n = replace(n, aside=target.target, aside_reached=False, wait_since=-1.0)
                     aside = replace(target, conflict=kind, note=f"deadlock: {target.note}")
