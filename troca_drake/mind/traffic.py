@@ -56,7 +56,8 @@ Protocol (``step``, one robot, one call per mind cycle)
     the lower-priority robot breaks it by routing round the standing winner to its own
     next waypoint (``detour_target``; dropped if the winner moves off), else by backing
     straight off or, with no room behind, pulling straight ahead (``back_off_target``: no
-    turn, which the other robot this close would block), else by stepping aside, and tries again every
+    turn, which the other robot this close would block; BREAK_EXTRA farther at each later
+    break of the same deadlock), else by stepping aside, and tries again every
     ``deadlock_timeout`` while it lasts;
   * a winner still stopped by the same deadlock ``deadlock_timeout`` s after the loser had
     its turn to make room backs straight off itself (``TrafficState.retreat``), so the loser
