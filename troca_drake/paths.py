@@ -14,7 +14,6 @@ MIR100_URDF = MODELS / "mir100" / "mir100.urdf"
 UR5_URDF = MODELS / "ur5" / "ur5.urdf"
 
 
-
 def scenario(name_or_path) -> Path:
     """A scenario file: the path as given when it exists, else scenarios/<name>.yaml."""
     path = Path(name_or_path)

@@ -678,8 +678,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
             hold = PlanStep("MoveToLocation", (("hold", True), ("label", f"giving way to {decision.peer}")),
                             termination=("never",))
             steps = [hold]
-            if decision.action == "step_aside" and decision.target is not None and (decision.reverse or
-                                                                                   decision.straight):
+            if decision.action == "step_aside" and decision.target is not None and decision.straight:
                 # Backing off (or pulling ahead): straight through the points, the heading kept (no turn).
                 tx, ty, tt = decision.target
                 label = "backing off" if decision.reverse else "pulling ahead"
@@ -771,6 +770,13 @@ def claim_step(request_id: int) -> PlanStep:
                     termination=("claim_granted", request_id))
 
 
+def _given_back(memory: MultistepMemory, plan: Plan, request_id: int, t: float) -> MultistepMemory:
+    """The memory of a request being given back to the GM by `plan`: not claimed again for
+    CLAIM_AVOID s, its move and pick failures forgotten."""
+    return replace(memory, plan=plan, extra=("fail", request_id), retries=0, misses=0,
+                   avoid=memory.avoid + ((request_id, t + CLAIM_AVOID),))
+
+
 def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
     fmap, grid, reach = params
     me = "ProvideTransportation"
@@ -802,8 +808,7 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
         else:
             plan, memory = new_plan(memory, me, [failure_step(grant.request_id, "pick failed twice; operator: skip")],
                                     COMMITTED_ACTIVATION, f"give up request {grant.request_id}", origin=(p.x, p.y))
-            memory = replace(memory, plan=plan, extra=("fail", grant.request_id),
-                             avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0, misses=0)
+            memory = _given_back(memory, plan, grant.request_id, t)
             return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
     if status == FAILED_PLAN and kind == "serve" and grant is not None:
         why = _reason(inputs, memory)
@@ -828,8 +833,7 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
                 steps = steps[1:]
             plan, memory = new_plan(memory, me, steps, COMMITTED_ACTIVATION, f"report {grant.tag} missing",
                                     origin=(p.x, p.y))
-            memory = replace(memory, plan=plan, extra=("fail", grant.request_id),
-                             avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0, misses=0)
+            memory = _given_back(memory, plan, grant.request_id, t)
             return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
         if pick and tries >= limit and not memory.extra[2:]:
             # Paper: communication with human operators to solve problems.
@@ -846,8 +850,7 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
         if tries >= limit:
             plan, memory = new_plan(memory, me, [failure_step(grant.request_id, why)], COMMITTED_ACTIVATION,
                                     f"give up request {grant.request_id}", origin=(p.x, p.y))
-            memory = replace(memory, plan=plan, extra=("fail", grant.request_id),
-                             avoid=memory.avoid + ((grant.request_id, t + CLAIM_AVOID),), retries=0, misses=0)
+            memory = _given_back(memory, plan, grant.request_id, t)
             return _write(me, memory.plan, COMMITTED_ACTIVATION), memory
         memory = replace(memory, retries=memory.retries + (not pick), misses=memory.misses + pick, plan=None)
     elif status in (DONE, FAILED_PLAN):

@@ -285,6 +285,9 @@ def locations_viewed(camera, pose, fmap: FactoryMap, bodies: tuple = ()) -> tupl
     out = {}
     for side, dets in enumerate((camera.left, camera.right)):
         R_CW = (R_WB @ CAMERA_R_BC[side]).T
+        # The camera in the SLAM frame the bodies were sensed in.
+        cam = (pose[0] + c * CAMERA_P_BC[side][0] - s * CAMERA_P_BC[side][1],
+               pose[1] + s * CAMERA_P_BC[side][0] + c * CAMERA_P_BC[side][1])
         packages = [d for d in dets if d.id not in fmap.tag_kinds]     # the map's tags are all known
         for d in dets:
             kind, name = fmap.tag_kinds.get(d.id, ("", ""))
@@ -325,10 +328,7 @@ def locations_viewed(camera, pose, fmap: FactoryMap, bodies: tuple = ()) -> tupl
             p_WC = np.array([tx, ty, tz]) - R_CW.T @ p_CL
             if _structure_hides(p_WC, (px, py, pz, yaw), fmap.structure.get(loc.owner, ())):
                 continue
-            # Past the people and robots about, in the SLAM frame they were sensed in: the
-            # camera there, and the tag where the detection puts it from the camera.
-            cam = (pose[0] + c * CAMERA_P_BC[side][0] - s * CAMERA_P_BC[side][1],
-                   pose[1] + s * CAMERA_P_BC[side][0] + c * CAMERA_P_BC[side][1])
+            # Past the people and robots about: the tag where the detection puts it from the camera.
             if _bodies_hide(cam, (cam[0] + px - p_WC[0], cam[1] + py - p_WC[1]), bodies):
                 continue
             out.setdefault(name, 0)
@@ -386,11 +386,16 @@ def _own_packages(mem: PerceptionMemory, cargo: tuple) -> set[int]:
     return set(cargo) | {g.tag for g in mem.grants}
 
 
-def _look(mem: PerceptionMemory, camera, pose, fmap: FactoryMap, t: float, bodies: tuple = ()) -> PerceptionMemory:
+def _look(mem: PerceptionMemory, camera, pose, fmap: FactoryMap, t: float, tracked: tuple = (),
+          peers: tuple = ()) -> PerceptionMemory:
     """A new camera frame's close views: a package seen standing at a location is a sighting
     there; a location in close view without one CHECK_VIEWS times is checked (empty) now."""
     if camera is None or camera.stamp == mem.camera_stamp:
         return mem
+    # What may stand in a camera's way: the laser's people, robots and things (not the big
+    # clusters: structure), and the robots that say where they are.
+    bodies = tuple((o.x, o.y, o.radius) for o in tracked if o.radius <= mg.ROBOT_MAX_RADIUS) + \
+        tuple((q.x, q.y, geo.FOOTPRINT_RADIUS) for q in peers)
     viewed = locations_viewed(camera, pose, fmap, bodies)
     mine = _own_packages(mem, mem.cargo)
     sightings = mem.sightings
@@ -717,11 +722,7 @@ def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
                                                         for q in peers) else o for o in tracked)
     before = {k.id for k in mem.known_tags}
     visible, known = perceive_tags(camera, pose, t, fmap, mem.tag_info, mem.known_tags)
-    # What may stand in a camera's way: the laser's people, robots and things (not the big
-    # clusters: structure), and the robots that say where they are.
-    bodies = tuple((o.x, o.y, o.radius) for o in tracked if o.radius <= mg.ROBOT_MAX_RADIUS) + \
-        tuple((q.x, q.y, geo.FOOTPRINT_RADIUS) for q in peers)
-    mem = _look(mem, camera, pose, fmap, t, bodies)
+    mem = _look(mem, camera, pose, fmap, t, tracked, peers)
     n, total, low, high = mem.identified
     for tag in visible:
         if tag.id not in before:      # first identified now: the paper's distance-to-identification

@@ -470,7 +470,7 @@ class Decision:
     peer: str = ""                 # the robot it concerns
     conflict: str = ""
     note: str = ""
-    reverse: bool = False          # step_aside: drive there backwards, keeping the heading (back_off_target)
+    reverse: bool = False          # step_aside: drive there backwards (back_off_target; straight too)
     straight: bool = False         # step_aside: straight along my heading, back or ahead, no turn (back_off_target)
 
 
@@ -885,13 +885,12 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
         # Counted once per conflict; broken again every deadlock_timeout while it lasts (a
         # robot that found no room may find some once the other has moved or turned).
         if stopped and t - n.stopped_since >= params.deadlock_timeout:
-            again = n.deadlock
             if not n.deadlock:
                 deadlocks += 1
             breaks = n.breaks
             n = replace(n, deadlock=True, stopped_since=t, breaks=n.breaks + 1)
             note = f"deadlock with {p.name}"
-            if wins and again and grid is not None and detour is None and retreat is None:
+            if wins and breaks and grid is not None and detour is None and retreat is None:
                 # The loser had its turn to make room and stands still: boxed in, its turns held
                 # by the protective fields this near, no room straight ahead or behind.  I back
                 # straight off to give it room to turn (seed 23, 1050-1800 s: troca_1 between a
