@@ -14,7 +14,7 @@ Ports:
            protective_stop (1: 1.0 while the S300 protective field is violated)
   outputs  desired_state (6), move_feedback (abstract ActionFeedback),
            motion_intent (3: phase 0 idle / 1 turning / 2 driving, heading rad,
-           planned speed m/s, or while turning the turn's angle rad) for the
+           planned speed m/s, or while turning the turn's end yaw and angle rad) for the
            protective field,
            odometry (3: x, y, theta in the odometry frame, which starts at the
            robot's initial pose)
@@ -300,17 +300,21 @@ class BaseDriver(LeafSystem):
 
     def intent(self, mode: BaseDriverState) -> np.ndarray:
         """[phase, heading, planned speed] of the running plan, held while it is paused;
-        while turning, the turn's whole angle (rad) in place of the speed."""
+        while turning, [phase, the turn's end yaw, its whole angle (rad)]: the field covers
+        what is left of the turn from the base's yaw."""
         if mode.plan is None:
             return np.zeros(3)
-        profile = self.profile(mode.plan)
+        plan = mode.plan
+        profile = self.profile(plan)
         phase = profile.phase_at(mode.progress)
-        speed = 0.0
+        heading, speed = plan.heading, 0.0
         if phase == DRIVING:
             speed = abs(profile.phases[1].at_time(mode.progress - profile.durations[0])[1])
         elif phase == TURNING:
-            speed = abs(mode.plan.turn1 if mode.progress < profile.durations[0] else mode.plan.turn2)
-        return np.array([float(phase), mode.plan.heading, speed])
+            first = mode.progress < profile.durations[0]
+            heading = wrap_angle(plan.start[2] + plan.turn1 + (0.0 if first else plan.turn2))
+            speed = abs(plan.turn1 if first else plan.turn2)
+        return np.array([float(phase), heading, speed])
 
     def step(self, t: float, mode: BaseDriverState, command, base: np.ndarray, battery: float,
              desired: np.ndarray, stop: bool = False) -> tuple[BaseDriverState, np.ndarray]:
