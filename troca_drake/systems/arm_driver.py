@@ -38,6 +38,7 @@ is the LeafSystem shell.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import replace
 
@@ -224,6 +225,18 @@ def _best_descent(p_tcp_arm, height: float, yaw: float, seed) -> list[np.ndarray
     return best
 
 
+def _slot_descent(slot: int, q_home) -> list[np.ndarray] | None:
+    """The descent into `slot` from SLOT_CLEARANCE above it: the same for every pick and place."""
+    qs = _cached_slot_descent(int(slot), _tup(q_home))
+    return None if qs is None else [np.array(q) for q in qs]
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_slot_descent(slot: int, q_home: tuple) -> tuple | None:
+    qs = _best_descent(_arm_point(geo.slot_pose_in_base(slot)), SLOT_CLEARANCE, 0.0, np.array(q_home))
+    return None if qs is None else tuple(_tup(q) for q in qs)
+
+
 def _tup(q) -> tuple[float, ...]:
     return tuple(float(x) for x in q)
 
@@ -248,7 +261,7 @@ def plan_pick(cmd: itf.PickCommand, q_from, occupancy, q_home) -> tuple[tuple, s
     if down is None:
         return (), "pose out of reach"
     slot_b = geo.slot_pose_in_base(cmd.slot)
-    into = _best_descent(_arm_point(slot_b), SLOT_CLEARANCE, 0.0, q_home)
+    into = _slot_descent(cmd.slot, q_home)
     if into is None:
         return (), f"slot {cmd.slot} out of reach"
     steps = (
@@ -274,7 +287,7 @@ def plan_place(cmd: itf.PlaceCommand, q_from, occupancy, q_home) -> tuple[tuple,
     if occupancy[cmd.slot] < 0.5:
         return (), f"slot {cmd.slot} empty"
     slot_b = geo.slot_pose_in_base(cmd.slot)
-    out_of = _best_descent(_arm_point(slot_b), SLOT_CLEARANCE, 0.0, q_home)
+    out_of = _slot_descent(cmd.slot, q_home)
     if out_of is None:
         return (), f"slot {cmd.slot} out of reach"
     p_place = _arm_point(cmd.pose7_in_robot)
