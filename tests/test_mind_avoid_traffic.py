@@ -294,3 +294,37 @@ def test_communication_and_socket_motor_as_leaf_systems(params):
         [("intent", BROADCAST), ("negotiate", PEER)]
     assert all(msgs.validate(m) is None for m in outbox) and all(m.sent_at == 1.0 for m in outbox)
     assert {m.recipient for m in outbox if m.kind not in ("intent", "negotiate")} == {GM}
+
+
+def test_a_straight_back_off_the_negotiation_decided_comes_before_a_danger_correction(params):
+    """Seed 23, 971-995 s: troca_3 had decided to back straight off to make room for troca_1
+    (a deadlock's break), but its danger correction, away from troca_1 1.15 m off, ran first
+    and again: the back-off was driven once in 24 s.  A straight back-off keeps the heading
+    (no turn for the protective field to hold) and ends clear of the peer: it goes first,
+    over a correction under way and over a new one."""
+    from troca_drake.mind.memories import PerceivedObstacle, PlanProgress, RUNNING_PLAN
+    from troca_drake.mind.motivation import drive_memory
+    tr = traffic()
+    back = tr.Decision(tr.STEP_ASIDE, (5.5, 5.0, 0.0), (), (6.0, 5.0), 0, PEER, tr.HEAD_ON,
+                       f"deadlock: making room for {PEER}", reverse=True, straight=True)
+    state = tr.TrafficState(retreat=back)
+    peer = tr.make_intent(PEER, (7.2, 5.0, math.pi), (), moving=False, heard_at=1.0)   # I win: it idles
+    near = PerceivedObstacle(6.0 + 0.7, 5.0 + 0.3, 0.2, kind="robot")
+    inputs = {**inputs_with(peers=(peer,)),
+              "percept": pmo(time=1.0, vx=0.0, peers=(peer,), obstacles=(near,)),
+              "danger_avoidance_drive": drive_memory("DangerAvoidance", 0.95, True)}
+    # Without the back-off the danger drive corrects.
+    out, _ = avoid(inputs, params)
+    assert out["plan"].value.purpose == "keeping clear of an obstacle"
+    out, memory = avoid(inputs, params, replace(ms.AvoidCollisionCodelet.memory, traffic=state))
+    assert memory.traffic.decision == tr.STEP_ASIDE
+    plan = out["plan"].value
+    assert plan.purpose == f"step aside for {PEER}"
+    assert [s.param("label") for s in plan.steps[:-1]] == ["backing off"]
+    assert (plan.steps[0].param("x"), plan.steps[0].param("theta")) == (5.5, 0.0)
+    # A correction under way gives way to it too.
+    correcting, _ = avoid(inputs, params)
+    running = (PlanProgress(correcting["plan"].value.plan_id, "AvoidCollision", 0, RUNNING_PLAN, ""),)
+    _, mid = avoid(inputs, params)
+    out, _ = avoid({**inputs, "plan_progress": running}, params, replace(mid, traffic=state))
+    assert out["plan"].value.purpose == f"step aside for {PEER}"

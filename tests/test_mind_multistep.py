@@ -411,6 +411,41 @@ def test_a_correction_that_would_push_the_robot_into_a_shelf_is_refused():
     assert out["plan"] is None
 
 
+def test_a_correction_held_where_it_stands_is_given_up_and_not_tried_again_from_there():
+    """Seed 23, 960-1030 s: troca_3's correction away from troca_1, 1.15 m off, needed a turn
+    its protective field held; each stood 30 s (the driver's blocked timeout) and the next
+    began at once, so nothing else the robot decided was ever driven.  Held CORRECTION_HELD s
+    without moving, the correction is given up; from the same spot no new one begins, and
+    once the robot has moved, one does again."""
+    x, y = 6.0, 5.0
+    box = PerceivedObstacle(x, y + geo.BASE_WIDTH / 2 + 0.2 + 0.1, 0.1)
+    danger = {"danger_avoidance_drive": drive_memory("DangerAvoidance", 0.95, True),
+              "human_care_drive": drive_memory("HumanCare", 0.0)}
+
+    def at(t, **kw):
+        return {**danger, "percept": pmo(time=t, theta=0.0, obstacles=(box,), **{"x": x, "y": y, **kw})}
+    out, memory = avoid(at(10.0))
+    correction = out["plan"].value
+    assert correction.purpose == "keeping clear of an obstacle" and memory.correct_since == 10.0
+    running = progress(correction, RUNNING_PLAN)
+    out, memory = avoid({**at(12.5), "plan_progress": running}, memory)          # still turning, held
+    assert out["plan"].value.plan_id == correction.plan_id
+    out, memory = avoid({**at(13.0, x=x + 0.01), "plan_progress": running}, memory)
+    assert out["plan"] is None and memory.held_at == (x, y)                     # given up
+    out, memory = avoid(at(13.1, x=x + 0.01), memory)
+    assert out["plan"] is None                                                  # not again from here
+    out, memory = avoid(at(20.0, x=x + 0.01), memory)
+    assert out["plan"] is None and memory.held_at == (x, y)
+    # A correction that moves the robot goes on, however long it takes.
+    out, moving = avoid(at(10.0))
+    out, moving = avoid({**at(15.0, y=y - 0.1), "plan_progress": running}, moving)
+    assert out["plan"].value.plan_id == correction.plan_id
+    # Moved off the spot, the robot corrects again.
+    out, memory = avoid(at(21.0, x=x + 0.2), memory)
+    assert out["plan"] is not None and out["plan"].value.purpose == "keeping clear of an obstacle"
+    assert memory.held_at == ()
+
+
 def test_avoid_collision_codelet_as_a_leaf_system():
     c = ms.AvoidCollisionCodelet(ROBOT)
     ctx = run_once(c, {"percept": pmo(closest_human_distance=0.4),

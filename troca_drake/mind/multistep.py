@@ -63,6 +63,8 @@ COMMITTED_ACTIVATION = 0.7    # a granted transport, whatever the Transportation
 TRAFFIC_ACTIVATION = 0.95     # giving way to a robot subsumes every errand, below the safety stops
 ASK_AFTER = 60.0              # s of a human-care stop before asking an operator to clear the way
 RETREAT_AFTER = 15.0          # s of a stop with the person standing still before backing off from them
+CORRECTION_HELD = 3.0         # s a danger correction may stand without moving the robot before it is given up
+HELD_SPOT = 0.05              # m: a correction given up is not tried again before the robot has moved this far
 RETREAT_STEP = 1.0            # m, at most
 RETREAT_GAIN = 0.05           # m of room a retreat must add to be worth driving
 REVERSE_SPARE = 0.25          # m a backward retreat stays short of the base's reverse reach
@@ -128,6 +130,8 @@ class MultistepMemory:
     hold_since: float = -1.0      # AvoidCollision: when the current human-care stop began
     asked_at: float = -1.0        # AvoidCollision: when it last asked a person to clear the way
     retreated_at: float = -1.0    # AvoidCollision: when it last made way for a person
+    correct_since: float = -1.0   # AvoidCollision: when the current danger correction began
+    held_at: tuple = ()           # AvoidCollision: (x, y) where a correction was held and given up
 
 
 def number_plan(plan_id: int, requester: str, steps: list[PlanStep], activation: float, purpose: str) -> Plan:
@@ -644,17 +648,32 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
                              outgoing=Window((memory.outgoing + ((serial + 1, "help_request", GM, fields),))[-16:]))
             out_traffic = {"traffic": memory.outgoing}
         return write(memory.plan, 1.0), memory
-    # Danger: a small correction of the pose keeping clearance from the obstacle points.
-    if mode == "correct" and status == RUNNING_PLAN:
-        return write(memory.plan, 1.0), memory
-    if drive_urgent(danger):
+    # Danger: a small correction of the pose keeping clearance from the obstacle points.  A
+    # straight back-off the negotiation decided comes first: it keeps the heading (no turn to
+    # sweep into the robot this near) and ends clear of it, and its peer counts on it.
+    backing = decision is not None and decision.action == "step_aside" and decision.straight \
+        and decision.conflict != "crossing"
+    if mode == "correct" and status == RUNNING_PLAN and not backing:
+        origin = memory.plan.origin if memory.plan is not None else ()
+        if not (origin and p.time - memory.correct_since >= CORRECTION_HELD
+                and math.hypot(p.x - origin[0], p.y - origin[1]) < HELD_SPOT):
+            return write(memory.plan, 1.0), memory
+        # Held where it stood (its protective field stops the correction's turn, the other body
+        # this near): given up, and not tried again from here, or it holds the robot for good
+        # and the traffic rules below never act (seed 23, 960-1030 s: troca_3 "keeping clear"
+        # of troca_1 1.15 m off, 30 s a correction, its "making room" never driven).
+        memory = replace(memory, plan=None, extra=("", errand), note="", held_at=origin)
+        mode = ""
+    held_here = bool(memory.held_at) and math.hypot(p.x - memory.held_at[0], p.y - memory.held_at[1]) < HELD_SPOT
+    if drive_urgent(danger) and not held_here and not backing:
         target = mg.clearance_correction(obstacle_points(p), p.pose[:2], CLEARANCE)
         if target is not None and not keeps_off_structure(params.static, p.pose[:2], target):
             target = None      # the correction would push the robot into a shelf or a wall: hold on instead
         if target is not None:
             step = move_step(target[0], target[1], p.theta, "clearance")
             plan, memory = new_plan(memory, me, [step], 1.0, "keeping clear of an obstacle", origin=(p.x, p.y))
-            return write(plan, 1.0), replace(memory, extra=("correct", errand), note="obstacle")
+            return write(plan, 1.0), replace(memory, extra=("correct", errand), note="obstacle",
+                                             correct_since=p.time, held_at=())
     # Other robots: wait, or step aside, as the negotiation decided (below the safety stops).
     # Crossing paths are left to the protective fields and the danger correction: waiting
     # for every crossing within the horizon kept the fleet standing (paper_factory, 600 s).
@@ -698,7 +717,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
             memory = replace(memory, extra=("traffic", errand), note=repr(key))
         return write(memory.plan, TRAFFIC_ACTIVATION), memory
     return write(None, activation), replace(memory, plan=None, extra=("", errand), note="", hold_since=-1.0,
-                                            retreated_at=-1.0)
+                                            retreated_at=-1.0, held_at=memory.held_at if held_here else ())
 
 
 class AvoidCollisionCodelet(Codelet):
