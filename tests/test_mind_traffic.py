@@ -759,3 +759,78 @@ def test_a_winner_held_on_its_way_round_backs_straight_off():
     back = (5.84 - target.target[0], 5.72 - target.target[1])
     assert back[0] * math.sin(-0.31) - back[1] * math.cos(-0.31) == pytest.approx(0.0, abs=1e-9)   # straight back
     assert math.hypot(target.target[0] - 6.0, target.target[1] - 4.74) > d
+
+
+def test_a_winners_forfeit_hands_the_right_of_way_to_a_boxed_in_loser():
+    """Seed 23, 960-1800 s: troca_1 (loser) stood at its shelf station, its way out through
+    where troca_3 (winner) stood, whose next waypoint was the station beside it; neither could
+    move past the other (their protective fields), and troca_1 waited for troca_3 to the end
+    of the run.  Here the fields are a rule that undoes any step bringing two robots nearer
+    than 1.1 m.  The winner waits forfeit_after s for the loser to get out of its way, then
+    forfeits: the right of way changes hands, on both sides, and the old winner steps aside
+    for the loser, which goes; both arrive."""
+    params = tr.TrafficParams()
+    grid = open_floor()
+    a = Bot("a", 4.91, 6.04, [(6.2, 6.6)], created_at=10.0, request_id=1, theta=0.39)
+    b = Bot("b", 5.0, 7.0, [(5.0, 6.4), (1.0, 2.0)], created_at=20.0, request_id=2, theta=math.pi / 2)
+    last = {}
+
+    def fields(bots, t):
+        for bot in bots:
+            px, py = last.get(bot.name, (bot.x, bot.y))
+            for o in bots:
+                d = math.hypot(bot.x - o.x, bot.y - o.y)
+                if o is not bot and d < 1.1 and d < math.hypot(px - o.x, py - o.y) - 1e-9:
+                    bot.x, bot.y = px, py
+        last.update({bot.name: (bot.x, bot.y) for bot in bots})
+        return False
+    _, _, t = run([a, b], params=params, grid=grid, t_max=240.0, until=fields)
+    assert not a.path and not b.path and t < 120.0                       # both arrived
+    assert a.state.forfeits == 1 and "forfeit to b: replan" in a.notes
+    gave = a.notes.index("forfeit to b: replan")
+    assert tr.STEP_ASIDE in a.actions[gave:]                              # a gives way now
+    assert all(act == tr.WAIT or act == tr.STEP_ASIDE for act in b.actions[1:gave])
+    assert tr.GO in b.actions[gave:]                                      # and b goes
+
+
+def test_only_a_forfeit_from_whoever_has_the_right_of_way_hands_it_over():
+    params = tr.TrafficParams()
+    winner = _i("a", (0.0, 0.0, 0.0), [(6.0, 0.0)], moving=False, created_at=1.0, request_id=1)
+    loser = _i("b", (3.0, 0.0, math.pi), [(-3.0, 0.0)], moving=False, created_at=2.0, request_id=2)
+
+    def forfeit(sender, recipient, t):
+        return [tr.to_message(tr.negotiation(sender, recipient, tr.FORFEIT), sender.name, int(t * 10) + 1, t)]
+    s_a, _, _ = tr.step(tr.TrafficState(), winner, (replace(loser, heard_at=0.0),), (), 0.0, params)
+    s_b, _, _ = tr.step(tr.TrafficState(), loser, (replace(winner, heard_at=0.0),), (), 0.0, params)
+    assert s_a.negotiations[0].wins and not s_b.negotiations[0].wins
+    # The loser forfeits: the winner keeps the right of way.
+    s_a, _, _ = tr.step(s_a, winner, (replace(loser, heard_at=0.1),), forfeit(loser, "a", 0.1), 0.1, params)
+    assert s_a.negotiations[0].wins and not s_a.negotiations[0].conceded
+    # The winner forfeits: the loser has it now; a second forfeit, from the new winner, turns it back.
+    s_b, _, _ = tr.step(s_b, loser, (replace(winner, heard_at=0.2),), forfeit(winner, "b", 0.2), 0.2, params)
+    assert s_b.negotiations[0].wins and s_b.negotiations[0].conceded
+    s_b, _, _ = tr.step(s_b, loser, (replace(winner, heard_at=0.3),), forfeit(winner, "b", 0.3), 0.3, params)
+    assert s_b.negotiations[0].wins                  # a second forfeit from a, which no longer has it: kept
+
+
+def test_a_winner_still_deadlocked_after_backing_off_hands_the_loser_the_right_of_way():
+    """The boxed-in loser of test_a_winner_backs_off_from_a_boxed_in_loser_at_the_second_deadlock,
+    held where it stands: at the break after its back-off the winner forfeits, "giving way",
+    and is the loser of the conflict from then on."""
+    params = tr.TrafficParams()
+    grid = open_floor()
+    loser = _i("b", (5.0, 7.0, math.pi / 2), [(5.0, 3.0)], moving=False, created_at=20.0, request_id=2)
+    winner = _i("a", (4.91, 6.04, 0.39), [(5.3, 7.2)], moving=False, created_at=10.0, request_id=1)
+    state, notes, sent = tr.TrafficState(), [], []
+    for k in range(int(3.5 * params.deadlock_timeout / 0.1)):
+        t = round(k * 0.1, 6)
+        state, d, out = tr.step(state, winner, (replace(loser, heard_at=t),), (), t, params, grid)
+        notes.append((t, d.note))
+        sent += [(t, f["action"]) for kind, _, f in ((o[0], o[1], dict(o[2])) for o in out) if kind == tr.NEGOTIATE]
+    making = [t for t, note in notes if note == "deadlock: making room for b"]
+    forfeits = [t for t, action in sent if action == tr.FORFEIT]
+    assert making and forfeits and forfeits[0] > making[0]               # after the back-off
+    assert forfeits[0] == pytest.approx(3 * params.deadlock_timeout, abs=0.15)   # at the third break
+    (n,) = state.negotiations
+    assert n.conceded and not n.wins
+    assert ("stepping aside for b" in {note for t, note in notes if t > forfeits[0]})   # the loser now

@@ -50,6 +50,9 @@ Protocol (``step``, one robot, one call per mind cycle)
   * waiting longer than ``forfeit_after`` s: send ``forfeit``, decision "replan"; the
     lower-priority robot then makes room as in a deadlock (back off, else step aside):
     a winner that says it moves but does not is held, by its protective field or a person;
+  * a forfeit from the robot with the right of way hands it over: both turn the conflict's
+    priority round (``Negotiation.conceded``) until the conflict ends, so a winner that
+    waited ``forfeit_after`` s for a loser that cannot move lets it go first;
   * both robots stopped with a path for ``deadlock_timeout`` s while one waits for
     the other, or tries to get round or out of its way and is held there: a
     deadlock, counted once per conflict in ``TrafficState.deadlocks``;
@@ -61,7 +64,8 @@ Protocol (``step``, one robot, one call per mind cycle)
     ``deadlock_timeout`` while it lasts;
   * a winner still stopped by the same deadlock ``deadlock_timeout`` s after the loser had
     its turn to make room backs straight off itself (``TrafficState.retreat``), so the loser
-    has room to turn;
+    has room to turn; at the break after that it hands the loser the right of way (a
+    forfeit) and gives way to it as the loser;
   * a robot held still on its way round a standing peer for ``deadlock_timeout`` s
     (each one's turn stopped by the protective field, the other this near) backs straight
     off from it (``TrafficState.retreat``: no turn, the point may lie on the peer's path),
@@ -456,6 +460,8 @@ class Negotiation:
     still_since: float = -1.0      # the peer stands (not moving) since, -1 while it moves
     in_way_since: float = -1.0     # (loser) I stand in the winner's way since, -1 when not
     breaks: int = 0                # deadlock breaks in this conflict so far
+    conceded: bool = False         # the right of way changed hands (a forfeit by whoever had it):
+                                   # `wins` is then the reverse of the priority, to the conflict's end
 
 
 @value_type
@@ -793,10 +799,13 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
             continue                                   # no conflict (any more): the negotiation ends
         # A robot going nowhere gives way to one with somewhere to go, whatever their requests'
         # ages: an idle robot on a station kept another from it 1200 s (paper_factory, a_side).
-        wins = bool(me.waypoints) if bool(me.waypoints) != bool(p.waypoints) else priority_wins(me, p)
+        base = bool(me.waypoints) if bool(me.waypoints) != bool(p.waypoints) else priority_wins(me, p)
         n = previous.get(p.name)
         if n is None:
-            n = Negotiation(p.name, cid, kind, wins, since=t)
+            n = Negotiation(p.name, cid, kind, base, since=t)
+        if FORFEIT in got and base == n.conceded:
+            n = replace(n, conceded=not n.conceded)     # the one with the right of way handed it to me
+        wins = base != n.conceded
         n = replace(n, kind=kind, wins=wins)
         if YIELD in got or FORFEIT in got:
             n = replace(n, yielded=True, peer_forfeit=n.peer_forfeit or FORFEIT in got)
@@ -890,6 +899,16 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
             breaks = n.breaks
             n = replace(n, deadlock=True, stopped_since=t, breaks=n.breaks + 1)
             note = f"deadlock with {p.name}"
+            if wins and breaks >= 2:
+                # Backed off once, and the loser still has not moved: it cannot.  I hand it the
+                # right of way (a forfeit), and give way as the loser from now on, so that it
+                # goes and I step aside or back off for it (seed 23, 960-1800 s: troca_1 boxed
+                # in at its shelf station, its way out through troca_3's, troca_3 backing off
+                # and driving back beside it, 41 breaks).
+                out.append(negotiation(me, p.name, FORFEIT))
+                forfeits += 1
+                n = replace(n, conceded=not n.conceded, wait_since=-1.0, aside=(), aside_reached=False)
+                note = f"deadlock: giving way to {p.name}"
             if wins and breaks and grid is not None and detour is None and retreat is None:
                 # The loser had its turn to make room and stands still: boxed in, its turns held
                 # by the protective fields this near, no room straight ahead or behind.  I back
@@ -923,7 +942,9 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
         if act == WAIT and t - n.wait_since >= params.forfeit_after:
             out.append(negotiation(me, p.name, FORFEIT))
             forfeits += 1
-            n = replace(n, wait_since=-1.0, stopped_since=-1.0, aside=(), aside_reached=False)
+            # A winner's forfeit hands the peer the right of way (the peer turns it over too).
+            n = replace(n, wait_since=-1.0, stopped_since=-1.0, aside=(), aside_reached=False,
+                        conceded=n.conceded != wins)
             act, note = REPLAN, f"forfeit to {p.name}: replan"
             if not wins:
                 # Waited this long for a winner that says it moves: it is held (its protective
