@@ -13,11 +13,12 @@ base in its direction of travel, as wide as the base plus a margin and as long
 as the distance needed to stop plus an EN ISO 13855 style supplement,
 v * T_response + v^2 / (2 a) + Z, with v never below a creep speed so a paused
 robot keeps its field; while turning in place, what the rest of the turn sweeps, from
-the base's yaw to the turn's end: the convex hull of the footprint over that arc, grown
-by a margin (a half turn sweeps the whole circle of the corners).  A bound of the sweep
-grown evenly by the arc the corners travel stopped turns that clear a neighbour: two
-robots 1.17 m apart, each turn held for 900 s (paper_factory seed 19, 873-1800 s), while
-the swept footprint kept 0.16 m from the other one.
+the base's yaw to the turn's end: the footprint grown by a margin, every SWEEP_STEP over
+that arc, a union of convex pieces (a half turn sweeps the whole circle of the corners;
+the pieces' hull would nearly do so for a quarter turn).  A bound of the sweep grown
+evenly by the arc the corners travel stopped turns that clear a neighbour: troca_3's
+46 deg turn, troca_1's outline 0.78 m from its centre and its corners reaching 0.53 m,
+was held for 900 s (paper_factory seed 19, 873-1800 s).
 
 Ports:
   inputs   <robot>.base_state (6) and <robot>.motion_intent (3: phase, heading and
