@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from troca_drake import factory
+from troca_drake import factory, paths
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import SUCCEEDED, ActionFeedback
 from troca_drake.mind import multistep as ms
@@ -295,6 +295,28 @@ def test_making_way_for_a_waiting_person_drives_straight_back_without_a_turn(gri
     occ[r, :] = True
     occ[r, c] = False
     assert ms.retreat_from_humans(p, (person,), OccupancyGrid(grid.origin_xy, grid.resolution, occ)) is None
+
+
+def test_with_no_room_along_its_heading_the_robot_turns_to_make_way_where_the_turn_keeps_clear():
+    """Seed 13, 815-1120 s: a person stood in the mouth of the shelf aisle, about 2 m from
+    troca_3 and troca_1, each with shelf_s1 behind it and the person ahead, and all three
+    waited for each other 300 s: neither robot had room to back straight off.  Now it turns
+    first, to a direction whose turn keeps the security distance from the person, and backs
+    off 1 m that way, to more room than it had."""
+    from troca_drake.scenario import load_scenario
+    scenario = load_scenario(str(paths.scenario("paper_factory")))
+    grid, static = factory.known_map(scenario), factory.static_map(scenario)
+    for (x, y, th), (hx, hy) in (((17.46, 20.58, 75.0), (19.04, 21.43)), ((21.09, 20.83, 141.0), (19.41, 21.44))):
+        person = PerceivedObstacle(x=hx, y=hy, radius=0.25, kind="human")
+        p = Percept(time=0.0, x=x, y=y, theta=math.radians(th), obstacles=(person,), closest_human_distance=1.0)
+
+        def gap(pose):
+            return float(geo.outline_distance(((hx, hy),), pose)[0]) - person.radius
+        target = ms.retreat_from_humans(p, (person,), grid, static)
+        assert target is not None and abs(math.remainder(target[2] - p.theta, 2 * math.pi)) > 0.1   # a turn
+        assert gap(target) > gap(p.pose) + 0.5
+        assert not ms.turn_sweeps_near_human(p, target, ms.SECURITY_DISTANCE)
+        assert grid.is_free(grid.cell_of(*target[:2])) and ms.keeps_off_structure(static, (x, y), target[:2])
 
 
 def test_a_person_who_keeps_blocking_is_reported_to_an_operator_through_the_retreats(grid):

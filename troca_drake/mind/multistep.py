@@ -544,16 +544,31 @@ def turn_sweeps_near_human(p: Percept, goal: tuple[float, float, float], securit
                <= security_distance for k in range(1, n + 1))
 
 
-def retreat_from_humans(p: Percept, humans, grid: OccupancyGrid, static=None) -> tuple[float, float] | None:
-    """Where to back off from people who stand and wait: straight ahead or straight back along
-    the robot's heading (up to RETREAT_STEP; backwards at most the base's reverse reach), so
-    the base makes no turn, whose swinging corners would come nearer them (paper_factory,
-    1214 s: a sideways retreat's turn took troca_1 from 1.17 to 0.98 m of a person).
-    The candidate that leaves the most room to them, if it adds some; None when none does."""
-    from troca_drake.systems.base_driver import REVERSE_MAX
+def retreat_from_humans(p: Percept, humans, grid: OccupancyGrid, static=None,
+                        security_distance: float = SECURITY_DISTANCE) -> tuple[float, float, float] | None:
+    """Where to back off from people who stand and wait, as (x, y, yaw): straight ahead or
+    straight back along the robot's heading (up to RETREAT_STEP; backwards at most the base's
+    reverse reach), so the base makes no turn, whose swinging corners would come nearer them
+    (paper_factory, 1214 s: a sideways retreat's turn took troca_1 from 1.17 to 0.98 m of a
+    person).  With no room that way, a turn first, to one of 16 directions, where the turn
+    keeps the security distance from them (``turn_sweeps_near_human``): seed 13, 815-1120 s,
+    troca_1 and troca_3 each had a shelf behind and the person ahead, 2 m off, and the three
+    waited for each other.  The candidate that leaves the most room to them, if it adds some;
+    None when none does."""
+    from troca_drake.interfaces import MoveToPosition
+    from troca_drake.systems.base_driver import REVERSE_MAX, plan_move
 
     def gap(pose) -> float:
         return min(float(geo.outline_distance(((o.x, o.y),), pose)[0]) - o.radius for o in humans)
+
+    def fits(target, heading, length, yaw) -> bool:
+        if not (grid.is_free(grid.cell_of(*target)) and line_of_sight(grid, (p.x, p.y), target)
+                and keeps_off_structure(static, p.pose[:2], target)):
+            return False
+        # Never nearer on the way: driving on past a person beside the robot first closes in.
+        c, s = math.cos(heading), math.sin(heading)
+        way = np.linspace(0.0, length, int(math.ceil(length / 0.05)) + 1)
+        return min(gap((p.x + u * c, p.y + u * s, yaw)) for u in way) >= now - 1e-9
     now = gap(p.pose)
     c, s = math.cos(p.theta), math.sin(p.theta)
     best, best_gap = None, now + RETREAT_GAIN
@@ -567,13 +582,20 @@ def retreat_from_humans(p: Percept, humans, grid: OccupancyGrid, static=None) ->
             step = min(k * RETREAT_STEP, REVERSE_MAX - REVERSE_SPARE) if sign < 0 else k * RETREAT_STEP
             target = (p.x + sign * step * c, p.y + sign * step * s)
             g = gap((target[0], target[1], p.theta))
-            if not (g > best_gap + 1e-9 and grid.is_free(grid.cell_of(*target))
-                    and line_of_sight(grid, (p.x, p.y), target) and keeps_off_structure(static, p.pose[:2], target)):
-                continue
-            # Never nearer on the way: driving on past a person beside the robot first closes in.
-            way = np.linspace(0.0, sign * step, int(math.ceil(step / 0.05)) + 1)
-            if min(gap((p.x + u * c, p.y + u * s, p.theta)) for u in way) >= now - 1e-9:
-                best, best_gap = target, g
+            if g > best_gap + 1e-9 and fits(target, p.theta if sign > 0 else p.theta + math.pi, step, p.theta):
+                best, best_gap = (target[0], target[1], p.theta), g
+    if best is not None:
+        return best
+    for k in (1.0, 0.75, 0.5):
+        for j in range(16):
+            a = j * math.pi / 8
+            target = (p.x + k * RETREAT_STEP * math.cos(a), p.y + k * RETREAT_STEP * math.sin(a))
+            move = plan_move(MoveToPosition(0, target[0], target[1], p.theta), p.pose, 0.0)
+            body = p.theta + move.turn1            # the yaw it drives at (and stays at)
+            g = gap((target[0], target[1], body))
+            if g > best_gap + 1e-9 and not turn_sweeps_near_human(p, (target[0], target[1], body), security_distance) \
+                    and fits(target, a, k * RETREAT_STEP, body):
+                best, best_gap = (target[0], target[1], body), g
     return best
 
 
@@ -629,11 +651,11 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
             # person cornered north of cell_a stood 1.14 m from troca_1 for 800 s, each waiting
             # for the other, after one retreat).
             memory = replace(memory, retreated_at=p.time)
-            target = retreat_from_humans(p, humans, params.grid, params.static)
+            target = retreat_from_humans(p, humans, params.grid, params.static, security_distance)
             if target is not None:
                 hold = PlanStep("MoveToLocation", (("hold", True), ("label", "waiting for a human")),
                                 termination=("human_clear", security_distance + CLEAR_MARGIN))
-                plan, memory = new_plan(memory, me, [move_step(target[0], target[1], p.theta, "making way"), hold],
+                plan, memory = new_plan(memory, me, [move_step(*target, "making way"), hold],
                                         1.0, "making way for a human", origin=(p.x, p.y))
                 memory = replace(memory, extra=("hold", errand), note="retreated")
         if params.robot and p.time - memory.hold_since >= ASK_AFTER and p.time - memory.asked_at >= ASK_AFTER:
