@@ -451,15 +451,13 @@ class Negotiation:
     since: float
     last_propose: float = -math.inf
     yielded: bool = False          # the peer yielded (or forfeited) to me
-    peer_forfeit: bool = False
     wait_since: float = -1.0       # my current wait started, -1 when not waiting
     stopped_since: float = -1.0    # both stopped since, -1 when one moves
-    deadlock: bool = False         # a deadlock was detected (and counted) in this conflict
     aside: tuple = ()              # (x, y, theta) I step aside to, () for none
     aside_reached: bool = False
     still_since: float = -1.0      # the peer stands (not moving) since, -1 while it moves
     in_way_since: float = -1.0     # (loser) I stand in the winner's way since, -1 when not
-    breaks: int = 0                # deadlock breaks in this conflict so far
+    breaks: int = 0                # deadlock breaks in this conflict so far (> 0: a deadlock, counted once)
     conceded: bool = False         # the right of way changed hands (a forfeit by whoever had it):
                                    # `wins` is then the reverse of the priority, to the conflict's end
 
@@ -808,7 +806,7 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
         wins = base != n.conceded
         n = replace(n, kind=kind, wins=wins)
         if YIELD in got or FORFEIT in got:
-            n = replace(n, yielded=True, peer_forfeit=n.peer_forfeit or FORFEIT in got)
+            n = replace(n, yielded=True)
         # Messages: propose on a new conflict, the winner again every repeat_s; the loser yields to each propose.
         if n.last_propose == -math.inf or (wins and t - n.last_propose >= params.repeat_s):
             out.append(negotiation(me, p.name, PROPOSE))
@@ -894,10 +892,10 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
         # Counted once per conflict; broken again every deadlock_timeout while it lasts (a
         # robot that found no room may find some once the other has moved or turned).
         if stopped and t - n.stopped_since >= params.deadlock_timeout:
-            if not n.deadlock:
+            if not n.breaks:
                 deadlocks += 1
             breaks = n.breaks
-            n = replace(n, deadlock=True, stopped_since=t, breaks=n.breaks + 1)
+            n = replace(n, stopped_since=t, breaks=n.breaks + 1)
             note = f"deadlock with {p.name}"
             if wins and breaks >= 2:
                 # Backed off once, and the loser still has not moved: it cannot.  I hand it the
@@ -974,7 +972,7 @@ def step(state: TrafficState, me: PeerIntent, peers: tuple, inbox_negotiations: 
         # planned anew every detour_timeout): a deadlock, which I break by backing straight
         # off (no turn), away from it, until a turn clears it; the way round is planned
         # anew from there, and the other robot has room too.
-        if not any(n.peer == passed.name and n.deadlock for n in negotiations):
+        if not any(n.peer == passed.name and n.breaks for n in negotiations):
             deadlocks += 1
         target = back_off_target(me, passed, params, grid, others(passed), clear_of_path=False)
         detour, held_since = None, t
