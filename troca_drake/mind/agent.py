@@ -33,7 +33,8 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from troca_drake.leaf import LeafSystem
 
 from troca_drake.interfaces import abstract_value
 from troca_drake.mind import actions, motor, sensory

@@ -46,7 +46,7 @@ import numpy as np
 import toppra
 import toppra.algorithm
 import toppra.constraint
-from pydrake.systems.framework import LeafSystem
+from troca_drake.leaf import LeafSystem
 
 from troca_drake import interfaces as itf
 from troca_drake import robot_geometry as geo

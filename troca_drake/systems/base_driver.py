@@ -26,7 +26,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from troca_drake.leaf import LeafSystem
 from ruckig import InputParameter, Ruckig, Trajectory
 
 from troca_drake import robot_geometry as geo

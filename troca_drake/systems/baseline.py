@@ -64,7 +64,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from troca_drake.leaf import LeafSystem
 
 from troca_drake import messages as msgs
 from troca_drake.interfaces import (SUCCEEDED, ActionFeedback, DisplayText, MoveToPosition, PickCommand,

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from troca_drake.leaf import LeafSystem
 
 from troca_drake import robot_geometry as geo
 

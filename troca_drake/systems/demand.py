@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from pydrake.systems.framework import LeafSystem
+from troca_drake.leaf import LeafSystem
 
 from troca_drake.interfaces import abstract_value, value_type
 from troca_drake.noise import rng_for

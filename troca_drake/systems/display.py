@@ -8,7 +8,7 @@ Ports: input display_text (abstract DisplayText), output shown_text (abstract).
 
 from __future__ import annotations
 
-from pydrake.systems.framework import LeafSystem
+from troca_drake.leaf import LeafSystem
 
 from troca_drake.interfaces import DisplayText, abstract_value
 

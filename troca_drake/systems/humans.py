@@ -31,7 +31,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (Cylinder, FramePoseVector, GeometryFrame, SceneGraph, Sphere)
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
+from troca_drake.leaf import LeafSystem
 
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import value_type, abstract_value

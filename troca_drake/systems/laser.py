@@ -41,7 +41,7 @@ from typing import Iterable, Sequence
 import numpy as np
 from pydrake.geometry import (Box, Capsule, Convex, Cylinder, Ellipsoid, Mesh, Role, SceneGraph,
                               Sphere)
-from pydrake.systems.framework import LeafSystem
+from troca_drake.leaf import LeafSystem
 
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import (SCAN_ANGLE_INCREMENT, SCAN_ANGLE_MIN, SCAN_BEAMS, SCAN_RANGE_MAX,

@@ -32,7 +32,8 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import InputPort, LeafSystem
+from pydrake.systems.framework import InputPort
+from troca_drake.leaf import LeafSystem
 
 from troca_drake.interfaces import abstract_value
 

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Sequence
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from troca_drake.leaf import LeafSystem
 
 from troca_drake.interfaces import abstract_value
 from troca_drake.messages import (BROADCAST, GM, MAX_ID, Message, Window, append_window, fingerprint,

@@ -26,7 +26,7 @@ from pydrake.geometry import (Box, FramePoseVector, GeometryFrame, GeometryInsta
                               SceneGraph)
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
+from troca_drake.leaf import LeafSystem
 
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import value_type, abstract_value

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from pydrake.systems.framework import LeafSystem
+from troca_drake.leaf import LeafSystem
 
 from troca_drake import messages as msg
 from troca_drake.interfaces import abstract_value, value_type

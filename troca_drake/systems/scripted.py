@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from pydrake.systems.framework import LeafSystem
+from troca_drake.leaf import LeafSystem
 
 from troca_drake.interfaces import (value_type, SUCCEEDED, ActionFeedback, MoveToPosition, PickCommand,
                                     PlaceCommand, abstract_value, pose7_from_xyz_yaw)

@@ -1,0 +1,20 @@
+"""The LeafSystem every troca_drake system derives from: pydrake's, made cheaper to step.
+
+On every simulator step after an update, Drake asks each system for its active witness
+functions.  pydrake's trampoline for a Python system looks for a Python override of
+``DoGetWitnessFunctions`` by name each time; that name is not bound, so pybind11 never
+caches the miss, and the lookup cost about 1 us per system per step: 6 % of a paper
+factory run's wall time (py-spy, native frames).  A C++ function under the name counts
+as "not overridden", is cached once per class, and the base implementation runs.  It is
+the bound ``GetWitnessFunctions``, so even a call through it would return the right list.
+None of these systems declares a witness function.
+"""
+from __future__ import annotations
+
+from pydrake.systems.framework import LeafSystem as _DrakeLeafSystem
+
+
+class LeafSystem(_DrakeLeafSystem):
+    """pydrake's LeafSystem with the witness-function lookup cached (see module doc)."""
+
+    DoGetWitnessFunctions = _DrakeLeafSystem.GetWitnessFunctions
