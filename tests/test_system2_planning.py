@@ -149,6 +149,23 @@ def test_exploration_prefers_unknown_floor_then_the_oldest_then_the_name(planner
     assert visit(older, twin, far_unknown) == "a_twin"
 
 
+@pytest.mark.parametrize("battery", [1.0, 0.05])      # 0.05: the visit needs a charge first
+def test_an_exploration_plan_is_the_same_without_the_legs_between_targets(planner, battery, monkeypatch):
+    from troca_drake.mind.system2 import planning
+    chargers = (CHARGER, Place("charger_2", 30.0, 4.0))
+    targets = tuple(Target(f"t{i}", 3.0 * i, (-1) ** i * 2.0, age=10.0 * (i % 3), unknown=0.1 * (i % 4))
+                    for i in range(9))
+    problem = PlanningProblem("explore", 0.0, 0.0, battery=battery, energy_per_m=0.01,
+                              chargers=chargers, targets=targets)
+    legs = leg_lengths(problem, validate(problem))
+    kept = planning.drivable_legs(problem, legs)
+    assert len(kept) < len(legs) / 2 and ("t1", "t2") not in kept and ("t1", "charger_2") in kept
+    pruned = planner.plan(problem)
+    monkeypatch.setattr(planning, "drivable_legs", lambda problem, legs: legs)
+    assert planner.plan(problem) == pruned
+    assert (pruned.steps[0].action == "charge") == (battery < 1.0)
+
+
 # ---- determinism and robustness ------------------------------------------------------------
 
 

@@ -244,6 +244,21 @@ def leg_lengths(problem: PlanningProblem, places: dict) -> dict[tuple[str, str],
     return legs
 
 
+def drivable_legs(problem: PlanningProblem, legs: dict) -> dict[tuple[str, str], float]:
+    """The legs a plan for `problem` could drive or check, of all of `legs`.
+
+    An exploration plan visits one target, from the robot or from the charger it charges
+    at first, and checks its energy by the trip on to a charger: a leg between two targets
+    is never used.  Soar joins every leg with every charger for every place (the
+    nearest-charger rule), so a paper-factory exploration problem (19 places) took 23 ms
+    with all 361 legs, and the plan is the same without the target-to-target ones."""
+    if problem.goal != "explore":
+        return legs
+    starts = {ROBOT} | {c.name for c in problem.chargers}
+    chargers = {c.name for c in problem.chargers}
+    return {(a, b): m for (a, b), m in legs.items() if a in starts or b in chargers}
+
+
 # ---- the Soar planner ------------------------------------------------------------------------
 
 
@@ -342,7 +357,7 @@ class SoarPlanner:
 
     def plan(self, problem: PlanningProblem) -> SoarPlan:
         places = validate(problem)
-        legs = leg_lengths(problem, places)
+        legs = drivable_legs(problem, leg_lengths(problem, places))
         tasks = _tasks(problem) if problem.goal == "transport" else []
         with _kernel_lock:
             if self._agent is None:
