@@ -179,22 +179,19 @@ def signed_distance(grid: OccupancyGrid) -> np.ndarray:
     return field
 
 
-def _field_at(field: np.ndarray, grid: OccupancyGrid, pts: np.ndarray):
-    """Bilinear value and gradient (d/dx, d/dy) of a cell-centred field at world points."""
+def _stencil(field: np.ndarray, grid: OccupancyGrid, x: np.ndarray, y: np.ndarray):
+    """The bilinear stencil of a cell-centred field at world points (x, y): the four corner
+    values and the fractions (fu, fv) across the cell.  min/max clamp as np.clip does, at a
+    fraction of its call cost (the scan fit calls this up to 6 times a cycle)."""
     ox, oy = grid.origin_xy
     r = grid.resolution
-    u = (pts[:, 0] - ox) / r - 0.5
-    v = (pts[:, 1] - oy) / r - 0.5
+    u = (x - ox) / r - 0.5
+    v = (y - oy) / r - 0.5
     rows, cols = field.shape
-    c0 = np.clip(np.floor(u).astype(np.int64), 0, cols - 2)
-    r0 = np.clip(np.floor(v).astype(np.int64), 0, rows - 2)
-    fu, fv = np.clip(u - c0, 0.0, 1.0), np.clip(v - r0, 0.0, 1.0)
-    f00, f01 = field[r0, c0], field[r0, c0 + 1]
-    f10, f11 = field[r0 + 1, c0], field[r0 + 1, c0 + 1]
-    value = (f00 * (1 - fu) + f01 * fu) * (1 - fv) + (f10 * (1 - fu) + f11 * fu) * fv
-    gx = ((f01 - f00) * (1 - fv) + (f11 - f10) * fv) / r
-    gy = ((f10 - f00) * (1 - fu) + (f11 - f01) * fu) / r
-    return value, gx, gy
+    c0 = np.minimum(np.maximum(np.floor(u).astype(np.int64), 0), cols - 2)
+    r0 = np.minimum(np.maximum(np.floor(v).astype(np.int64), 0), rows - 2)
+    fu, fv = np.minimum(np.maximum(u - c0, 0.0), 1.0), np.minimum(np.maximum(v - r0, 0.0), 1.0)
+    return field[r0, c0], field[r0, c0 + 1], field[r0 + 1, c0], field[r0 + 1, c0 + 1], fu, fv
 
 
 def move_points(points_world: np.ndarray, centre, correction) -> np.ndarray:
@@ -225,18 +222,30 @@ def align_to_map(points_world: np.ndarray, centre, grid: OccupancyGrid,
     if len(pts) < ALIGN_MIN_POINTS:
         return None
     field = signed_distance(grid)
+    r = grid.resolution
+    rel = pts - (centre[0], centre[1])
+    rx, ry = rel[:, 0], rel[:, 1]
     x = np.array(start, dtype=float)
     for _ in range(ALIGN_ITERATIONS):
-        q = move_points(pts, centre, x)
-        value, gx, gy = _field_at(field, grid, q)
+        # move_points inlined; the field's gradient is needed only near structure.
+        dx, dy, dth = x
+        c, s = math.cos(dth), math.sin(dth)
+        qx = centre[0] + dx + c * rx - s * ry
+        qy = centre[1] + dy + s * rx + c * ry
+        f00, f01, f10, f11, fu, fv = _stencil(field, grid, qx, qy)
+        value = (f00 * (1 - fu) + f01 * fu) * (1 - fv) + (f10 * (1 - fu) + f11 * fu) * fv
         near = np.abs(value) < ALIGN_REACH
         if int(near.sum()) < ALIGN_MIN_POINTS:
             return None
-        rel = q[near] - (centre[0] + x[0], centre[1] + x[1])
-        J = np.column_stack((gx[near], gy[near], gy[near] * rel[:, 0] - gx[near] * rel[:, 1]))
-        w = 1.0 / (1.0 + (value[near] / ALIGN_SCALE) ** 2)
-        H = (J * w[:, None]).T @ J + 1e-6 * np.eye(3)
-        step = -np.linalg.solve(H, (J * w[:, None]).T @ value[near])
+        f00, f01, f10, f11, fu, fv, value = f00[near], f01[near], f10[near], f11[near], fu[near], fv[near], value[near]
+        gx = ((f01 - f00) * (1 - fv) + (f11 - f10) * fv) / r
+        gy = ((f10 - f00) * (1 - fu) + (f11 - f01) * fu) / r
+        relx, rely = qx[near] - (centre[0] + x[0]), qy[near] - (centre[1] + x[1])
+        J = np.column_stack((gx, gy, gy * relx - gx * rely))
+        w = 1.0 / (1.0 + (value / ALIGN_SCALE) ** 2)
+        Jw = J * w[:, None]
+        H = Jw.T @ J + 1e-6 * np.eye(3)
+        step = -np.linalg.solve(H, Jw.T @ value)
         x += step
         if math.hypot(x[0], x[1]) > ALIGN_MAX_SHIFT or abs(x[2]) > ALIGN_MAX_TURN:
             return None
