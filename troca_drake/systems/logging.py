@@ -270,6 +270,13 @@ def json_topic(topic: str, schema_name: str, example_message: dict,
 
 def _jsonable(x):
     """``x`` as plain JSON types; NaN and infinities become None (JSON has none)."""
+    t = type(x)     # the exact plain types first: a scan's ranges are hundreds of floats
+    if t is float:
+        return x if math.isfinite(x) else None
+    if t is int or t is str or x is None:
+        return x
+    if t is tuple or t is list:
+        return [_jsonable(v) for v in x]
     if isinstance(x, dict):
         return {str(k): _jsonable(v) for k, v in x.items()}
     if isinstance(x, np.ndarray):
