@@ -192,7 +192,9 @@ def test_a_leg_the_robot_was_moved_off_is_dropped_when_its_straight_way_crosses_
     plan = Plan(3, "Exploration", (ms.move_step(2.0, 6.0, 0.0, "leg 1"), ms.move_step(18.0, 6.0, 0.0, "leg 2")),
                 activation=0.5, origin=(2.0, 2.0))
     memory = replace(ms.MultistepMemory(), plan=plan)
-    running = progress(plan, RUNNING_PLAN, step=1)
+    plain = progress(plan, RUNNING_PLAN, step=1)
+    detour = PlanProgress(99, "AvoidCollision", 0, RUNNING_PLAN, "", plain[0].step_since + 1.0)
+    running = plain + (detour,)          # a detour began after the leg did
 
     def kept(x, y, record=running):
         inputs = {"percept": pmo(x=x, y=y, theta=0.0), "plan_progress": record}
@@ -203,8 +205,13 @@ def test_a_leg_the_robot_was_moved_off_is_dropped_when_its_straight_way_crosses_
     assert ms.drop_outdated({"percept": pmo(x=5.0, y=2.0, theta=0.0), "plan_progress": running},
                             memory).plan is not None       # without a map nothing is checked
     # The first leg starts at the plan's origin.
-    first = progress(plan, RUNNING_PLAN, step=0)
+    first = progress(plan, RUNNING_PLAN, step=0) + (detour,)
     assert kept(2.0, 4.0, first) and kept(8.0, 1.0, first)       # on it; off it with a clear way
+    # With no detour since the leg began, a pose off the leg is SLAM's error: the leg is kept
+    # (seed 19, 1043 s: 0.32 m off at c_in's approach, the last leg in dropped for 800 s).
+    assert kept(5.0, 2.0, plain)
+    earlier = replace(detour, step_since=plain[0].step_since - 1.0)
+    assert kept(5.0, 2.0, plain + (earlier,))
 
 
 def test_a_turn_about_to_swing_the_outline_near_a_person_is_not_started():

@@ -161,7 +161,8 @@ def drop_outdated(inputs: dict, memory: MultistepMemory, grid: OccupancyGrid | N
     """Forget a plan whose next leg no longer starts where the robot is: one that never started
     and was made elsewhere (it waited in its slot while stronger plans moved the robot), one
     that another errand pre-empted, or (with the `grid`) one whose current leg AvoidCollision
-    moved the robot off, when the straight way from here to the leg's end crosses the map.
+    moved the robot off (one of its plans began after the leg did), when the straight way
+    from here to the leg's end crosses the map.
     MoveToLocation is blind (paper 4.1.6): resuming a far leg from somewhere else would drive
     a straight line the route never checked (seed 13: a detour cut short by a person left
     troca_1 1.8 m off its leg, and the leg's resumed 14 m line ran through two shelves)."""
@@ -178,7 +179,12 @@ def drop_outdated(inputs: dict, memory: MultistepMemory, grid: OccupancyGrid | N
             r.requester not in (plan.requester, "AvoidCollision") and r.step_since > record.step_since
             for r in progress):
         return replace(memory, plan=None)
-    if record.status == RUNNING_PLAN and grid is not None:
+    # Only a detour moves the robot off a leg.  Without one, a SLAM pose off the leg is the
+    # estimate's error, not the robot's place: seed 19, 1043 s, troca_3 stood at c_in's outer
+    # approach with its SLAM pose 0.32 m off; the last leg in was dropped and planned again
+    # for 800 s, and the package on board was never delivered.
+    detoured = any(r.requester == "AvoidCollision" and r.step_since > record.step_since for r in progress)
+    if record.status == RUNNING_PLAN and grid is not None and detoured:
         k = record.current_step
         goal = step_goal(plan, k)
         # Where the leg began: the previous step's goal, or for the first step the plan's origin.
