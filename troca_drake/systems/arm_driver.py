@@ -46,10 +46,10 @@ import numpy as np
 import toppra
 import toppra.algorithm
 import toppra.constraint
-from troca_drake.leaf import LeafSystem
 
 from troca_drake import interfaces as itf
 from troca_drake import robot_geometry as geo
+from troca_drake.leaf import LeafSystem
 from troca_drake.systems import ur5_kinematics as kin
 
 # Approach heights of the tcp above a grasp point: the external pose (pre-grasp,

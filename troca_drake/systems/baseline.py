@@ -64,11 +64,11 @@ import math
 from dataclasses import replace
 
 import numpy as np
-from troca_drake.leaf import LeafSystem
 
 from troca_drake import messages as msgs
 from troca_drake.interfaces import (SUCCEEDED, ActionFeedback, DisplayText, MoveToPosition, PickCommand,
                                     PlaceCommand, abstract_value, value_type)
+from troca_drake.leaf import LeafSystem
 from troca_drake.messages import BOOL, FLOAT, ROBOT, Field, KindSpec, Message, Window
 from troca_drake.navigation import OccupancyGrid, plan_route
 from troca_drake.scenario import Scenario, locations

@@ -49,9 +49,9 @@ from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
 import numpy as np
-from troca_drake.leaf import LeafSystem
 
 from troca_drake import robot_geometry as geo
+from troca_drake.leaf import LeafSystem
 
 GRAVITY = 9.81                  # m/s^2
 UR5_MASS = 18.4                 # kg, UR5 (CB3) datasheet

@@ -42,10 +42,10 @@ from pydrake.geometry import (ClippingRange, ColorRenderCamera, DepthRange, Dept
                               MakeRenderEngineVtk, QueryObject, RenderCameraCore,
                               RenderEngineVtkParams, Role)
 from pydrake.math import RigidTransform
-from troca_drake.leaf import LeafSystem
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U, RgbdSensor
 
 from troca_drake.interfaces import TagDetection, TagDetections, abstract_value
+from troca_drake.leaf import LeafSystem
 from troca_drake.noise import NormalTable
 from troca_drake.systems import tags
 

@@ -21,9 +21,9 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from troca_drake.leaf import LeafSystem
 
 from troca_drake.interfaces import abstract_value, value_type
+from troca_drake.leaf import LeafSystem
 from troca_drake.noise import rng_for
 from troca_drake.scenario import Location, Scenario
 from troca_drake.systems.packages import DemandEvent

@@ -8,9 +8,9 @@ Ports: input display_text (abstract DisplayText), output shown_text (abstract).
 
 from __future__ import annotations
 
-from troca_drake.leaf import LeafSystem
 
 from troca_drake.interfaces import DisplayText, abstract_value
+from troca_drake.leaf import LeafSystem
 
 
 class RobotDisplay(LeafSystem):

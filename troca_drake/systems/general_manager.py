@@ -50,10 +50,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any, Iterable
 
-from troca_drake.leaf import LeafSystem
 
 from troca_drake import messages as msgs
 from troca_drake.interfaces import abstract_value
+from troca_drake.leaf import LeafSystem
 from troca_drake.messages import BROADCAST, GM, MAX_NAME, Message, Window, append_window, fingerprint, validate
 
 # Request statuses.  Active ones hold the package's one live request.

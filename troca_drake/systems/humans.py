@@ -31,10 +31,10 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (Cylinder, FramePoseVector, GeometryFrame, SceneGraph, Sphere)
 from pydrake.math import RigidTransform
-from troca_drake.leaf import LeafSystem
 
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import value_type, abstract_value
+from troca_drake.leaf import LeafSystem
 from troca_drake.navigation import OccupancyGrid, grid_from_polygons, inflate, plan_route
 from troca_drake.noise import rng_for
 from troca_drake.scenario import Location, Scenario

@@ -41,11 +41,11 @@ from typing import Iterable, Sequence
 import numpy as np
 from pydrake.geometry import (Box, Capsule, Convex, Cylinder, Ellipsoid, Mesh, Role, SceneGraph,
                               Sphere)
-from troca_drake.leaf import LeafSystem
 
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import (SCAN_ANGLE_INCREMENT, SCAN_ANGLE_MIN, SCAN_BEAMS, SCAN_RANGE_MAX,
                                     LaserScan, abstract_value)
+from troca_drake.leaf import LeafSystem
 from troca_drake.noise import NormalTable
 
 # Vertices of the polygon that stands for a circle (inscribed; error r(1 - cos(pi/n))).

@@ -33,9 +33,9 @@ from mcap.writer import CompressionType, Writer
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import InputPort
-from troca_drake.leaf import LeafSystem
 
 from troca_drake.interfaces import abstract_value
+from troca_drake.leaf import LeafSystem
 
 LIBRARY = "troca_drake"   # MCAP header library string: fixed, no version or date
 PROFILE = ""              # MCAP profile: none (plain JSON channels)

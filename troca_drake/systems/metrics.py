@@ -16,9 +16,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from troca_drake.leaf import LeafSystem
 
 from troca_drake import robot_geometry as geo
+from troca_drake.leaf import LeafSystem
 from troca_drake.scenario import OVERLAP_AREA_TOLERANCE, overlap_area, robot_footprint
 
 

@@ -40,9 +40,9 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Sequence
 
 import numpy as np
-from troca_drake.leaf import LeafSystem
 
 from troca_drake.interfaces import abstract_value
+from troca_drake.leaf import LeafSystem
 from troca_drake.messages import (BROADCAST, GM, MAX_ID, Message, Window, append_window, fingerprint,
                                   validate)
 from troca_drake.noise import TABLE_SIZE, rng_for

@@ -26,10 +26,10 @@ from pydrake.geometry import (Box, FramePoseVector, GeometryFrame, GeometryInsta
                               SceneGraph)
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.common.value import AbstractValue
-from troca_drake.leaf import LeafSystem
 
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import value_type, abstract_value
+from troca_drake.leaf import LeafSystem
 from troca_drake.scenario import Location
 from troca_drake.systems import tags
 from troca_drake.systems.world import facing_tag_pose, solid_instance

@@ -32,9 +32,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from troca_drake.leaf import LeafSystem
 
 from troca_drake import robot_geometry as geo
+from troca_drake.leaf import LeafSystem
 from troca_drake.scenario import rectangle, robot_footprint, wrap_angle
 from troca_drake.systems.humans import HUMAN_RADIUS
 from troca_drake.systems.laser import convex_hull_2d

@@ -74,10 +74,10 @@ import gtsam
 import numpy as np
 from scipy.spatial import cKDTree
 from gtsam.symbol_shorthand import L, X
-from troca_drake.leaf import LeafSystem
 
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import LaserScan, TagDetections, abstract_value, value_type
+from troca_drake.leaf import LeafSystem
 from troca_drake.systems.robot import wrap_angle
 
 # ---- keyframes -------------------------------------------------------------------
