@@ -194,14 +194,19 @@ def _stencil(field: np.ndarray, grid: OccupancyGrid, x: np.ndarray, y: np.ndarra
     return field[r0, c0], field[r0, c0 + 1], field[r0 + 1, c0], field[r0 + 1, c0 + 1], fu, fv
 
 
-def move_points(points_world: np.ndarray, centre, correction) -> np.ndarray:
-    """Points (N, 2) turned by correction's angle about `centre` (x, y), then shifted by its (dx, dy)."""
+def _moved(rx: np.ndarray, ry: np.ndarray, centre, correction) -> tuple[np.ndarray, np.ndarray]:
+    """x and y of points given relative to `centre`, turned by correction's angle about it and
+    shifted by its (dx, dy)."""
     dx, dy, dth = correction
     c, s = math.cos(dth), math.sin(dth)
+    return centre[0] + dx + c * rx - s * ry, centre[1] + dy + s * rx + c * ry
+
+
+def move_points(points_world: np.ndarray, centre, correction) -> np.ndarray:
+    """Points (N, 2) turned by correction's angle about `centre` (x, y), then shifted by its (dx, dy)."""
     rel = np.asarray(points_world, dtype=float).reshape(-1, 2) - (centre[0], centre[1])
     out = np.empty_like(rel)
-    out[:, 0] = centre[0] + dx + c * rel[:, 0] - s * rel[:, 1]
-    out[:, 1] = centre[1] + dy + s * rel[:, 0] + c * rel[:, 1]
+    out[:, 0], out[:, 1] = _moved(rel[:, 0], rel[:, 1], centre, correction)
     return out
 
 
@@ -227,11 +232,8 @@ def align_to_map(points_world: np.ndarray, centre, grid: OccupancyGrid,
     rx, ry = rel[:, 0], rel[:, 1]
     x = np.array(start, dtype=float)
     for _ in range(ALIGN_ITERATIONS):
-        # move_points inlined; the field's gradient is needed only near structure.
-        dx, dy, dth = x
-        c, s = math.cos(dth), math.sin(dth)
-        qx = centre[0] + dx + c * rx - s * ry
-        qy = centre[1] + dy + s * rx + c * ry
+        # The points relative to the centre are made once; the gradient is needed only near structure.
+        qx, qy = _moved(rx, ry, centre, x)
         f00, f01, f10, f11, fu, fv = _stencil(field, grid, qx, qy)
         value = (f00 * (1 - fu) + f01 * fu) * (1 - fv) + (f10 * (1 - fu) + f11 * fu) * fv
         near = np.abs(value) < ALIGN_REACH

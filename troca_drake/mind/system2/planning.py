@@ -254,9 +254,8 @@ def drivable_legs(problem: PlanningProblem, legs: dict) -> dict[tuple[str, str],
     with all 361 legs, and the plan is the same without the target-to-target ones."""
     if problem.goal != "explore":
         return legs
-    starts = {ROBOT} | {c.name for c in problem.chargers}
     chargers = {c.name for c in problem.chargers}
-    return {(a, b): m for (a, b), m in legs.items() if a in starts or b in chargers}
+    return {(a, b): m for (a, b), m in legs.items() if a == ROBOT or a in chargers or b in chargers}
 
 
 # ---- the Soar planner ------------------------------------------------------------------------
