@@ -33,6 +33,7 @@ inbox               output       tuple of (delivery_seq, Message) delivered to t
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -63,6 +64,35 @@ def value_type(cls=None, *, eq: bool = True):
         cls.__deepcopy__ = lambda self, memo: self
         return cls
     return wrap if cls is None else wrap(cls)
+
+
+# Per dataclass: its field names, or None where dataclasses.replace must do the work.
+_REPLACEABLE: dict[type, frozenset | None] = {}
+
+
+def replace(obj, /, **changes):
+    """``dataclasses.replace`` at a seventh of its cost (2 us against 14 for a Percept-sized value).
+
+    The mind makes a new frozen value each time anything in it changes, some 800 a
+    simulated second.  A dataclass without ``__post_init__``, whose instance dict holds
+    just its fields, is copied dict to dict, which is what its generated ``__init__``
+    does.  Anything else (a ``__post_init__``, an attribute cached beside the fields, a
+    name that is not a field) goes to ``dataclasses.replace``, which also raises its errors.
+    """
+    cls = type(obj)
+    try:
+        names = _REPLACEABLE[cls]
+    except KeyError:
+        names = _REPLACEABLE[cls] = (None if hasattr(cls, "__post_init__") else
+                                     frozenset(f.name for f in dataclasses.fields(cls)))
+    state = getattr(obj, "__dict__", None)
+    if names is None or state is None or len(state) != len(names) or not names.issuperset(changes):
+        return dataclasses.replace(obj, **changes)
+    new = object.__new__(cls)
+    d = new.__dict__
+    d.update(state)
+    d.update(changes)
+    return new
 
 
 def abstract_value(model) -> AbstractValue:

@@ -30,9 +30,8 @@ Place pose: the destination's grasp point relative to that pose.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
-from troca_drake.interfaces import DisplayText, MoveToPosition, PickCommand, PlaceCommand, value_type
+from troca_drake.interfaces import DisplayText, MoveToPosition, PickCommand, PlaceCommand, value_type, replace
 from troca_drake.messages import GM
 from troca_drake.mind.codelet import Codelet
 from troca_drake.mind.memories import OutgoingMessage, Percept, Plan, PlanStep

@@ -31,11 +31,9 @@ winning plan, -1 for none; its current step]).
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
-from troca_drake.interfaces import abstract_value
+from troca_drake.interfaces import abstract_value, replace
 from troca_drake.leaf import LeafSystem
 from troca_drake.mind import actions, motor, sensory
 from troca_drake.mind.memory import MemoryContainer, MemoryObject

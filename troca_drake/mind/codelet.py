@@ -46,13 +46,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import replace
+
 from typing import Any
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 
-from troca_drake.interfaces import abstract_value
+from troca_drake.interfaces import abstract_value, replace
 from troca_drake.leaf import LeafSystem
 from troca_drake.messages import Window
 from troca_drake.mind.memory import DEFAULT_PERIOD, MemoryObject, same

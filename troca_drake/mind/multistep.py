@@ -42,12 +42,11 @@ codelet can read) is MECA's: the mean of the codelet's drives.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 
 from troca_drake import robot_geometry as geo
-from troca_drake.interfaces import value_type
+from troca_drake.interfaces import value_type, replace
 from troca_drake.messages import GM, Window
 from troca_drake.mind import geometry as mg
 from troca_drake.mind.codelet import Codelet

@@ -32,12 +32,12 @@ inventory, exploration, performance.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from troca_drake import robot_geometry as geo
-from troca_drake.interfaces import ActionFeedback, SUCCEEDED, value_type
+from troca_drake.interfaces import ActionFeedback, SUCCEEDED, value_type, replace
 from troca_drake.messages import Message
 from troca_drake.mind import geometry as mg
 from troca_drake.mind.codelet import Codelet

@@ -42,9 +42,7 @@ Ports (``ActivityTrackingCodelet(robot)``):
 
 from __future__ import annotations
 
-from dataclasses import replace
-
-from troca_drake.interfaces import FAILED, SUCCEEDED
+from troca_drake.interfaces import FAILED, SUCCEEDED, replace
 from troca_drake.mind.codelet import Codelet
 from troca_drake.mind.memories import (DONE, FAILED_PLAN, RUNNING_PLAN, Percept, Plan, PlanProgress)
 from troca_drake.messages import Window

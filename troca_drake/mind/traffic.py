@@ -85,12 +85,12 @@ points to drive through, and where to rejoin the path) and "replan".
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+
 from typing import Iterable
 
 from troca_drake import messages as msgs
 from troca_drake import robot_geometry as geo
-from troca_drake.interfaces import value_type
+from troca_drake.interfaces import value_type, replace
 from troca_drake.messages import (BOOL, COUNT, FLOAT, MAX_NAME, ROBOT, Field, FieldType, KindSpec, Message)
 from troca_drake.mind.geometry import point_segment as _point_seg
 from troca_drake.navigation import OccupancyGrid, line_of_sight, plan_route

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import replace
 
 import numpy as np
 import toppra
@@ -49,6 +48,7 @@ import toppra.constraint
 
 from troca_drake import interfaces as itf
 from troca_drake import robot_geometry as geo
+from troca_drake.interfaces import replace
 from troca_drake.leaf import LeafSystem
 from troca_drake.systems import ur5_kinematics as kin
 

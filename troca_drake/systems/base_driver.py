@@ -23,14 +23,13 @@ Ports:
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 from ruckig import InputParameter, Ruckig, Trajectory
 
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import (value_type, FAILED, RUNNING, SUCCEEDED, ActionFeedback,
-                                    MoveToPosition, abstract_value)
+                                    MoveToPosition, abstract_value, replace)
 from troca_drake.leaf import LeafSystem
 from troca_drake.noise import NormalTable
 from troca_drake.systems.robot import wrap_angle

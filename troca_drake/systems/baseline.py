@@ -61,13 +61,12 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import replace
 
 import numpy as np
 
 from troca_drake import messages as msgs
 from troca_drake.interfaces import (SUCCEEDED, ActionFeedback, DisplayText, MoveToPosition, PickCommand,
-                                    PlaceCommand, abstract_value, value_type)
+                                    PlaceCommand, abstract_value, value_type, replace)
 from troca_drake.leaf import LeafSystem
 from troca_drake.messages import BOOL, FLOAT, ROBOT, Field, KindSpec, Message, Window
 from troca_drake.navigation import OccupancyGrid, plan_route

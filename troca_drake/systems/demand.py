@@ -19,10 +19,7 @@ Ports:
 
 from __future__ import annotations
 
-from dataclasses import replace
-
-
-from troca_drake.interfaces import abstract_value, value_type
+from troca_drake.interfaces import abstract_value, value_type, replace
 from troca_drake.leaf import LeafSystem
 from troca_drake.noise import rng_for
 from troca_drake.scenario import Location, Scenario

@@ -47,12 +47,11 @@ import hashlib
 import hmac
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, Iterable
 
-
 from troca_drake import messages as msgs
-from troca_drake.interfaces import abstract_value
+from troca_drake.interfaces import abstract_value, replace
 from troca_drake.leaf import LeafSystem
 from troca_drake.messages import BROADCAST, GM, MAX_NAME, Message, Window, append_window, fingerprint, validate
 

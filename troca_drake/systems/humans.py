@@ -25,7 +25,6 @@ Ports:
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -33,7 +32,7 @@ from pydrake.geometry import (Cylinder, FramePoseVector, GeometryFrame, SceneGra
 from pydrake.math import RigidTransform
 
 from troca_drake import robot_geometry as geo
-from troca_drake.interfaces import value_type, abstract_value
+from troca_drake.interfaces import value_type, abstract_value, replace
 from troca_drake.leaf import LeafSystem
 from troca_drake.navigation import OccupancyGrid, grid_from_polygons, inflate, plan_route
 from troca_drake.noise import rng_for

@@ -36,12 +36,12 @@ skipped: its window was too short for the network to see them).
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from troca_drake.interfaces import abstract_value
+from troca_drake.interfaces import abstract_value, replace
 from troca_drake.leaf import LeafSystem
 from troca_drake.messages import (BROADCAST, GM, MAX_ID, Message, Window, append_window, fingerprint,
                                   validate)

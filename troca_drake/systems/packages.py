@@ -18,7 +18,6 @@ Ports:
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 from pydrake.geometry import (Box, FramePoseVector, GeometryFrame, GeometryInstance,
@@ -28,7 +27,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.common.value import AbstractValue
 
 from troca_drake import robot_geometry as geo
-from troca_drake.interfaces import value_type, abstract_value
+from troca_drake.interfaces import value_type, abstract_value, replace
 from troca_drake.leaf import LeafSystem
 from troca_drake.scenario import Location
 from troca_drake.systems import tags

@@ -21,11 +21,8 @@ Ports (one system for every phone):
 
 from __future__ import annotations
 
-from dataclasses import replace
-
-
 from troca_drake import messages as msg
-from troca_drake.interfaces import abstract_value, value_type
+from troca_drake.interfaces import abstract_value, value_type, replace
 from troca_drake.leaf import LeafSystem
 from troca_drake.messages import GM, Window, append_window
 from troca_drake.noise import rng_for

@@ -14,11 +14,9 @@ Ports:
 from __future__ import annotations
 
 import math
-from dataclasses import replace
-
 
 from troca_drake.interfaces import (value_type, SUCCEEDED, ActionFeedback, MoveToPosition, PickCommand,
-                                    PlaceCommand, abstract_value, pose7_from_xyz_yaw)
+                                    PlaceCommand, abstract_value, pose7_from_xyz_yaw, replace)
 from troca_drake.leaf import LeafSystem
 from troca_drake.navigation import OccupancyGrid, plan_route
 from troca_drake.scenario import Location, Scenario, locations

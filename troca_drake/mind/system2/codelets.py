@@ -28,12 +28,11 @@ running a second one gives the same plans.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 
 from troca_drake import robot_geometry as geo
-from troca_drake.interfaces import value_type
+from troca_drake.interfaces import value_type, replace
 from troca_drake.mind.codelet import Codelet
 from troca_drake.mind.memories import (CurrentPerception, Goal, Percept, Plan, PlanRequest, PlanStep,
                                        VisuoSpatialMemory)
