@@ -7,7 +7,7 @@ import numpy as np
 
 from troca_drake import robot_geometry as geo
 from troca_drake.navigation import (
-    OccupancyGrid, astar, clearance_along, grid_from_polygons, inflate, line_of_sight,
+    OccupancyGrid, astar, clearance_along, grid_from_polygons, inflate, line_of_sight, lines_of_sight,
     plan_route, simplify, snap_to_free)
 
 RES = 0.1
@@ -116,6 +116,38 @@ def test_simplify_keeps_endpoints_and_line_of_sight():
     assert short[0] == path[0] and short[-1] == path[-1] and len(short) < len(path) / 5
     assert all(line_of_sight(g, a, b) for a, b in zip(short[:-1], short[1:]))
     assert not line_of_sight(g, (2.0, 1.0), (8.0, 1.0))
+
+
+def test_lines_of_sight_answers_as_line_of_sight_does_for_each_end():
+    g = grid_from_polygons([10.0, 6.0], [box(4.9, 0.0, 5.1, 4.0), box(2.0, 4.5, 2.3, 4.8)], RES)
+    rng = np.random.default_rng(3)
+    for a in [(1.0, 1.0), (5.0, 5.0), (2.15, 2.0), (3.0, 4.6)]:
+        ends = np.column_stack([rng.uniform(0.0, 10.0, 60), rng.uniform(0.0, 6.0, 60)])
+        ends[:10] = np.round(ends[:10], 1)                    # on grid lines and corners
+        ends[10] = a                                          # no length
+        ends[11], ends[12] = (a[0], 3.3), (7.7, a[1])         # along a grid axis
+        ends[13] = (a[0] + 0.3, a[1] + 0.3)                   # through a cell corner
+        seen = lines_of_sight(g, a, ends)
+        assert seen.tolist() == [line_of_sight(g, a, tuple(b)) for b in ends]
+        assert seen.any() and not seen.all()
+    assert lines_of_sight(g, (1.0, 1.0), np.zeros((0, 2))).shape == (0,)
+
+
+def test_simplify_jumps_to_the_last_point_of_the_visible_run():
+    g = grid_from_polygons([10.0, 6.0], [box(4.9, 0.0, 5.1, 4.0), box(6.5, 4.6, 6.8, 6.0)], RES)
+    path = astar(g, (2.0, 1.0), (8.0, 1.0))
+
+    def one_at_a_time(path):
+        out, i = [path[0]], 0
+        while i < len(path) - 1:
+            j = i + 1
+            while j + 1 < len(path) and line_of_sight(g, path[i], path[j + 1]):
+                j += 1
+            out.append(path[j])
+            i = j
+        return out
+    assert len(path) > 40                                     # more than one batch of candidates
+    assert simplify(g, path) == one_at_a_time([(float(x), float(y)) for x, y in path])
 
 
 def test_factory_sized_map_plans_quickly():

@@ -361,21 +361,78 @@ def line_of_sight(grid: OccupancyGrid, a: Point, b: Point) -> bool:
     return not grid.occupied_at(_segment_cells_points(grid, a, b)).any()
 
 
+def lines_of_sight(grid: OccupancyGrid, a: Point, ends: np.ndarray) -> np.ndarray:
+    """``line_of_sight(grid, a, b)`` for each row b of `ends` (K, 2), in one pass.
+
+    The same cells, by the same arithmetic: each segment's grid-line crossings (its t
+    in [0, 1], with 0 and 1) are sorted and made unique within the segment, and the
+    midpoints of consecutive crossings name the cells it passes through."""
+    ends = np.asarray(ends, dtype=float).reshape(-1, 2)
+    K = len(ends)
+    if K == 0:
+        return np.zeros(0, dtype=bool)
+    ax, ay = float(a[0]), float(a[1])
+    res = grid.resolution
+    seg_parts, t_parts = [np.arange(K), np.arange(K)], [np.zeros(K), np.ones(K)]
+    d = {}
+    for axis, p0, o in ((0, ax, grid.origin_xy[0]), (1, ay, grid.origin_xy[1])):
+        dk = ends[:, axis] - p0
+        d[axis] = dk
+        e0, e1 = (p0 - o) / res, (p0 + dk - o) / res
+        first = np.ceil(np.minimum(e0, e1)).astype(np.int64)
+        count = np.where(dk != 0.0, np.floor(np.maximum(e0, e1)).astype(np.int64) - first + 1, 0)
+        count = np.maximum(count, 0)
+        total = int(count.sum())
+        if total == 0:
+            continue
+        seg = np.repeat(np.arange(K), count)
+        local = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
+        lines = o + (first[seg] + local) * res
+        seg_parts.append(seg)
+        t_parts.append((lines - p0) / dk[seg])
+    seg = np.concatenate(seg_parts)
+    t = np.clip(np.concatenate(t_parts), 0.0, 1.0)
+    order = np.lexsort((t, seg))
+    seg, t = seg[order], t[order]
+    keep = np.ones(len(t), dtype=bool)
+    keep[1:] = (seg[1:] != seg[:-1]) | (t[1:] != t[:-1])
+    seg, t = seg[keep], t[keep]
+    pair = seg[1:] == seg[:-1]                 # consecutive crossings of one segment
+    mid = (t[:-1][pair] + t[1:][pair]) / 2.0
+    owner = seg[1:][pair]
+    points = np.column_stack([ax + mid * d[0][owner], ay + mid * d[1][owner]])
+    blocked = np.zeros(K, dtype=bool)
+    blocked[owner[grid.occupied_at(points)]] = True
+    return ~blocked
+
+
+# Candidates checked at once by simplify: its jump from a point usually ends within these.
+_SIGHT_BATCH = 32
+
+
 def simplify(grid: OccupancyGrid, path: Sequence[Point]) -> list[Point]:
     """Greedy line-of-sight shortcutting: from each kept point, jump to the farthest point still visible.
 
     The first and last points are kept; consecutive points are always allowed,
-    so a path whose ends sit in occupied cells still simplifies.
+    so a path whose ends sit in occupied cells still simplifies.  "Farthest" is
+    the last of the consecutive visible points: the jump stops at the first one hidden.
     """
     path = [(float(x), float(y)) for x, y in path]
     if len(path) <= 2:
         return path
+    points = np.array(path)
     out = [path[0]]
     i = 0
-    while i < len(path) - 1:
+    n = len(path)
+    while i < n - 1:
         j = i + 1
-        while j + 1 < len(path) and line_of_sight(grid, path[i], path[j + 1]):
-            j += 1
+        while j + 1 < n:
+            seen = lines_of_sight(grid, path[i], points[j + 1:j + 1 + _SIGHT_BATCH])
+            hidden = np.flatnonzero(~seen)
+            if len(hidden):
+                j += int(hidden[0])
+                break
+            j += len(seen)
         out.append(path[j])
         i = j
     return out

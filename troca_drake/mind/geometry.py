@@ -111,6 +111,7 @@ def to_world(points_base: np.ndarray, pose: Sequence[float]) -> np.ndarray:
 # a recycled id of a collected grid can never return a stale map.
 _INFLATED: dict[tuple[int, float], tuple[OccupancyGrid, OccupancyGrid]] = {}
 _INFLATED_MAX = 8
+_BANDED: dict[tuple[int, float, float], tuple[OccupancyGrid, np.ndarray]] = {}
 
 
 def _inflated(grid: OccupancyGrid, margin: float) -> OccupancyGrid:
@@ -145,6 +146,37 @@ def unexplained(points_world: np.ndarray, grid: OccupancyGrid, margin: float) ->
     return ~_inflated(grid, margin).occupied_at(pts) & inside
 
 
+def unexplained_near_far(points_world: np.ndarray, grid: OccupancyGrid, near: np.ndarray, near_margin: float,
+                         far: np.ndarray, far_margin: float) -> np.ndarray:
+    """``unexplained`` with `near_margin` for the points `near` marks and `far_margin` for those
+    `far` marks (the two disjoint); False for the rest.  The same test as two calls on the
+    subsets, in one pass over the points: the cell indices are computed once, and the two
+    inflated maps are read as the two bits of one raster."""
+    pts = np.asarray(points_world, dtype=float).reshape(-1, 2)
+    key = (id(grid), float(near_margin), float(far_margin))
+    hit = _BANDED.get(key)
+    if hit is None or hit[0] is not grid:
+        bits = _inflated(grid, near_margin).occupied.astype(np.uint8) | \
+            (_inflated(grid, far_margin).occupied.astype(np.uint8) << 1)
+        if len(_BANDED) >= _INFLATED_MAX:
+            _BANDED.pop(next(iter(_BANDED)))
+        hit = _BANDED[key] = (grid, bits)
+    bits = hit[1]
+    ox, oy = grid.origin_xy
+    rows, cols = grid.shape
+    x, y = pts[:, 0], pts[:, 1]
+    margin = np.where(near, near_margin, far_margin)
+    inside = (x >= ox + margin) & (x <= ox + cols * grid.resolution - margin) & \
+        (y >= oy + margin) & (y <= oy + rows * grid.resolution - margin)
+    # occupied_at's cells; off the grid is explained (inside is False there anyway).
+    c = np.floor((x - ox) / grid.resolution).astype(np.int64)
+    r = np.floor((y - oy) / grid.resolution).astype(np.int64)
+    on = inside & (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+    occupied = np.ones(len(pts), dtype=np.uint8)
+    occupied[on] = bits[r[on], c[on]] & np.where(near[on], 1, 2)
+    return (occupied == 0) & inside & (near | far)
+
+
 # ---- scan-to-map alignment -----------------------------------------------------------
 
 # The scan is fitted to the map inside this reach of structure, with a Cauchy kernel
@@ -157,6 +189,7 @@ ALIGN_MAX_TURN = math.radians(3.0)   # ... nor a larger heading error
 ALIGN_ITERATIONS = 6
 
 _FIELDS: dict[int, tuple[OccupancyGrid, np.ndarray]] = {}
+_COEFFICIENTS: dict[int, tuple[OccupancyGrid, np.ndarray]] = {}
 
 
 def signed_distance(grid: OccupancyGrid) -> np.ndarray:
@@ -179,19 +212,33 @@ def signed_distance(grid: OccupancyGrid) -> np.ndarray:
     return field
 
 
-def _stencil(field: np.ndarray, grid: OccupancyGrid, x: np.ndarray, y: np.ndarray):
-    """The bilinear stencil of a cell-centred field at world points (x, y): the four corner
-    values and the fractions (fu, fv) across the cell.  min/max clamp as np.clip does, at a
-    fraction of its call cost (the scan fit calls this up to 6 times a cycle)."""
-    ox, oy = grid.origin_xy
-    r = grid.resolution
-    u = (x - ox) / r - 0.5
-    v = (y - oy) / r - 0.5
-    rows, cols = field.shape
-    c0 = np.minimum(np.maximum(np.floor(u).astype(np.int64), 0), cols - 2)
-    r0 = np.minimum(np.maximum(np.floor(v).astype(np.int64), 0), rows - 2)
-    fu, fv = np.minimum(np.maximum(u - c0, 0.0), 1.0), np.minimum(np.maximum(v - r0, 0.0), 1.0)
-    return field[r0, c0], field[r0, c0 + 1], field[r0 + 1, c0], field[r0 + 1, c0 + 1], fu, fv
+def bilinear_coefficients(grid: OccupancyGrid) -> np.ndarray:
+    """The signed-distance field's bilinear patch per cell square (flat, (rows-1)*(cols-1), 4):
+    (f00, f01 - f00, f10 - f00, f11 - f01 - f10 + f00), so value = a + b u + c v + d u v and
+    the gradient is (b + d v, c + d u) per cell.  One row gathered per point replaces four
+    corner lookups.  Cached per grid."""
+    hit = _COEFFICIENTS.get(id(grid))
+    if hit is not None and hit[0] is grid:
+        return hit[1]
+    f = signed_distance(grid)
+    f00, f01, f10, f11 = f[:-1, :-1], f[:-1, 1:], f[1:, :-1], f[1:, 1:]
+    coef = np.stack([f00, f01 - f00, f10 - f00, f11 - f01 - f10 + f00], axis=-1).reshape(-1, 4)
+    coef.setflags(write=False)
+    if len(_COEFFICIENTS) >= _INFLATED_MAX:
+        _COEFFICIENTS.pop(next(iter(_COEFFICIENTS)))
+    _COEFFICIENTS[id(grid)] = (grid, coef)
+    return coef
+
+
+def _solve_symmetric3(H, g) -> tuple[float, float, float]:
+    """H^-1 g for a symmetric positive definite 3x3 H (nested lists) by its adjugate: the
+    scan fit solves one each iteration, and np.linalg.solve's call costs ten times this."""
+    (a, b, c), (_, d, e), (_, _, f) = H
+    A, B, C = d * f - e * e, c * e - b * f, b * e - c * d
+    D, E, F = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * A + b * B + c * C
+    g0, g1, g2 = g
+    return (A * g0 + B * g1 + C * g2) / det, (B * g0 + D * g1 + E * g2) / det, (C * g0 + E * g1 + F * g2) / det
 
 
 def _moved(rx: np.ndarray, ry: np.ndarray, centre, correction) -> tuple[np.ndarray, np.ndarray]:
@@ -226,34 +273,47 @@ def align_to_map(points_world: np.ndarray, centre, grid: OccupancyGrid,
     pts = np.asarray(points_world, dtype=float).reshape(-1, 2)
     if len(pts) < ALIGN_MIN_POINTS:
         return None
-    field = signed_distance(grid)
+    coef = bilinear_coefficients(grid)
     r = grid.resolution
-    rel = pts - (centre[0], centre[1])
-    rx, ry = rel[:, 0], rel[:, 1]
-    x = np.array(start, dtype=float)
+    rows, cols = grid.shape
+    top, stride = (cols - 2.0, rows - 2.0), np.array([1, cols - 1])
+    # Everything in cells: the points relative to the centre are made once, and each iteration
+    # turns them by one 2x2 product.
+    rel = (pts - (centre[0], centre[1])) * (1.0 / r)
+    u0, v0 = (centre[0] - grid.origin_xy[0]) / r - 0.5, (centre[1] - grid.origin_xy[1]) / r - 0.5
+    dx, dy, dth = (float(v) for v in start)
     for _ in range(ALIGN_ITERATIONS):
-        # The points relative to the centre are made once; the gradient is needed only near structure.
-        qx, qy = _moved(rx, ry, centre, x)
-        f00, f01, f10, f11, fu, fv = _stencil(field, grid, qx, qy)
-        value = (f00 * (1 - fu) + f01 * fu) * (1 - fv) + (f10 * (1 - fu) + f11 * fu) * fv
+        c, s = math.cos(dth), math.sin(dth)
+        turned = rel @ np.array([[c, s], [-s, c]])
+        uv = turned + (u0 + dx / r, v0 + dy / r)
+        corner = np.minimum(np.maximum(np.floor(uv), 0.0), top)
+        f = np.minimum(np.maximum(uv - corner, 0.0), 1.0)
+        a = coef[corner.astype(np.int64) @ stride]
+        fu, fv = f[:, 0], f[:, 1]
+        value = a[:, 0] + a[:, 1] * fu + a[:, 2] * fv + a[:, 3] * (fu * fv)
         near = np.abs(value) < ALIGN_REACH
-        if int(near.sum()) < ALIGN_MIN_POINTS:
+        m = int(np.count_nonzero(near))
+        if m < ALIGN_MIN_POINTS:
             return None
-        f00, f01, f10, f11, fu, fv, value = f00[near], f01[near], f10[near], f11[near], fu[near], fv[near], value[near]
-        gx = ((f01 - f00) * (1 - fv) + (f11 - f10) * fv) / r
-        gy = ((f10 - f00) * (1 - fu) + (f11 - f01) * fu) / r
-        relx, rely = qx[near] - (centre[0] + x[0]), qy[near] - (centre[1] + x[1])
-        J = np.column_stack((gx, gy, gy * relx - gx * rely))
-        w = 1.0 / (1.0 + (value / ALIGN_SCALE) ** 2)
+        # The gradient is needed only near structure.
+        a, f, value, turned = a[near], f[near], value[near], turned[near]
+        J = np.empty((m, 3))
+        J[:, :2] = a[:, 1:3] + a[:, 3:4] * f[:, ::-1]        # the gradient, per cell
+        J[:, 2] = J[:, 1] * turned[:, 0] - J[:, 0] * turned[:, 1]
+        J[:, :2] *= 1.0 / r                                  # per m; the turn's column is per radian
+        w = 1.0 / (1.0 + (value * (1.0 / ALIGN_SCALE)) ** 2)
         Jw = J * w[:, None]
-        H = Jw.T @ J + 1e-6 * np.eye(3)
-        step = -np.linalg.solve(H, Jw.T @ value)
-        x += step
-        if math.hypot(x[0], x[1]) > ALIGN_MAX_SHIFT or abs(x[2]) > ALIGN_MAX_TURN:
+        H = (Jw.T @ J).tolist()
+        H[0][0] += 1e-6
+        H[1][1] += 1e-6
+        H[2][2] += 1e-6
+        s0, s1, s2 = _solve_symmetric3(H, (Jw.T @ value).tolist())
+        dx, dy, dth = dx - s0, dy - s1, dth - s2
+        if math.hypot(dx, dy) > ALIGN_MAX_SHIFT or abs(dth) > ALIGN_MAX_TURN:
             return None
-        if np.abs(step).max() < 1e-4:
+        if max(abs(s0), abs(s1), abs(s2)) < 1e-4:
             break
-    return float(x[0]), float(x[1]), float(x[2])
+    return dx, dy, dth
 
 
 # ---- lines of sight ---------------------------------------------------------------------

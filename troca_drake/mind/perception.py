@@ -457,10 +457,7 @@ def perceive_obstacles(laser, pose, previous: tuple, dt: float, fmap: FactoryMap
     far = ~near & (r <= MAX_OBSTACLE_RANGE)
 
     def unexplained(pts):
-        out = np.zeros(len(pts), dtype=bool)
-        out[near] = mg.unexplained(pts[near], fmap.grid, MAP_MARGIN)
-        out[far] = mg.unexplained(pts[far], fmap.grid, FAR_MARGIN)
-        return out
+        return mg.unexplained_near_far(pts, fmap.grid, near, MAP_MARGIN, far, FAR_MARGIN)
     free = unexplained(pts_w)
     if free.any():
         # Judged against the map with the scan laid onto it: the SLAM pose may be a few cm off,
@@ -714,7 +711,9 @@ def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
     peers, negotiations = (), ()
     if socket is not None:
         from troca_drake.mind import traffic
-        peers = traffic.peers_from_messages(mem.peers, socket.messages, t, PEER_TIMEOUT, me=fmap.robot)
+        # The peers already hold what earlier cycles heard: only the messages new since then count.
+        fresh = tuple(e for e in socket.messages if e[0] > memory.last_seq)
+        peers = traffic.peers_from_messages(mem.peers, fresh, t, PEER_TIMEOUT, me=fmap.robot)
         negotiations = tuple(e for e in socket.messages if e[1].kind == traffic.NEGOTIATE)
         mem = replace(mem, peers=peers)
         # A robot that says where it is is a robot, whatever its outline looks like edge-on.
