@@ -89,10 +89,29 @@ def scan_points(scan, mount: Sequence[float]) -> np.ndarray:
     r = np.asarray(scan.ranges, dtype=float)
     ok = np.isfinite(r) & (r < scan.range_max) & (r > MIN_RANGE)
     idx = np.nonzero(ok)[0]
-    # Beam angle in the base frame: scanner yaw + beam angle in the scanner frame.
-    a = mount[3] + scan.angle_min + idx * scan.angle_increment
+    cos_a, sin_a = _beam_directions(mount[3], scan.angle_min, scan.angle_increment, len(r))
     rr = r[idx]
-    return np.stack([mount[0] + rr * np.cos(a), mount[1] + rr * np.sin(a)], axis=1)
+    return np.stack([mount[0] + rr * cos_a[idx], mount[1] + rr * sin_a[idx]], axis=1)
+
+
+_BEAMS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _beam_directions(yaw: float, angle_min: float, increment: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of every beam's angle in the base frame (scanner yaw + beam angle in the
+    scanner frame), by beam index.  A scanner's beams never change, so they are kept: the
+    same values, element by element, as computing them for the returning beams each scan."""
+    key = (float(yaw), float(angle_min), float(increment), int(n))
+    hit = _BEAMS.get(key)
+    if hit is None:
+        a = yaw + angle_min + np.arange(n) * increment
+        hit = (np.cos(a), np.sin(a))
+        for v in hit:
+            v.setflags(write=False)
+        if len(_BEAMS) >= 16:
+            _BEAMS.pop(next(iter(_BEAMS)))
+        _BEAMS[key] = hit
+    return hit
 
 
 def to_world(points_base: np.ndarray, pose: Sequence[float]) -> np.ndarray:

@@ -691,16 +691,25 @@ def small_rotation(w: np.ndarray) -> np.ndarray:
 DRAWS_PER_DETECTION = 6
 
 
+_X_AXIS, _Y_AXIS = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross of two 3-vectors by np.cross's own products and differences, without its
+    generic-shape set-up (a tenth of the call)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def noisy_detection(tag: TagInView, z: np.ndarray, params: GeometricParams, focal_px: float,
                     marker_side: float) -> TagDetection:
     """A detection of ``tag`` with Gaussian pose noise from 6 standard normals ``z``."""
     d = max(tag.distance, 1e-9)
     s_px = focal_px * marker_side / d
     los = tag.p_CT / d                               # line of sight, camera frame
-    a = np.array([1.0, 0.0, 0.0]) if abs(los[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(los, a)
+    a = _X_AXIS if abs(los[0]) < 0.9 else _Y_AXIS
+    e1 = _cross(los, a)
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(los, e1)
+    e2 = _cross(los, e1)
     lat = d * params.lateral_px / focal_px
     dep = d * params.depth_px / s_px
     p = tag.p_CT + lat * (z[0] * e1 + z[1] * e2) + dep * z[2] * los

@@ -66,11 +66,13 @@ def contacts(poses: list[tuple[float, float, float]], obstacles: list[tuple[str,
     prints = [robot_footprint(*p) for p in poses]
     if boxes is None:
         boxes = obstacle_boxes(obstacles)
+    radius = geo.FOOTPRINT_RADIUS
     for i, fp in enumerate(prints):
         for k, (hx, hy) in enumerate(people_xy):
-            if footprint_distance(fp, hx, hy) < person_radius:
+            # Beyond the circumscribed circle plus a person's radius no edge can be near.
+            if math.hypot(hx - poses[i][0], hy - poses[i][1]) < radius + person_radius and \
+                    footprint_distance(fp, hx, hy) < person_radius:
                 found.add((str(i), f"person_{k}"))
-    radius = geo.FOOTPRINT_RADIUS
     sx, sy = floor_size
     for i, fp in enumerate(prints):
         if fp[:, 0].min() < 0 or fp[:, 1].min() < 0 or fp[:, 0].max() > sx or fp[:, 1].max() > sy:
