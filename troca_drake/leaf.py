@@ -8,10 +8,18 @@ factory run's wall time (py-spy, native frames).  A C++ function under the name 
 as "not overridden", is cached once per class, and the base implementation runs.  It is
 the bound ``GetWitnessFunctions``, so even a call through it would return the right list.
 None of these systems declares a witness function.
+
+``NOTHING`` is the status an update handler returns when it changed no state.  Drake then
+keeps the context as it was: it does not copy the handler's state back (one Python
+deepcopy per abstract state) nor invalidate what depends on it, so the outputs' caches
+stay valid.  A handler that wrote state must not return it: the writes would be dropped.
 """
 from __future__ import annotations
 
+from pydrake.systems.framework import EventStatus
 from pydrake.systems.framework import LeafSystem as _DrakeLeafSystem
+
+NOTHING = EventStatus.DidNothing()
 
 
 class LeafSystem(_DrakeLeafSystem):

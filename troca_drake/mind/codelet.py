@@ -33,9 +33,12 @@ Contract of the shell:
   (a subset is fine) and the new memory.  Only values that changed are written.
   A ``MemoryObject`` output is stamped with the context time when it changes (CST's
   setI stamps the write time; here a rewrite of an equal value keeps its stamp).
-- When the inputs equal those of the last cycle and that cycle changed nothing,
-  the cycle is skipped: proc and activation are pure, so it would change nothing
-  again.  Set ``skip_unchanged = False`` for inputs that cannot be compared cheaply.
+- The inputs of the first cycle that changes nothing are kept; while the inputs equal
+  them (and nothing changed since), the cycle is skipped: proc and activation are pure,
+  so it would change nothing again.  Set ``skip_unchanged = False`` for inputs that
+  cannot be compared cheaply.
+- A cycle that writes no state returns ``leaf.NOTHING``: Drake then applies nothing, and
+  what reads the codelet's outputs keeps its cached values.
 - The system is named ``<robot>.<CodeletName>`` (the class name unless ``codelet_name``).
 
 ``codelet_cycle`` is that cycle as a pure function, so the gating can be tested
@@ -53,7 +56,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 
 from troca_drake.interfaces import abstract_value, replace
-from troca_drake.leaf import LeafSystem
+from troca_drake.leaf import NOTHING, LeafSystem
 from troca_drake.messages import Window
 from troca_drake.mind.memory import DEFAULT_PERIOD, MemoryObject, same
 
@@ -211,7 +214,7 @@ class Codelet(LeafSystem):
         # A Window is shared, not deep-copied, by Drake's per-update state copy.
         key = Window(tuple(v.tolist()) if isinstance(v, np.ndarray) else v for v in values.values())
         if self.skip_unchanged and same(key, context.get_abstract_state(int(self._last_inputs)).get_value()):
-            return
+            return NOTHING
         memory = self.memory_value(context)
         a, outputs, new_memory = codelet_cycle(self.proc, self.activation, self.threshold,
                                                values, memory, self.params)
@@ -234,4 +237,17 @@ class Codelet(LeafSystem):
                 state.get_mutable_abstract_state(int(self._memory)).set_value(_shared(new_memory))
                 changed = True
         if self.skip_unchanged:
-            state.get_mutable_abstract_state(int(self._last_inputs)).set_value(None if changed else key)
+            last = context.get_abstract_state(int(self._last_inputs)).get_value()
+            if changed:
+                if last is not None:
+                    state.get_mutable_abstract_state(int(self._last_inputs)).set_value(None)
+                return None
+            if last is None:
+                # Inputs that changed nothing are kept, to skip the cycles while they stay the same.
+                state.get_mutable_abstract_state(int(self._last_inputs)).set_value(key)
+                return None
+            # Inputs already kept, and these differ from them: they are changing (a percept, the
+            # clock), and keeping each new set would cost an applied update for a skip that rarely
+            # comes.  The cycle changed nothing, so Drake is told so.
+            return NOTHING
+        return None if changed else NOTHING

@@ -43,7 +43,7 @@ from collections.abc import Sequence
 
 
 from troca_drake.interfaces import abstract_value, value_type
-from troca_drake.leaf import LeafSystem
+from troca_drake.leaf import NOTHING, LeafSystem
 from troca_drake.messages import Window
 
 DEFAULT_PERIOD = 0.3   # s, CST's Codelet.timeStep (300 ms)
@@ -131,6 +131,6 @@ class MemoryContainer(LeafSystem):
     def _update(self, context, state):
         slots = self.read_slots(context)
         if same(slots, context.get_abstract_state(int(self._slots)).get_value()):
-            return
+            return NOTHING
         state.get_mutable_abstract_state(int(self._slots)).set_value(slots)
         state.get_mutable_abstract_state(int(self._winner)).set_value(container_winner(slots))
