@@ -49,7 +49,7 @@ import toppra.constraint
 from troca_drake import interfaces as itf
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import replace
-from troca_drake.leaf import LeafSystem
+from troca_drake.leaf import NOTHING, LeafSystem
 from troca_drake.systems import ur5_kinematics as kin
 
 # Approach heights of the tcp above a grasp point: the external pose (pre-grasp,
@@ -438,7 +438,7 @@ class ArmDriver(LeafSystem):
         task = context.get_abstract_state(self._task).get_value()
         command = self._command.Eval(context)
         if not task.steps and (command is None or command.request_id == task.last_request):
-            return  # idle, holding: the state copy Drake made is already the answer
+            return NOTHING  # idle, holding: the state is already the answer
         x = self._arm_state.Eval(context)
         inputs = ArmInputs(
             command=command,

@@ -30,7 +30,7 @@ from ruckig import InputParameter, Ruckig, Trajectory
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import (value_type, FAILED, RUNNING, SUCCEEDED, ActionFeedback,
                                     MoveToPosition, abstract_value, replace)
-from troca_drake.leaf import LeafSystem
+from troca_drake.leaf import NOTHING, LeafSystem
 from troca_drake.noise import NormalTable
 from troca_drake.systems.robot import wrap_angle
 
@@ -288,7 +288,7 @@ class BaseDriver(LeafSystem):
 
         memory = context.get_discrete_state(self._odometry_memory).get_value()
         if idle and memory[0] == base[0] and memory[1] == base[1] and memory[2] == base[2]:
-            return  # standing still: nothing to integrate, and the state copy is already right
+            return NOTHING  # standing still (and idle, so nothing was written): nothing to integrate
         odo = context.get_discrete_state(self._odometry).get_value()
         counter = int(memory[3])
         new_odo = odometry_step(odo, memory[:3], base[:3], self._noise.draw(counter, 2),

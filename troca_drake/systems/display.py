@@ -10,7 +10,7 @@ from __future__ import annotations
 
 
 from troca_drake.interfaces import DisplayText, abstract_value
-from troca_drake.leaf import LeafSystem
+from troca_drake.leaf import NOTHING, LeafSystem
 
 
 class RobotDisplay(LeafSystem):
@@ -26,5 +26,6 @@ class RobotDisplay(LeafSystem):
         text = self._input.Eval(context) if self._input.HasValue(context) else DisplayText()
         if not isinstance(text, DisplayText):
             text = DisplayText((f"<unreadable display text: {type(text).__name__}>",))
-        if text != context.get_abstract_state(int(self._shown)).get_value():
-            state.get_mutable_abstract_state(int(self._shown)).set_value(text)
+        if text == context.get_abstract_state(int(self._shown)).get_value():
+            return NOTHING
+        state.get_mutable_abstract_state(int(self._shown)).set_value(text)

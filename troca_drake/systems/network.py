@@ -42,7 +42,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from troca_drake.interfaces import abstract_value, replace
-from troca_drake.leaf import LeafSystem
+from troca_drake.leaf import NOTHING, LeafSystem
 from troca_drake.messages import (BROADCAST, GM, MAX_ID, Message, Window, append_window, fingerprint,
                                   validate)
 from troca_drake.noise import TABLE_SIZE, rng_for
@@ -287,7 +287,7 @@ class Network(LeafSystem):
         outboxes = [p.Eval(context) if p.HasValue(context) else None for p in self._outboxes]
         current = context.get_abstract_state(self._state_index).get_value()
         if not current.in_flight and all(_nothing_new(box, taken) for box, taken in zip(outboxes, current.last_taken)):
-            return  # a quiet tick: the state Drake copied is already the answer
+            return NOTHING  # a quiet tick: the state is already the answer
         inboxes = [context.get_abstract_state(i).get_value() for i in self._inbox_index]
         new_state, new_inboxes = network_step(self.config, current, inboxes, outboxes, context.get_time())
         state.get_mutable_abstract_state(self._state_index).set_value(new_state)

@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from troca_drake import robot_geometry as geo
-from troca_drake.leaf import LeafSystem
+from troca_drake.leaf import NOTHING, LeafSystem
 from troca_drake.scenario import rectangle, robot_footprint, wrap_angle
 from troca_drake.systems.humans import HUMAN_RADIUS
 from troca_drake.systems.laser import convex_hull_2d
@@ -172,5 +172,10 @@ class ProtectiveFields(LeafSystem):
         states = [port.Eval(context) for port in self._inputs]
         intents = [port.Eval(context) for port in self._intents]
         people = self._human_poses.Eval(context).reshape(-1, 2) if self._people else np.zeros((0, 2))
+        changed = False
         for index, stop in zip(self._stops, field_violations(states, intents, people, HUMAN_RADIUS)):
-            discrete_state.get_mutable_vector(index).SetAtIndex(0, 1.0 if stop else 0.0)
+            value = 1.0 if stop else 0.0
+            if context.get_discrete_state(index).GetAtIndex(0) != value:
+                discrete_state.get_mutable_vector(index).SetAtIndex(0, value)
+                changed = True
+        return None if changed else NOTHING
