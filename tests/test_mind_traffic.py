@@ -834,3 +834,24 @@ def test_a_winner_still_deadlocked_after_backing_off_hands_the_loser_the_right_o
     (n,) = state.negotiations
     assert n.conceded and not n.wins
     assert ("stepping aside for b" in {note for t, note in notes if t > forfeits[0]})   # the loser now
+
+
+def test_pair_conflict_skips_only_robots_too_far_apart_to_conflict():
+    """The distance early-out never changes the answer: random paths near and far."""
+    rng = np.random.default_rng(7)
+    reached_far, conflicts = 0, 0
+    for _ in range(400):
+        def intent(name):
+            x, y = rng.uniform(0.0, 14.0, 2)
+            pts, here = [], (x, y)
+            for _ in range(int(rng.integers(0, 4))):
+                here = (here[0] + rng.uniform(-3, 3), here[1] + rng.uniform(-3, 3))
+                pts.append(here)
+            return tr.PeerIntent(name, x, y, 0.0, tuple(pts), (1.0, 1, name), bool(rng.integers(0, 2)))
+        a, b = intent("a"), intent("b")
+        full_a, full_b = tr.conflict(a, b), tr.conflict(b, a)
+        expected = tr.HEAD_ON if tr.HEAD_ON in (full_a, full_b) else (full_a or full_b)
+        assert tr.pair_conflict(a, b) == expected
+        reached_far += math.hypot(a.x - b.x, a.y - b.y) >= 2 * 4.0 + tr.threshold(0.3)
+        conflicts += expected is not None
+    assert 20 < reached_far < 380 and conflicts > 20

@@ -400,6 +400,10 @@ def conflict(me: PeerIntent, peer: PeerIntent, clearance: float = 0.3, horizon: 
 
 def pair_conflict(me: PeerIntent, peer: PeerIntent, clearance: float = 0.3, horizon: float = 4.0) -> str | None:
     """The conflict between two robots as both see it: head_on if either sees one, else mine, else theirs."""
+    # Each path stays within `horizon` of its robot: robots farther apart than both horizons
+    # and the threshold cannot be in each other's way (1 cm spares the cut points' rounding).
+    if math.hypot(me.x - peer.x, me.y - peer.y) >= 2.0 * horizon + threshold(clearance) + 0.01:
+        return None
     a = conflict(me, peer, clearance, horizon)
     b = conflict(peer, me, clearance, horizon)
     if HEAD_ON in (a, b):
