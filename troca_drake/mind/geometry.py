@@ -342,17 +342,30 @@ def segments_hit_box(p0: np.ndarray, p1: np.ndarray, centre, size) -> np.ndarray
     """Bool per segment p0[i] -> p1[i] (N, 3): does it cross the box?  `centre` is
     (x, y, z, yaw), `size` the box's extents along its own x, y, z (a slab test in the
     box frame)."""
-    x, y, z, yaw = centre
-    c, s = math.cos(yaw), math.sin(yaw)
-    R = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])     # world -> box
-    a = (np.asarray(p0, float).reshape(-1, 3) - (x, y, z)) @ R.T
-    d = (np.asarray(p1, float).reshape(-1, 3) - (x, y, z)) @ R.T - a
-    half = np.asarray(size, float) / 2
+    return segments_hit_boxes(p0, p1, (centre,), (size,))[0]
+
+
+def segments_hit_boxes(p0: np.ndarray, p1: np.ndarray, centres, sizes) -> np.ndarray:
+    """``segments_hit_box`` for B boxes at once: bool (B, N), box by segment."""
+    centres = np.asarray(centres, float).reshape(-1, 4)
+    c, s = np.cos(centres[:, 3]), np.sin(centres[:, 3])
+    # World -> box frame, one rotation about z per box: x' = c x + s y, y' = -s x + c y.
+    a = np.asarray(p0, float).reshape(1, -1, 3) - centres[:, None, :3]
+    e = np.asarray(p1, float).reshape(1, -1, 3) - centres[:, None, :3]
+    def turned(v):
+        out = np.empty_like(v)
+        out[..., 0] = c[:, None] * v[..., 0] + s[:, None] * v[..., 1]
+        out[..., 1] = -s[:, None] * v[..., 0] + c[:, None] * v[..., 1]
+        out[..., 2] = v[..., 2]
+        return out
+    a = turned(a)
+    d = turned(e) - a
+    half = np.asarray(sizes, float).reshape(-1, 1, 3) / 2
     with np.errstate(divide="ignore", invalid="ignore"):
         t0, t1 = (-half - a) / d, (half - a) / d
     lo = np.where(d == 0, np.where(np.abs(a) <= half, -np.inf, np.inf), np.minimum(t0, t1))
     hi = np.where(d == 0, np.where(np.abs(a) <= half, np.inf, -np.inf), np.maximum(t0, t1))
-    enter, leave = np.maximum(lo.max(axis=1), 0.0), np.minimum(hi.min(axis=1), 1.0)
+    enter, leave = np.maximum(lo.max(axis=2), 0.0), np.minimum(hi.min(axis=2), 1.0)
     return enter <= leave
 
 
@@ -369,10 +382,10 @@ class Cluster:
     n: int
 
 
-def _cluster_of(pts: np.ndarray) -> Cluster:
+def _cluster_of(pts: np.ndarray, centroid: np.ndarray | None = None) -> Cluster:
     proj = pts @ _DIRS.T
     extent = float(np.max(proj.max(axis=0) - proj.min(axis=0)))
-    c = pts.mean(axis=0)
+    c = pts.mean(axis=0) if centroid is None else centroid
     return Cluster(float(c[0]), float(c[1]), 0.5 * extent, len(pts))
 
 
@@ -390,6 +403,8 @@ def cluster_points(points: np.ndarray, gap: float = 0.2, min_points: int = 3) ->
     step = np.hypot(*np.diff(pts, axis=0).T)
     cuts = np.nonzero(step > gap)[0] + 1
     segments = [s for s in np.split(pts, cuts) if len(s) >= min_points]
+    if not segments:
+        return ()
     # Merge transitively (union-find over segment indices) so the result does not
     # depend on which pair is looked at first.
     parent = list(range(len(segments)))
@@ -400,17 +415,20 @@ def cluster_points(points: np.ndarray, gap: float = 0.2, min_points: int = 3) ->
             i = parent[i]
         return i
 
-    if segments:
-        cent = np.array([s.mean(axis=0) for s in segments])
-        d = np.hypot(cent[:, None, 0] - cent[None, :, 0], cent[:, None, 1] - cent[None, :, 1])
+    cent = [s.mean(axis=0) for s in segments]
+    if len(segments) > 1:
+        c = np.array(cent)
+        d = np.hypot(c[:, None, 0] - c[None, :, 0], c[:, None, 1] - c[None, :, 1])
         for i, j in zip(*np.nonzero(np.triu(d < gap, k=1))):
             ri, rj = root(int(i)), root(int(j))
             if ri != rj:
                 parent[max(ri, rj)] = min(ri, rj)
-    groups: dict[int, list[np.ndarray]] = {}
-    for i, s in enumerate(segments):
-        groups.setdefault(root(i), []).append(s)
-    clusters = [_cluster_of(np.vstack(g)) for g in groups.values()]
+    groups: dict[int, list[int]] = {}
+    for i in range(len(segments)):
+        groups.setdefault(root(i), []).append(i)
+    # A lone segment's centroid is the one computed for the merge test.
+    clusters = [_cluster_of(segments[g[0]], cent[g[0]]) if len(g) == 1 else
+                _cluster_of(np.vstack([segments[i] for i in g])) for g in groups.values()]
     return tuple(sorted(clusters, key=lambda c: (c.x, c.y)))
 
 

@@ -363,7 +363,7 @@ def _structure_hides(p_WC: np.ndarray, tag, boxes) -> bool:
     # level is just below it.
     ends = points + 0.005 * (p_WC - points) / np.linalg.norm(p_WC - points, axis=1, keepdims=True)
     starts = np.broadcast_to(p_WC, ends.shape)
-    return any(bool(mg.segments_hit_box(starts, ends, centre, size).any()) for centre, size in boxes)
+    return bool(mg.segments_hit_boxes(starts, ends, [c for c, _ in boxes], [z for _, z in boxes]).any())
 
 
 def _bodies_hide(cam, target, bodies, margin: float = BODY_MARGIN) -> bool:
