@@ -1,9 +1,10 @@
-"""troca_drake.leaf.LeafSystem: pydrake's LeafSystem with the witness-function lookup cached."""
+"""troca_drake.leaf: the witness-function lookup cached, and NOTHING for updates that change no state."""
 
+from pydrake.common.value import Value
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import LeafSystem as DrakeLeafSystem, PublishEvent, WitnessFunctionDirection
 
-from troca_drake.leaf import LeafSystem
+from troca_drake.leaf import NOTHING, LeafSystem
 
 
 class Ticker(LeafSystem):
@@ -53,3 +54,52 @@ def test_a_python_override_of_the_witness_functions_is_still_called():
     sim.get_mutable_context().SetAccuracy(1e-6)
     sim.AdvanceTo(0.5)
     assert len(system.crossed) == 1 and abs(system.crossed[0] - 0.25) < 1e-6
+
+
+class Holder(LeafSystem):
+    """An unrestricted update that returns NOTHING on even ticks and writes on odd ones."""
+
+    def __init__(self, write_on_nothing: bool = False):
+        super().__init__()
+        self.calcs = 0
+        self.write_on_nothing = write_on_nothing
+        self._tick = self.DeclareDiscreteState(1)
+        self._value = self.DeclareAbstractState(Value[object](0))
+        self.DeclareAbstractOutputPort("value", lambda: Value[object](0), self._calc,
+                                       prerequisites_of_calc={self.abstract_state_ticket(self._value)})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(0.1, 0.0, self._update)
+
+    def _calc(self, context, out):
+        self.calcs += 1
+        out.set_value(context.get_abstract_state(int(self._value)).get_value())
+
+    def _update(self, context, state):
+        k = int(round(context.get_time() / 0.1))
+        if k % 2 == 0:
+            if self.write_on_nothing:
+                state.get_mutable_abstract_state(int(self._value)).set_value(-1)
+            return NOTHING
+        state.get_mutable_abstract_state(int(self._value)).set_value(k)
+        return None
+
+
+def _run_holder(holder):
+    sim = Simulator(holder)
+    sim.Initialize()
+    context = sim.get_mutable_context()
+    seen = []
+    for k in range(1, 11):
+        sim.AdvanceTo(k * 0.1 + 0.05)
+        seen.append(holder.get_output_port(0).Eval(context))
+    return seen
+
+
+def test_an_update_that_returns_nothing_keeps_the_context_and_its_caches():
+    holder = Holder()
+    seen = _run_holder(holder)
+    assert seen == [1, 1, 3, 3, 5, 5, 7, 7, 9, 9]
+    assert holder.calcs == 5       # once after each of the 5 writing ticks: never after a NOTHING
+
+
+def test_writes_made_by_an_update_that_returns_nothing_are_dropped():
+    assert _run_holder(Holder(write_on_nothing=True)) == [1, 1, 3, 3, 5, 5, 7, 7, 9, 9]
