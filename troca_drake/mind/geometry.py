@@ -295,7 +295,7 @@ def align_to_map(points_world: np.ndarray, centre, grid: OccupancyGrid,
     coef = bilinear_coefficients(grid)
     r = grid.resolution
     rows, cols = grid.shape
-    top, stride = (cols - 2.0, rows - 2.0), np.array([1, cols - 1])
+    top, stride = np.array([cols - 2.0, rows - 2.0]), np.array([1, cols - 1])
     # Everything in cells: the points relative to the centre are made once, and each iteration
     # turns them by one 2x2 product.
     rel = (pts - (centre[0], centre[1])) * (1.0 / r)
@@ -304,7 +304,7 @@ def align_to_map(points_world: np.ndarray, centre, grid: OccupancyGrid,
     for _ in range(ALIGN_ITERATIONS):
         c, s = math.cos(dth), math.sin(dth)
         turned = rel @ np.array([[c, s], [-s, c]])
-        uv = turned + (u0 + dx / r, v0 + dy / r)
+        uv = turned + np.array([u0 + dx / r, v0 + dy / r])
         corner = np.minimum(np.maximum(np.floor(uv), 0.0), top)
         f = np.minimum(np.maximum(uv - corner, 0.0), 1.0)
         a = coef[corner.astype(np.int64) @ stride]
