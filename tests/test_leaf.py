@@ -1,10 +1,11 @@
 """troca_drake.leaf: the witness-function lookup cached, and NOTHING for updates that change no state."""
 
+import pytest
 from pydrake.common.value import Value
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import LeafSystem as DrakeLeafSystem, PublishEvent, WitnessFunctionDirection
 
-from troca_drake.leaf import NOTHING, LeafSystem
+from troca_drake.leaf import NOTHING, LeafSystem, eval_or
 
 
 class Ticker(LeafSystem):
@@ -103,3 +104,36 @@ def test_an_update_that_returns_nothing_keeps_the_context_and_its_caches():
 
 def test_writes_made_by_an_update_that_returns_nothing_are_dropped():
     assert _run_holder(Holder(write_on_nothing=True)) == [1, 1, 3, 3, 5, 5, 7, 7, 9, 9]
+
+
+class Reader(LeafSystem):
+    def __init__(self):
+        super().__init__()
+        self.a = self.DeclareAbstractInputPort("a", Value[object](None))
+        self.v = self.DeclareVectorInputPort("v", 2)
+
+
+class Failing(LeafSystem):
+    def __init__(self):
+        super().__init__()
+        self.DeclareVectorOutputPort("y", 2, self._calc)
+
+    def _calc(self, context, out):
+        raise RuntimeError("upstream failed")
+
+
+def test_eval_or_reads_a_value_gives_the_default_for_none_and_raises_upstream_errors():
+    from pydrake.systems.framework import DiagramBuilder
+    reader = Reader()
+    context = reader.CreateDefaultContext()
+    assert eval_or(reader.a, context) is None and eval_or(reader.v, context, ()) == ()
+    reader.a.FixValue(context, Value[object]("x"))
+    reader.v.FixValue(context, [1.0, 2.0])
+    assert eval_or(reader.a, context) == "x" and eval_or(reader.v, context).tolist() == [1.0, 2.0]
+    builder = DiagramBuilder()
+    failing, reader = builder.AddSystem(Failing()), builder.AddSystem(Reader())
+    builder.Connect(failing.get_output_port(0), reader.v)
+    diagram = builder.Build()
+    context = reader.GetMyContextFromRoot(diagram.CreateDefaultContext())
+    with pytest.raises(RuntimeError, match="upstream failed"):
+        eval_or(reader.v, context)

@@ -26,3 +26,17 @@ class LeafSystem(_DrakeLeafSystem):
     """pydrake's LeafSystem with the witness-function lookup cached (see module doc)."""
 
     DoGetWitnessFunctions = _DrakeLeafSystem.GetWitnessFunctions
+
+
+def eval_or(port, context, default=None):
+    """``port.Eval(context)``, or `default` when the port has no value (not connected, not fixed).
+
+    One call where ``HasValue`` then ``Eval`` is two: Drake raises only for a port
+    with no value, and then ``HasValue`` confirms it (an error raised upstream, while
+    computing a connected port's value, is raised again)."""
+    try:
+        return port.Eval(context)
+    except RuntimeError:
+        if port.HasValue(context):
+            raise
+        return default

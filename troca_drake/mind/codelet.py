@@ -56,7 +56,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 
 from troca_drake.interfaces import abstract_value, replace
-from troca_drake.leaf import NOTHING, LeafSystem
+from troca_drake.leaf import NOTHING, LeafSystem, eval_or
 from troca_drake.messages import Window
 from troca_drake.mind.memory import DEFAULT_PERIOD, MemoryObject, same
 
@@ -187,14 +187,11 @@ class Codelet(LeafSystem):
         """The proc's inputs now: vector ports as read-only arrays, missing values as None."""
         values = {}
         for key, (port, is_vector) in self._ports.items():
-            if not port.HasValue(context):
-                values[key] = None
-            elif is_vector:
-                array = np.array(port.Eval(context), dtype=float)
-                array.flags.writeable = False
-                values[key] = array
-            else:
-                values[key] = port.Eval(context)
+            value = eval_or(port, context)
+            if is_vector and value is not None:
+                value = np.array(value, dtype=float)
+                value.flags.writeable = False
+            values[key] = value
         if self.clock:
             values["time"] = context.get_time()
         return values

@@ -43,7 +43,7 @@ from collections.abc import Sequence
 
 
 from troca_drake.interfaces import abstract_value, value_type
-from troca_drake.leaf import NOTHING, LeafSystem
+from troca_drake.leaf import NOTHING, LeafSystem, eval_or
 from troca_drake.messages import Window
 
 DEFAULT_PERIOD = 0.3   # s, CST's Codelet.timeStep (300 ms)
@@ -121,7 +121,7 @@ class MemoryContainer(LeafSystem):
         """The values now on the slot inputs; an unconnected slot reads None."""
         values = []
         for name, port in zip(self.slot_names, self._inputs):
-            value = port.Eval(context) if port.HasValue(context) else None
+            value = eval_or(port, context)
             if value is not None and not isinstance(value, MemoryObject):
                 raise TypeError(f"{self.get_name()}: slot {name!r} holds {type(value).__name__}, "
                                 f"not a MemoryObject or None")

@@ -30,7 +30,7 @@ from ruckig import InputParameter, Ruckig, Trajectory
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import (value_type, FAILED, RUNNING, SUCCEEDED, ActionFeedback,
                                     MoveToPosition, abstract_value, replace)
-from troca_drake.leaf import NOTHING, LeafSystem
+from troca_drake.leaf import NOTHING, LeafSystem, eval_or
 from troca_drake.noise import NormalTable
 from troca_drake.systems.robot import wrap_angle
 
@@ -276,7 +276,8 @@ class BaseDriver(LeafSystem):
         battery = float(self._battery.Eval(context)[0])
         command = self._command.Eval(context)
         desired = context.get_discrete_state(self._desired).get_value()
-        stop = self._protective_stop.HasValue(context) and self._protective_stop.Eval(context)[0] > 0.5
+        stop_signal = eval_or(self._protective_stop, context)
+        stop = stop_signal is not None and stop_signal[0] > 0.5
         idle = mode.plan is None and (command is None or command.request_id == mode.last_request_id) \
             and battery > 0.0
         if not idle:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 
 from troca_drake.interfaces import DisplayText, abstract_value
-from troca_drake.leaf import NOTHING, LeafSystem
+from troca_drake.leaf import NOTHING, LeafSystem, eval_or
 
 
 class RobotDisplay(LeafSystem):
@@ -23,7 +23,7 @@ class RobotDisplay(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
 
     def _update(self, context, state):
-        text = self._input.Eval(context) if self._input.HasValue(context) else DisplayText()
+        text = eval_or(self._input, context, DisplayText())
         if not isinstance(text, DisplayText):
             text = DisplayText((f"<unreadable display text: {type(text).__name__}>",))
         if text == context.get_abstract_state(int(self._shown)).get_value():

@@ -52,7 +52,7 @@ from typing import Any, Iterable
 
 from troca_drake import messages as msgs
 from troca_drake.interfaces import abstract_value, replace
-from troca_drake.leaf import LeafSystem
+from troca_drake.leaf import LeafSystem, eval_or
 from troca_drake.messages import BROADCAST, GM, MAX_NAME, Message, Window, append_window, fingerprint, validate
 
 # Request statuses.  Active ones hold the package's one live request.
@@ -1389,7 +1389,7 @@ class GeneralManager(LeafSystem):
             self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
 
     def _update(self, context, state) -> None:
-        inbox = self._inbox.Eval(context) if self._inbox.HasValue(context) else ()
+        inbox = eval_or(self._inbox, context, ())
         current = context.get_abstract_state(self._registry).get_value()
         new, sent = gm_step(self.config, current, inbox, context.get_time())
         state.get_mutable_abstract_state(self._registry).set_value(new)

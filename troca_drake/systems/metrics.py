@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from troca_drake import robot_geometry as geo
-from troca_drake.leaf import LeafSystem
+from troca_drake.leaf import LeafSystem, eval_or
 from troca_drake.scenario import OVERLAP_AREA_TOLERANCE, overlap_area, robot_footprint
 
 
@@ -210,7 +210,7 @@ class TagMetrics(LeafSystem):
         known = {(r, tag) for r, tag, _ in first}
         added = []
         for i, port in enumerate(self._inputs):
-            detections = port.Eval(context) if port.HasValue(context) else None
+            detections = eval_or(port, context)
             if detections is None or detections.stamp <= counts[1 + i]:
                 continue  # no new frame since the last count
             counts[1 + i] = detections.stamp

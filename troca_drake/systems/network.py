@@ -42,7 +42,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from troca_drake.interfaces import abstract_value, replace
-from troca_drake.leaf import NOTHING, LeafSystem
+from troca_drake.leaf import NOTHING, LeafSystem, eval_or
 from troca_drake.messages import (BROADCAST, GM, MAX_ID, Message, Window, append_window, fingerprint,
                                   validate)
 from troca_drake.noise import TABLE_SIZE, rng_for
@@ -284,7 +284,7 @@ class Network(LeafSystem):
         return self.config.agents
 
     def _update(self, context, state) -> None:
-        outboxes = [p.Eval(context) if p.HasValue(context) else None for p in self._outboxes]
+        outboxes = [eval_or(p, context) for p in self._outboxes]
         current = context.get_abstract_state(self._state_index).get_value()
         if not current.in_flight and all(_nothing_new(box, taken) for box, taken in zip(outboxes, current.last_taken)):
             return NOTHING  # a quiet tick: the state is already the answer
@@ -367,7 +367,7 @@ class ScriptedAgent(LeafSystem):
     def _update(self, context, state) -> None:
         t = context.get_time()
         s: AgentState = context.get_abstract_state(self._state_index).get_value()
-        inbox = self._inbox.Eval(context) if self._inbox.HasValue(context) else ()
+        inbox = eval_or(self._inbox, context, ())
         fresh = [m for seq, m in inbox if seq > s.last_seq]
         last_seq = max([s.last_seq] + [seq for seq, _ in inbox])
         out: list = []

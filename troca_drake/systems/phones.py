@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from troca_drake import messages as msg
 from troca_drake.interfaces import abstract_value, value_type, replace
-from troca_drake.leaf import LeafSystem
+from troca_drake.leaf import LeafSystem, eval_or
 from troca_drake.messages import GM, Window, append_window
 from troca_drake.noise import rng_for
 from troca_drake.scenario import Scenario
@@ -231,10 +231,10 @@ class OperatorPhones(LeafSystem):
     def _update(self, context, state):
         t = context.get_time()
         current: PhonesState = context.get_abstract_state(int(self._state)).get_value()
-        arrivals = self._arrivals.Eval(context) if self._arrivals.HasValue(context) else ()
+        arrivals = eval_or(self._arrivals, context, ())
         phones, sent = list(current.phones), current.sent
         for k, port in enumerate(self._inboxes):
-            inbox = port.Eval(context) if port.HasValue(context) else ()
+            inbox = eval_or(port, context, ())
             phones[k], out = self.phone_step(k, phones[k], t, inbox, arrivals)
             if out:
                 outbox = context.get_abstract_state(int(self._outboxes[k])).get_value()

@@ -77,7 +77,7 @@ from gtsam.symbol_shorthand import L, X
 
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import LaserScan, TagDetections, abstract_value, value_type
-from troca_drake.leaf import LeafSystem
+from troca_drake.leaf import LeafSystem, eval_or
 from troca_drake.systems.robot import wrap_angle
 
 # ---- keyframes -------------------------------------------------------------------
@@ -1024,13 +1024,13 @@ class Slam(LeafSystem):
             f"context and do not copy SLAM state between systems.")
 
     def _read_scan(self, port, context) -> Optional[LaserScan]:
-        return port.Eval(context) if port.HasValue(context) else None
+        return eval_or(port, context)
 
     def _update(self, context, state):
         slam_state: SlamState = context.get_abstract_state(int(self._state)).get_value()
         graph = self.graph_for(slam_state)
         t = context.get_time()
-        odometry = self._odometry.Eval(context) if self._odometry.HasValue(context) else None
+        odometry = eval_or(self._odometry, context)
         if odometry is None:
             odometry = slam_state.keyframe_odometry
         # The scanners share a clock: one fresh scan tells whether there are scans and
@@ -1048,7 +1048,7 @@ class Slam(LeafSystem):
                 break
 
         def tags():   # read only if slam_step needs them
-            detections = self._tags.Eval(context) if self._tags.HasValue(context) else None
+            detections = eval_or(self._tags, context)
             return (tag_measurements(detections, self._camera_mounts, self._landmark_tags),
                     None if detections is None else float(detections.stamp))
         new_state, pose, degraded = slam_step(
