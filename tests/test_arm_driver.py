@@ -289,3 +289,20 @@ def test_closed_loop_with_gravity_still_completes_after_the_settle_timeout():
     assert [e.kind for e, _ in events] == [ad.GRASP_AT, ad.RELEASE_TO_SLOT]
     assert fb.status == itf.SUCCEEDED
     assert np.linalg.norm(events[0][1] - FRONT[:3]) < 0.03
+
+
+def test_pick_reachable_answers_as_plan_pick_does_for_every_paper_factory_location():
+    from troca_drake import paths, simulation
+    from troca_drake.scenario import locations
+    from troca_drake.systems.baseline import pose_in_robot
+    scenario = simulation.load(paths.scenario("paper_factory"))
+    answers = []
+    for loc in locations(scenario)[::4]:        # a quarter of them: each check plans 4 picks
+        # The location's own grasp, and the same raised or pushed out of the arm's reach.
+        for dz, dx in ((0.0, 0.0), (0.35, 0.0), (0.7, 0.0), (0.0, 0.6)):
+            grasp = (loc.grasp[0] + dx, loc.grasp[1], loc.grasp[2] + dz, loc.grasp[3])
+            pose = pose_in_robot(tuple(loc.approach), grasp)
+            planned = not ad.plan_pick(itf.PickCommand(1, pose, 0), kin.Q_HOME, (0.0,), kin.Q_HOME)[1]
+            assert ad.pick_reachable(pose, kin.Q_HOME) == planned, (loc.name, dz, dx)
+            answers.append(planned)
+    assert any(answers) and not all(answers)

@@ -225,6 +225,16 @@ def _best_descent(p_tcp_arm, height: float, yaw: float, seed) -> list[np.ndarray
     return best
 
 
+def pick_reachable(pose7_in_robot, q_home) -> bool:
+    """Whether ``plan_pick`` of a pick at this pose into slot 0 (empty) would find a script:
+    a descent at some yaw of the four, and the slot's own.  It stops at the first yaw that
+    works, where the plan compares all four."""
+    p_grasp = _arm_point(pose7_in_robot)
+    yaw = itf.yaw_of_pose7(pose7_in_robot)
+    return any(_descent(p_grasp, APPROACH_HEIGHT, yaw + k * math.pi / 2, np.asarray(q_home, float)) is not None
+               for k in range(4)) and _slot_descent(0, q_home) is not None
+
+
 def _slot_descent(slot: int, q_home) -> list[np.ndarray] | None:
     """The descent into `slot` from SLOT_CLEARANCE above it: the same for every pick and place."""
     qs = _cached_slot_descent(int(slot), _tup(q_home))

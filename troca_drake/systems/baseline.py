@@ -45,7 +45,7 @@ Charging
   (opportunistic charging) and leaves as soon as work comes.
 Reach
   Requests whose pickup or destination the arm cannot reach from the approach
-  pose (checked once with the arm's kinematics, `arm_driver.plan_pick`) are
+  pose (checked once with the arm's kinematics, `arm_driver.pick_reachable`) are
   never claimed: in paper_factory the top shelf level (grasp 0.87 m) is out of
   the descent's reach.
 Display
@@ -227,10 +227,9 @@ def arm_reaches(location) -> bool:
 def _arm_reaches(approach, grasp) -> bool:
     # A pure function of the geometry: every robot's mind and the baseline ask it of the
     # same locations, and each answer costs a few dozen IK solutions.
-    from troca_drake.systems.arm_driver import plan_pick
+    from troca_drake.systems.arm_driver import pick_reachable
     from troca_drake.systems.ur5_kinematics import Q_HOME
-    cmd = PickCommand(1, pose_in_robot(approach, grasp), 0)
-    return not plan_pick(cmd, Q_HOME, (0.0,), Q_HOME)[1]
+    return pick_reachable(pose_in_robot(approach, grasp), Q_HOME)
 
 
 def request_cost(cfg: Config, xy, record) -> float:
