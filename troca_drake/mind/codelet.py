@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-
 from typing import Any
 
 import numpy as np

@@ -85,7 +85,6 @@ points to drive through, and where to rejoin the path) and "replan".
 from __future__ import annotations
 
 import math
-
 from typing import Iterable
 
 from troca_drake import messages as msgs
