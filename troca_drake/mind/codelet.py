@@ -207,10 +207,12 @@ class Codelet(LeafSystem):
 
     def _update(self, context, state):
         values = self.read_inputs(context)
-        # A Window is shared, not deep-copied, by Drake's per-update state copy.
-        key = Window(tuple(v.tolist()) if isinstance(v, np.ndarray) else v for v in values.values())
-        if self.skip_unchanged and same(key, context.get_abstract_state(int(self._last_inputs)).get_value()):
-            return NOTHING
+        key = None
+        if self.skip_unchanged:
+            # A Window is shared, not deep-copied, by Drake's per-update state copy.
+            key = Window(tuple(v.tolist()) if isinstance(v, np.ndarray) else v for v in values.values())
+            if same(key, context.get_abstract_state(int(self._last_inputs)).get_value()):
+                return NOTHING
         memory = self.memory_value(context)
         a, outputs, new_memory = codelet_cycle(self.proc, self.activation, self.threshold,
                                                values, memory, self.params)
