@@ -1,0 +1,104 @@
+"""Two versions of the code on the same scenario, run by turns: how much faster, and is it the same run?
+
+    python benchmarks/ab_speed.py --old REV [--new REV] [--pairs 3] [--duration 60]
+                                  [--scenario paper_factory] [--seed N] [--out FILE]
+
+This machine's speed drifts by 10-40 % over minutes, so two versions timed at different
+moments say little.  Each pair runs the old version, then the new one, as separate
+processes (`troca run ... --no-replay`), and the ratio is taken within the pair; the
+table gives every pair and their median.  Each version runs from a git worktree made for
+it under a temporary folder (``--new`` defaults to the working tree as it is).  Each pair
+also compares the two runs' ``metrics.json`` and ``log.mcap`` byte for byte: a speed change
+that should not change behaviour shows as "identical".
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report_header import emit, header  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _git(*args: str) -> str:
+    return subprocess.run(["git", "-C", str(REPO), *args], check=True, capture_output=True, text=True).stdout.strip()
+
+
+def checkout(rev: str, where: Path) -> Path:
+    """A worktree of `rev` at `where` (detached)."""
+    subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", "-f", str(where), rev],
+                   check=True, capture_output=True)
+    return where
+
+
+def run_once(tree: Path, scenario: str, duration: float, seed: int | None, out: Path) -> float:
+    """One `troca run` from the code in `tree`; its simulate_s."""
+    cmd = [sys.executable, "-m", "troca_drake.cli", "run", scenario, "--duration", str(duration),
+           "--out", str(out), "--quiet", "--no-replay"]
+    if seed is not None:
+        cmd += ["--seed", str(seed)]
+    subprocess.run(cmd, cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)}, check=True,
+                   stdout=subprocess.DEVNULL)
+    return float(json.loads((out / "timing.json").read_text())["simulate_s"])
+
+
+def same_files(a: Path, b: Path, names=("metrics.json", "log.mcap")) -> bool:
+    return all((a / n).read_bytes() == (b / n).read_bytes() for n in names)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--old", required=True, help="git revision of the old version")
+    ap.add_argument("--new", help="git revision of the new version (default: the working tree)")
+    ap.add_argument("--pairs", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--scenario", default="scenarios/paper_factory.yaml")
+    ap.add_argument("--seed", type=int)
+    ap.add_argument("--out", type=Path, help="also write the table here (markdown)")
+    args = ap.parse_args()
+    if args.pairs < 1 or not args.duration > 0:
+        ap.error("--pairs must be at least 1 and --duration positive")
+    old_name = _git("rev-parse", "--short", args.old)
+    new_name = _git("rev-parse", "--short", args.new) if args.new else "working tree"
+    with tempfile.TemporaryDirectory(prefix="ab_speed_") as tmp:
+        tmp = Path(tmp)
+        trees = {"old": checkout(args.old, tmp / "old"),
+                 "new": checkout(args.new, tmp / "new") if args.new else REPO}
+        rows = []
+        try:
+            for k in range(args.pairs):
+                times, outs = {}, {}
+                for side in ("old", "new"):
+                    outs[side] = tmp / f"{side}{k}"
+                    times[side] = run_once(trees[side], args.scenario, args.duration, args.seed, outs[side])
+                rows.append((times["old"], times["new"], same_files(outs["old"], outs["new"])))
+                print(f"pair {k + 1}: old {times['old']:.2f} s, new {times['new']:.2f} s", file=sys.stderr)
+        finally:
+            for side in ("old", "new"):
+                if trees[side] != REPO:
+                    subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(trees[side])],
+                                   capture_output=True)
+    lines = header(f"Old against new, by turns: {Path(args.scenario).stem}, {args.duration:g} s",
+                   "ab_speed.py", sys.argv[1:])
+    lines += [f"- old: {old_name}; new: {new_name}", "",
+              "| pair | old simulate s | new simulate s | old / new | metrics.json and log.mcap |",
+              "| ---: | ---: | ---: | ---: | --- |"]
+    for k, (old, new, same) in enumerate(rows, 1):
+        lines.append(f"| {k} | {old:.2f} | {new:.2f} | {old / new:.3f} | {'identical' if same else 'differ'} |")
+    ratio = statistics.median(o / n for o, n, _ in rows)
+    lines += ["", f"Median old / new: **{ratio:.3f}** (above 1: the new version is faster). "
+              f"RTF of the new version: {args.duration / statistics.median(n for _, n, _ in rows):.2f}."]
+    emit(lines, args.out)
+
+
+if __name__ == "__main__":
+    main()
