@@ -661,11 +661,18 @@ def tags_in_view_many(cameras, K: np.ndarray, width: int, height: int, tag_ids: 
     if M == 0 or not cameras:
         return out
     C = len(cameras)
-    R_rows = np.repeat(np.array([np.asarray(R, float) for R, _ in cameras]).reshape(C, 3, 3), M, axis=0)
-    p_rows = np.repeat(np.array([np.asarray(p, float) for _, p in cameras]).reshape(C, 3), M, axis=0)
-    obs = tag_observables(R_rows, p_rows, K, width, height, np.tile(R_WT, (C, 1, 1)), np.tile(p_WT, (C, 1)),
-                          np.tile(marker_sides, C), None, params.max_incidence, params.max_range, occlusion=False)
-    rows = obs.index[detected_by_model(obs, params, width, height)]
+    R_C = np.array([np.asarray(R, float) for R, _ in cameras]).reshape(C, 3, 3)
+    p_C = np.array([np.asarray(p, float) for _, p in cameras]).reshape(C, 3)
+    # Rows (camera c, tag m) = c * M + m.  Tags out of range or behind a camera never pass the
+    # cheap tests: a looser pre-test (1 um of slack for the rounding of the rotation) leaves
+    # them out before those tests, whose per-row results do not depend on the other rows.
+    v = p_WT[None, :, :] - p_C[:, None, :]                                   # (C, M, 3)
+    ahead = np.einsum("ck,cmk->cm", R_C[:, :, 2], v)                         # depth along the optical axis
+    near = (np.einsum("cmk,cmk->cm", v, v) <= (params.max_range + 1e-6) ** 2) & (ahead > CLIP_NEAR - 1e-6)
+    cand = np.flatnonzero(near.ravel())
+    obs = tag_observables(R_C[cand // M], p_C[cand // M], K, width, height, R_WT[cand % M], p_WT[cand % M],
+                          marker_sides[cand % M], None, params.max_incidence, params.max_range, occlusion=False)
+    rows = cand[obs.index[detected_by_model(obs, params, width, height)]]
     for c, (R_WC, p_WC) in enumerate(cameras):
         sel = rows[rows // M == c] % M
         if len(sel) == 0:
