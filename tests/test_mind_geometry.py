@@ -109,6 +109,22 @@ def test_unexplained_flags_box_not_on_map_only():
     assert unexplained(np.zeros((0, 2)), grid, 0.2).shape == (0,)
 
 
+def test_unexplained_near_far_is_unexplained_on_each_subset():
+    grid = grid_from_polygons([10.0, 6.0], [np.array([[4.9, 0], [5.1, 0], [5.1, 4], [4.9, 4]])], 0.1)
+    rng = np.random.default_rng(5)
+    pts = np.column_stack([rng.uniform(-1.0, 11.0, 400), rng.uniform(-1.0, 7.0, 400)])
+    pts[:40, 0] = rng.uniform(4.5, 5.5, 40)                          # about the wall
+    band = rng.integers(0, 3, 400)                                   # near, far, neither
+    near, far = band == 0, band == 1
+    for m_near, m_far in ((0.15, 0.3), (0.0, 0.2), (0.3, 0.0)):
+        expected = np.zeros(400, dtype=bool)
+        expected[near] = unexplained(pts[near], grid, m_near)
+        expected[far] = unexplained(pts[far], grid, m_far)
+        got = geometry.unexplained_near_far(pts, grid, near, m_near, far, m_far)
+        assert got.tolist() == expected.tolist()
+        assert got.any() and not got.all()
+
+
 def test_align_to_map_undoes_a_small_pose_error_and_refuses_a_large_one():
     # A room corner: walls x in [4.9, 5.1] and y in [3.9, 4.1] (x < 5); the robot at (3, 2).
     grid = grid_from_polygons([10.0, 6.0], [np.array([[4.9, 0], [5.1, 0], [5.1, 4.1], [4.9, 4.1]]),

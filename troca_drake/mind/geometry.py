@@ -187,13 +187,17 @@ def unexplained_near_far(points_world: np.ndarray, grid: OccupancyGrid, near: np
     margin = np.where(near, near_margin, far_margin)
     inside = (x >= ox + margin) & (x <= ox + cols * grid.resolution - margin) & \
         (y >= oy + margin) & (y <= oy + rows * grid.resolution - margin)
-    # occupied_at's cells; off the grid is explained (inside is False there anyway).
-    c = np.floor((x - ox) / grid.resolution).astype(np.int64)
-    r = np.floor((y - oy) / grid.resolution).astype(np.int64)
-    on = inside & (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+    # occupied_at's cells, for the points inside only: off the grid is explained, and with
+    # positive margins every point inside lies on the grid.
+    on = np.flatnonzero(inside)
+    c = np.floor((x[on] - ox) / grid.resolution).astype(np.int64)
+    r = np.floor((y[on] - oy) / grid.resolution).astype(np.int64)
+    if min(near_margin, far_margin) <= 0.0:
+        ok = (r >= 0) & (r < rows) & (c >= 0) & (c < cols)
+        on, r, c = on[ok], r[ok], c[ok]
     occupied = np.ones(len(pts), dtype=np.uint8)
-    occupied[on] = bits[r[on], c[on]] & np.where(near[on], 1, 2)
-    return (occupied == 0) & inside & (near | far)
+    occupied[on] = bits[r, c] & np.where(near[on], 1, 2)
+    return (occupied == 0) & (near | far)
 
 
 # ---- scan-to-map alignment -----------------------------------------------------------
