@@ -468,16 +468,17 @@ def perceive_obstacles(laser, pose, previous: tuple, dt: float, fmap: FactoryMap
     near = r <= FAR_RANGE
     far = ~near & (r <= MAX_OBSTACLE_RANGE)
 
-    def unexplained(pts):
-        return mg.unexplained_near_far(pts, fmap.grid, near, MAP_MARGIN, far, FAR_MARGIN)
-    free = unexplained(pts_w)
+    free = mg.unexplained_near_far(pts_w, fmap.grid, near, MAP_MARGIN, far, FAR_MARGIN)
     if free.any():
         # Judged against the map with the scan laid onto it: the SLAM pose may be a few cm off,
         # and structure seen beside itself is no obstacle.  The points keep the SLAM frame,
         # the robot's own, so the obstacles' distances to it stay as sensed.
         correction = mg.align_to_map(pts_w[::ALIGN_STRIDE], pose[:2], fmap.grid, correction or (0.0, 0.0, 0.0))
         if correction is not None:
-            free &= unexplained(mg.move_points(pts_w, pose[:2], correction))
+            # Only the points still unexplained can change: the test is point by point.
+            idx = np.flatnonzero(free)
+            free[idx] = mg.unexplained_near_far(mg.move_points(pts_w[idx], pose[:2], correction), fmap.grid,
+                                                near[idx], MAP_MARGIN, far[idx], FAR_MARGIN)
     clusters = mg.cluster_points(pts_w[free], CLUSTER_GAP)
     tracked = mg.track(previous, clusters, dt if dt > 0 else SYSTEM1_PERIOD)
     return tracked, pts_w[free], correction
