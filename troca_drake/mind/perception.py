@@ -584,6 +584,11 @@ def _apply_feedback(mem: PerceptionMemory, feedback) -> PerceptionMemory:
     return replace(mem, cargo=tuple(cargo), applied_arm=applied)
 
 
+# Where along a beam, as fractions of its swept length, the coverage cells are marked.
+_SWEEP_FRACTIONS = np.linspace(0.0, 1.0, int(COVERAGE_RANGE / (COVERAGE_CELL / 2)) + 1)
+_SWEEP_FRACTIONS.setflags(write=False)
+
+
 def _sweep(mem: PerceptionMemory, laser, pose, fmap: FactoryMap, t: float) -> PerceptionMemory:
     """Mark the coverage cells the beams crossed, and the regions visited."""
     coverage, visits = mem.coverage.copy(), mem.visits.copy()
@@ -594,8 +599,7 @@ def _sweep(mem: PerceptionMemory, laser, pose, fmap: FactoryMap, t: float) -> Pe
         d = pts - np.array(pose[:2])
         r = np.hypot(d[:, 0], d[:, 1])
         scale = np.minimum(1.0, COVERAGE_RANGE / np.maximum(r, 1e-9))
-        fractions = np.linspace(0.0, 1.0, int(COVERAGE_RANGE / (COVERAGE_CELL / 2)) + 1)
-        samples = np.array(pose[:2]) + (d * scale[:, None])[:, None, :] * fractions[None, :, None]
+        samples = np.array(pose[:2]) + (d * scale[:, None])[:, None, :] * _SWEEP_FRACTIONS[None, :, None]
         ij = np.floor((samples.reshape(-1, 2) - np.array(fmap.grid.origin_xy)) / COVERAGE_CELL).astype(int)
         ok = (ij[:, 0] >= 0) & (ij[:, 0] < cols) & (ij[:, 1] >= 0) & (ij[:, 1] < rows)
         coverage[ij[ok, 1], ij[ok, 0]] = True
@@ -610,8 +614,26 @@ def _sweep(mem: PerceptionMemory, laser, pose, fmap: FactoryMap, t: float) -> Pe
     return replace(mem, coverage=coverage, visits=visits)
 
 
+# The open cells swept, by coverage array: a new array is made only when the sweep runs
+# (every COVERAGE_EVERY cycles), and the count is asked every cycle.
+# Coverage arrays are read-only once swept into (`_sweep`), so the count stays right.
+_SEEN: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, int]] = {}
+
+
+def _open_cells_seen(coverage: np.ndarray, open_mask: np.ndarray) -> int:
+    key = (id(coverage), id(open_mask))
+    hit = _SEEN.get(key)
+    if hit is not None and hit[0] is coverage and hit[1] is open_mask and not coverage.flags.writeable:
+        return hit[2]
+    seen = int((coverage & open_mask).sum())
+    if len(_SEEN) >= 8:
+        _SEEN.pop(next(iter(_SEEN)))
+    _SEEN[key] = (coverage, open_mask, seen)
+    return seen
+
+
 def _exploration(mem: PerceptionMemory, fmap: FactoryMap, t: float):
-    seen = int((mem.coverage & fmap.open_mask).sum())
+    seen = _open_cells_seen(mem.coverage, fmap.open_mask)
     unknown = 1.0 - seen / max(1, fmap.open_cells)
     visits = np.where(fmap.open_regions, mem.visits, np.inf)   # only regions with open floor
     k = int(np.argmin(visits))        # the first among the oldest (ties by index)
@@ -716,7 +738,8 @@ def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
         vx, vy = (pose[0] - memory.last_pose[0]) / dt, (pose[1] - memory.last_pose[1]) / dt
         omega = wrap_angle(pose[2] - memory.last_pose[2]) / dt
 
-    sent = dict((mid, key) for key, mid in (feedback.sent if feedback else ()))
+    sent_log = feedback.sent if feedback else ()
+    sent = {mid: key for key, mid in sent_log}
     mem = _apply_messages(memory, socket, sent, t)
     mem = _apply_feedback(mem, feedback)
     tracked, obstacle_points, correction = perceive_obstacles(laser, pose, memory.obstacles, dt, fmap,
@@ -764,7 +787,7 @@ def perception_proc(inputs: dict, memory: PerceptionMemory, fmap: FactoryMap):
     else:
         free = math.inf
     unresolved = tuple(tag.id for tag in known if tag.kind == "unknown")
-    sent_keys = tuple(key for key, _ in (feedback.sent if feedback else ()))
+    sent_keys = tuple([key for key, _ in sent_log])
     percept = Percept(
         time=t, x=pose[0], y=pose[1], theta=pose[2], slam_degraded=slam.degraded, vx=vx, vy=vy, omega=omega,
         battery=battery.level if battery else 1.0, obstacles=obstacles,
