@@ -334,39 +334,17 @@ def _segment_samples(a, b, step: float) -> np.ndarray:
     return a + t * (b - a)
 
 
-def _segment_cells_points(grid: OccupancyGrid, a: Point, b: Point) -> np.ndarray:
-    """One point strictly inside every cell the segment a-b passes through (exact traversal).
-
-    The segment's crossings of grid lines split it into pieces that each lie in
-    one cell; the piece midpoints name those cells.
-    """
-    ax, ay = a
-    bx, by = b
-    dx, dy = bx - ax, by - ay
-    ox, oy = grid.origin_xy
-    res = grid.resolution
-    ts = [np.array([0.0, 1.0])]
-    for p0, d, o in ((ax, dx, ox), (ay, dy, oy)):
-        if d != 0.0:
-            k0, k1 = sorted(((p0 - o) / res, (p0 + d - o) / res))
-            lines = o + np.arange(math.ceil(k0), math.floor(k1) + 1) * res
-            ts.append((lines - p0) / d)
-    t = np.unique(np.clip(np.concatenate(ts), 0.0, 1.0))
-    mid = (t[:-1] + t[1:]) / 2.0 if len(t) > 1 else t
-    return np.column_stack([ax + mid * dx, ay + mid * dy])
-
-
 def line_of_sight(grid: OccupancyGrid, a: Point, b: Point) -> bool:
     """True if the straight segment a-b passes through no occupied (or off-grid) cell."""
-    return not grid.occupied_at(_segment_cells_points(grid, a, b)).any()
+    return bool(lines_of_sight(grid, a, np.array([b], dtype=float))[0])
 
 
 def lines_of_sight(grid: OccupancyGrid, a: Point, ends: np.ndarray) -> np.ndarray:
-    """``line_of_sight(grid, a, b)`` for each row b of `ends` (K, 2), in one pass.
-
-    The same cells, by the same arithmetic: each segment's grid-line crossings (its t
-    in [0, 1], with 0 and 1) are sorted and made unique within the segment, and the
-    midpoints of consecutive crossings name the cells it passes through."""
+    """For each row b of `ends` (K, 2): does the segment a-b pass through no occupied (or
+    off-grid) cell?  Exact traversal, all segments in one pass: each segment's grid-line
+    crossings (its t in [0, 1], with 0 and 1) are sorted and made unique within the
+    segment, and the midpoint of each piece between consecutive crossings names a cell
+    the segment passes through."""
     ends = np.asarray(ends, dtype=float).reshape(-1, 2)
     K = len(ends)
     if K == 0:

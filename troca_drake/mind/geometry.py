@@ -126,23 +126,32 @@ def to_world(points_base: np.ndarray, pose: Sequence[float]) -> np.ndarray:
 
 # ---- static-map filtering ------------------------------------------------------------
 
-# Inflated grids by (id(grid), margin).  The grid itself is kept with its entry so
-# a recycled id of a collected grid can never return a stale map.
+_INFLATED_MAX = 8     # entries kept in each per-grid cache
+
+
+def kept_for(store: dict, grid, key, build):
+    """``build()``, made once and kept in `store` under `key`, a key naming ``id(grid)``.
+
+    The grid itself is kept with its entry, so a recycled id of a collected grid can never
+    return a stale value.  At most _INFLATED_MAX entries, the oldest dropped first."""
+    hit = store.get(key)
+    if hit is not None and hit[0] is grid:
+        return hit[1]
+    if len(store) >= _INFLATED_MAX:
+        store.pop(next(iter(store)))             # oldest first: insertion order
+    value = build()
+    store[key] = (grid, value)
+    return value
+
+
+# Inflated grids by (id(grid), margin); both margins of a banded test as bits, by
+# (id(grid), near margin, far margin).
 _INFLATED: dict[tuple[int, float], tuple[OccupancyGrid, OccupancyGrid]] = {}
-_INFLATED_MAX = 8
 _BANDED: dict[tuple[int, float, float], tuple[OccupancyGrid, np.ndarray]] = {}
 
 
 def _inflated(grid: OccupancyGrid, margin: float) -> OccupancyGrid:
-    key = (id(grid), float(margin))
-    hit = _INFLATED.get(key)
-    if hit is not None and hit[0] is grid:
-        return hit[1]
-    if len(_INFLATED) >= _INFLATED_MAX:
-        _INFLATED.pop(next(iter(_INFLATED)))     # oldest first: insertion order
-    out = inflate(grid, margin)
-    _INFLATED[key] = (grid, out)
-    return out
+    return kept_for(_INFLATED, grid, (id(grid), float(margin)), lambda: inflate(grid, margin))
 
 
 def unexplained(points_world: np.ndarray, grid: OccupancyGrid, margin: float) -> np.ndarray:
@@ -172,15 +181,9 @@ def unexplained_near_far(points_world: np.ndarray, grid: OccupancyGrid, near: np
     subsets, in one pass over the points: the cell indices are computed once, and the two
     inflated maps are read as the two bits of one raster."""
     pts = np.asarray(points_world, dtype=float).reshape(-1, 2)
-    key = (id(grid), float(near_margin), float(far_margin))
-    hit = _BANDED.get(key)
-    if hit is None or hit[0] is not grid:
-        bits = _inflated(grid, near_margin).occupied.astype(np.uint8) | \
-            (_inflated(grid, far_margin).occupied.astype(np.uint8) << 1)
-        if len(_BANDED) >= _INFLATED_MAX:
-            _BANDED.pop(next(iter(_BANDED)))
-        hit = _BANDED[key] = (grid, bits)
-    bits = hit[1]
+    bits = kept_for(_BANDED, grid, (id(grid), float(near_margin), float(far_margin)),
+                    lambda: _inflated(grid, near_margin).occupied.astype(np.uint8)
+                    | (_inflated(grid, far_margin).occupied.astype(np.uint8) << 1))
     ox, oy = grid.origin_xy
     rows, cols = grid.shape
     x, y = pts[:, 0], pts[:, 1]
@@ -219,20 +222,16 @@ def signed_distance(grid: OccupancyGrid) -> np.ndarray:
     """Per cell of `grid` (rows, cols): the distance (m) from its centre to the nearest
     structure edge, negative inside structure.  Cell edges sit half a cell from the
     centres the Euclidean transform measures between.  Cached per grid."""
-    from scipy.ndimage import distance_transform_edt
-    hit = _FIELDS.get(id(grid))
-    if hit is not None and hit[0] is grid:
-        return hit[1]
-    occ = grid.occupied
-    r = grid.resolution
-    outside = distance_transform_edt(~occ) * r - r / 2      # free cells: to the nearest occupied centre
-    inside = distance_transform_edt(occ) * r - r / 2        # occupied: to the nearest free centre
-    field = np.where(occ, -inside, outside)
-    field.setflags(write=False)
-    if len(_FIELDS) >= _INFLATED_MAX:
-        _FIELDS.pop(next(iter(_FIELDS)))
-    _FIELDS[id(grid)] = (grid, field)
-    return field
+    def build():
+        from scipy.ndimage import distance_transform_edt
+        occ = grid.occupied
+        r = grid.resolution
+        outside = distance_transform_edt(~occ) * r - r / 2      # free cells: to the nearest occupied centre
+        inside = distance_transform_edt(occ) * r - r / 2        # occupied: to the nearest free centre
+        field = np.where(occ, -inside, outside)
+        field.setflags(write=False)
+        return field
+    return kept_for(_FIELDS, grid, id(grid), build)
 
 
 def bilinear_coefficients(grid: OccupancyGrid) -> np.ndarray:
@@ -240,17 +239,13 @@ def bilinear_coefficients(grid: OccupancyGrid) -> np.ndarray:
     (f00, f01 - f00, f10 - f00, f11 - f01 - f10 + f00), so value = a + b u + c v + d u v and
     the gradient is (b + d v, c + d u) per cell.  One row gathered per point replaces four
     corner lookups.  Cached per grid."""
-    hit = _COEFFICIENTS.get(id(grid))
-    if hit is not None and hit[0] is grid:
-        return hit[1]
-    f = signed_distance(grid)
-    f00, f01, f10, f11 = f[:-1, :-1], f[:-1, 1:], f[1:, :-1], f[1:, 1:]
-    coef = np.stack([f00, f01 - f00, f10 - f00, f11 - f01 - f10 + f00], axis=-1).reshape(-1, 4)
-    coef.setflags(write=False)
-    if len(_COEFFICIENTS) >= _INFLATED_MAX:
-        _COEFFICIENTS.pop(next(iter(_COEFFICIENTS)))
-    _COEFFICIENTS[id(grid)] = (grid, coef)
-    return coef
+    def build():
+        f = signed_distance(grid)
+        f00, f01, f10, f11 = f[:-1, :-1], f[:-1, 1:], f[1:, :-1], f[1:, 1:]
+        coef = np.stack([f00, f01 - f00, f10 - f00, f11 - f01 - f10 + f00], axis=-1).reshape(-1, 4)
+        coef.setflags(write=False)
+        return coef
+    return kept_for(_COEFFICIENTS, grid, id(grid), build)
 
 
 def _solve_symmetric3(H, g) -> tuple[float, float, float]:
@@ -264,19 +259,14 @@ def _solve_symmetric3(H, g) -> tuple[float, float, float]:
     return (A * g0 + B * g1 + C * g2) / det, (B * g0 + D * g1 + E * g2) / det, (C * g0 + E * g1 + F * g2) / det
 
 
-def _moved(rx: np.ndarray, ry: np.ndarray, centre, correction) -> tuple[np.ndarray, np.ndarray]:
-    """x and y of points given relative to `centre`, turned by correction's angle about it and
-    shifted by its (dx, dy)."""
-    dx, dy, dth = correction
-    c, s = math.cos(dth), math.sin(dth)
-    return centre[0] + dx + c * rx - s * ry, centre[1] + dy + s * rx + c * ry
-
-
 def move_points(points_world: np.ndarray, centre, correction) -> np.ndarray:
     """Points (N, 2) turned by correction's angle about `centre` (x, y), then shifted by its (dx, dy)."""
+    dx, dy, dth = correction
+    c, s = math.cos(dth), math.sin(dth)
     rel = np.asarray(points_world, dtype=float).reshape(-1, 2) - (centre[0], centre[1])
     out = np.empty_like(rel)
-    out[:, 0], out[:, 1] = _moved(rel[:, 0], rel[:, 1], centre, correction)
+    out[:, 0] = centre[0] + dx + c * rel[:, 0] - s * rel[:, 1]
+    out[:, 1] = centre[1] + dy + s * rel[:, 0] + c * rel[:, 1]
     return out
 
 
@@ -356,6 +346,7 @@ def segments_hit_boxes(p0: np.ndarray, p1: np.ndarray, centres, sizes) -> np.nda
     # World -> box frame, one rotation about z per box: x' = c x + s y, y' = -s x + c y.
     a = np.asarray(p0, float).reshape(1, -1, 3) - centres[:, None, :3]
     e = np.asarray(p1, float).reshape(1, -1, 3) - centres[:, None, :3]
+
     def turned(v):
         out = np.empty_like(v)
         out[..., 0] = c[:, None] * v[..., 0] + s[:, None] * v[..., 1]

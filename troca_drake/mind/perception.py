@@ -139,18 +139,14 @@ _CENTRES: dict[int, tuple[OccupancyGrid, np.ndarray]] = {}
 
 def _coverage_centres(grid: OccupancyGrid) -> np.ndarray:
     """The coverage cells' centres (rows * cols, 2), row by row; kept per grid (read-only)."""
-    hit = _CENTRES.get(id(grid))
-    if hit is not None and hit[0] is grid:
-        return hit[1]
-    rows, cols = _coverage_shape(grid)
-    jj, ii = np.meshgrid(np.arange(cols), np.arange(rows))
-    centres = np.stack([grid.origin_xy[0] + (jj.ravel() + 0.5) * COVERAGE_CELL,
-                        grid.origin_xy[1] + (ii.ravel() + 0.5) * COVERAGE_CELL], axis=1)
-    centres.setflags(write=False)
-    if len(_CENTRES) >= 8:
-        _CENTRES.pop(next(iter(_CENTRES)))
-    _CENTRES[id(grid)] = (grid, centres)
-    return centres
+    def build():
+        rows, cols = _coverage_shape(grid)
+        jj, ii = np.meshgrid(np.arange(cols), np.arange(rows))
+        centres = np.stack([grid.origin_xy[0] + (jj.ravel() + 0.5) * COVERAGE_CELL,
+                            grid.origin_xy[1] + (ii.ravel() + 0.5) * COVERAGE_CELL], axis=1)
+        centres.setflags(write=False)
+        return centres
+    return mg.kept_for(_CENTRES, grid, id(grid), build)
 
 
 def _open_mask(grid: OccupancyGrid) -> np.ndarray:
