@@ -8,8 +8,8 @@ abstract or discrete state value incremented), staged over eight offsets as the
 mind's are.  CPU ms per simulated s with no events, with unrestricted updates and
 with discrete updates; the difference over the update count is Drake's cost of one
 update (dispatch, pybind, state copies, cache invalidation), body aside.
-(b) The paper factory's codelet and memory-container systems and their updates per
-simulated s, from each one's period (no simulation).
+(b) The paper factory's codelet systems and their updates per simulated s, from
+each one's period (no simulation).  Memory containers are passive: no events.
 """
 
 from __future__ import annotations
@@ -78,11 +78,10 @@ def cpu_ms_per_sim_s(kind, n: int, duration: float) -> tuple[float, float]:
 
 
 def factory_update_rates() -> tuple[int, float]:
-    """(codelet and container systems, their periodic updates per simulated s) in the paper factory."""
+    """(codelet systems, their periodic updates per simulated s) in the paper factory."""
     from troca_drake import paths, simulation
     from troca_drake.factory import build
     from troca_drake.mind.codelet import Codelet
-    from troca_drake.mind.memory import MemoryContainer
 
     def leaves(diagram):
         for s in diagram.GetSystems():
@@ -92,7 +91,7 @@ def factory_update_rates() -> tuple[int, float]:
                 yield s
 
     factory = build(simulation.load(paths.SCENARIOS / "paper_factory.yaml", overrides=["duration=1"]))
-    mind = [s for s in leaves(factory.diagram) if isinstance(s, (Codelet, MemoryContainer))]
+    mind = [s for s in leaves(factory.diagram) if isinstance(s, Codelet)]
     return len(mind), sum(1.0 / s.period for s in mind)
 
 
@@ -117,7 +116,7 @@ def main() -> None:
               f"| none (state only) | {quiet:.1f} | | |",
               f"| unrestricted | {unrestricted:.1f} | {steps_u:.0f} | {1e3 * (unrestricted - quiet) / updates:.1f} |",
               f"| discrete | {discrete:.1f} | {steps_d:.0f} | {1e3 * (discrete - quiet) / updates:.1f} |",
-              "", f"(b) paper_factory: {systems} codelet and memory-container systems, {rate:.0f} periodic "
+              "", f"(b) paper_factory: {systems} codelet systems, {rate:.0f} periodic "
               f"unrestricted updates per simulated s: about {rate * (unrestricted - quiet) / updates:.0f} "
               "ms of Drake's per simulated s at the cost in (a), before any codelet's work."]
     emit(lines, args.out)

@@ -43,8 +43,8 @@ overhead: (P) wall / (3) wall; cProfile's per-call cost inflates the Python
 groups more than Drake's C++, so the shares under the profiler overstate the
 Python side -- the unprofiled marginal costs of part 2 are the figures to quote.
 
-Per-codelet breakdown: before the build, every Codelet subclass and every
-MemoryContainer gets its own copy of the shell's ``_update`` (the same code,
+Per-codelet breakdown: before the build, every Codelet subclass gets its own
+copy of the shell's ``_update``, and every MemoryContainer of its slots' calc (the same code,
 renamed ``_update<Class>``, so the profiler keys them apart; behaviour is
 unchanged and no source file is touched).  A codelet's time is the cumulative
 time of its update: read_inputs, the skip check, activation, proc and state
@@ -104,7 +104,8 @@ def _subclasses(cls):
 
 
 def instrument_codelets() -> dict[str, type]:
-    """Give every codelet class and memory container its own `_update` copy; {label: class}."""
+    """Give every codelet class its own `_update` copy, every memory container its own `_calc_slots`;
+    {label: class}."""
     from troca_drake.mind import agent
     from troca_drake.mind import actions, motivation, motor, multistep, perception, plans, sensory  # noqa: F401
     from troca_drake.mind.codelet import Codelet
@@ -119,7 +120,7 @@ def instrument_codelets() -> dict[str, type]:
         sub._update = _renamed(shell, sub.__name__)
         labels[sub.__name__] = sub
 
-    container_update = MemoryContainer.__dict__["_update"]
+    container_calc = MemoryContainer.__dict__["_calc_slots"]
     container_classes: dict[str, type] = {}
     original = agent.MemoryContainer
 
@@ -127,7 +128,7 @@ def instrument_codelets() -> dict[str, type]:
         cls = container_classes.get(name)
         if cls is None:
             label = f"MemoryContainer[{name}]"
-            cls = type(label, (original,), {"_update": _renamed(container_update, label)})
+            cls = type(label, (original,), {"_calc_slots": _renamed(container_calc, label)})
             container_classes[name] = cls
             labels[label] = cls
         return cls(name, *args, **kwargs)
@@ -324,8 +325,9 @@ def codelet_rows(stats: pstats.Stats, labels: dict[str, type]) -> list[tuple]:
     by_name = defaultdict(lambda: [0.0, 0])
     for key, (cc, nc, tt, ct, callers) in stats.stats.items():
         name = key[2]
-        if name.startswith("_update<") and name.endswith(">"):
-            label = name[len("_update<"):-1]
+        prefix = next((p for p in ("_update<", "_calc_slots<") if name.startswith(p)), None)
+        if prefix and name.endswith(">"):
+            label = name[len(prefix):-1]
             by_name[label][0] += ct
             by_name[label][1] += nc
         elif "/troca_drake/mind/agent.py" in key[0].replace("\\", "/") and name in ("_drives", "_winner"):

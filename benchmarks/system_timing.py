@@ -37,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report_header import emit, header  # noqa: E402
 
 # The shell methods whose time belongs to the codelet (or container) class they run for.
-PER_INSTANCE = ("_update", "read_inputs", "read_slots")
+PER_INSTANCE = ("_update", "read_inputs", "read_slots", "_calc_slots", "_calc_winner")
 
 
 class Timers:

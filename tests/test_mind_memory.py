@@ -64,7 +64,7 @@ def test_same_survives_values_that_cannot_compare():
 
 
 def test_container_system_ports_and_name():
-    c = MemoryContainer("Plan", ["Deliver", "Recharge", "Explore"], period=0.1, robot="robot1")
+    c = MemoryContainer("Plan", ["Deliver", "Recharge", "Explore"], robot="robot1")
     assert c.get_name() == "robot1.Plan"
     assert [c.get_input_port(i).get_name() for i in range(c.num_input_ports())] == \
         ["Deliver", "Recharge", "Explore"]
@@ -75,23 +75,23 @@ def test_container_system_ports_and_name():
         MemoryContainer("Bad", ["winner"])
 
 
-def test_container_update_with_fixed_inputs():
+def test_container_reads_its_slots_when_asked():
     c = MemoryContainer("Motor", ["Avoid", "GoTo", "Dock"])
     ctx = c.CreateDefaultContext()
+    # Passive, as CST's: no state and no event, so there is nothing to update.
+    assert ctx.num_abstract_states() == 0 and ctx.num_discrete_state_groups() == 0
+    assert c.GetOutputPort("winner").Eval(ctx) is None   # every slot empty
     c.GetInputPort("Avoid").FixValue(ctx, mo("Avoid", 0.4, "turn"))
     c.GetInputPort("GoTo").FixValue(ctx, mo("GoTo", 0.8, "go"))
-    # "Dock" stays unconnected: it reads as an empty slot.
-    assert c.GetOutputPort("winner").Eval(ctx) is None   # from state: nothing before the update
-    c.ExecuteForcedEvents(ctx, publish=False)
+    # "Dock" stays unconnected: it reads as an empty slot.  A write is seen at once.
     assert c.GetOutputPort("winner").Eval(ctx).value == "go"
     assert c.GetOutputPort("slots").Eval(ctx) == (mo("Avoid", 0.4, "turn"), mo("GoTo", 0.8, "go"), None)
 
     c.GetInputPort("Dock").FixValue(ctx, mo("Dock", 0.8, "dock"))   # ties GoTo: GoTo keeps it
-    c.ExecuteForcedEvents(ctx, publish=False)
     assert c.GetOutputPort("winner").Eval(ctx).value == "go"
     c.GetInputPort("GoTo").FixValue(ctx, None)                       # the writer releases its slot
-    c.ExecuteForcedEvents(ctx, publish=False)
     assert c.GetOutputPort("winner").Eval(ctx).value == "dock"
+    assert c.GetOutputPort("slots").Eval(ctx)[1] is None
 
 
 def test_container_rejects_a_slot_that_is_not_a_memory_object():
@@ -99,14 +99,17 @@ def test_container_rejects_a_slot_that_is_not_a_memory_object():
     ctx = c.CreateDefaultContext()
     c.GetInputPort("Energy").FixValue(ctx, 0.5)
     with pytest.raises(TypeError, match="Energy"):
-        c.ExecuteForcedEvents(ctx, publish=False)
+        c.GetOutputPort("winner").Eval(ctx)
 
 
 def test_container_in_a_simulator():
-    c = MemoryContainer("Plan", ["a", "b"], period=0.25)
+    c = MemoryContainer("Plan", ["a", "b"])
     sim = Simulator(c)
     ctx = sim.get_mutable_context()
     c.GetInputPort("a").FixValue(ctx, mo("a", 0.2))
     c.GetInputPort("b").FixValue(ctx, mo("b", 0.3))
     sim.AdvanceTo(0.1)
     assert c.GetOutputPort("winner").Eval(ctx).name == "b"
+    assert sim.get_num_unrestricted_updates() == 0 and sim.get_num_steps_taken() == 1
+    c.GetInputPort("b").FixValue(ctx, None)       # between steps: read at once
+    assert c.GetOutputPort("winner").Eval(ctx).name == "a"

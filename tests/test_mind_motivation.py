@@ -162,7 +162,7 @@ def test_energy_codelet_as_a_leaf_system_with_a_fixed_input():
 def test_drives_memory_picks_the_strongest_drive_in_a_simulation():
     builder = DiagramBuilder()
     codelets = [builder.AddSystem(c) for c in mv.motivational_codelets("robot1", period=0.1)]
-    drives = builder.AddSystem(mv.drives_memory("robot1", period=0.1))
+    drives = builder.AddSystem(mv.drives_memory("robot1"))
     for c in codelets:
         builder.Connect(c.GetOutputPort(c.output_port), drives.GetInputPort(f"{c.drive_name}Drive"))
         builder.ExportInput(c.GetInputPort(c.input_port), c.input_port)
@@ -176,7 +176,7 @@ def test_drives_memory_picks_the_strongest_drive_in_a_simulation():
     for port, value in calm.items():
         diagram.GetInputPort(port).FixValue(ctx, value)
     winner = lambda: drives.GetOutputPort("winner").Eval(drives.GetMyContextFromRoot(ctx))
-    sim.AdvanceTo(0.25)            # codelets at 0.0 and 0.1, the container one period behind
+    sim.AdvanceTo(0.25)            # codelets at 0.0, 0.1 and 0.2; the container reads them at once
     assert winner().value == mv.Drive("Transportation", pytest.approx(0.8), True)
     diagram.GetInputPort("battery").FixValue(ctx, mv.EnergyInput(0.1))
     diagram.GetInputPort("humans").FixValue(ctx, mv.HumanCareInput(0.8))

@@ -105,7 +105,7 @@ def add_system2(b: DiagramBuilder, robot: str, scenario, index: int, fmap: Facto
     battery = scenario.robots[index].battery
     per_m = s2.energy_per_metre(battery.idle_power_w, s2.DRIVE_POWER_W, battery.capacity_wh)
     step = min(scenario.time_step, scenario.mind.period / 10)
-    # Offsets inside the second, after System 1's Plan and PlanRequest containers have run.
+    # Offsets inside the second, after System 1's multistep codelets have written their requests.
     request = b.AddSystem(s2.PlanRequestAttentionCodelet(robot, offset=5 * step))
     saliency = b.AddSystem(s2.SaliencyAttentionCodelet(robot, offset=5 * step))
     mapper = b.AddSystem(s2.MapUpdaterCodelet(robot, grid, fmap.grid, offset=5 * step))
@@ -165,9 +165,9 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
         b.Connect(system.GetOutputPort(name), perception.GetInputPort(name))
     percept = perception.GetOutputPort("percept")
 
-    # Motivational codelets (stage 2) and the Drives memory (stage 3).
+    # Motivational codelets (stage 2) and the Drives memory (passive: read when asked, no stage).
     drives = {}
-    drives_memory = add(MemoryContainer("Drives", DRIVE_SLOTS, period=period, robot=robot, offset=stage(3)))
+    drives_memory = add(MemoryContainer("Drives", DRIVE_SLOTS, robot=robot))
     for cls in MOTIVATIONAL_CODELETS:
         rate = period if cls.drive_name in FAST_DRIVES else slow
         codelet = add(cls(robot, params=drive_params(scenario.mind, cls), period=rate, offset=stage(2)))
@@ -175,11 +175,10 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
         drives[cls.output_port] = codelet.GetOutputPort(cls.output_port)
         b.Connect(drives[cls.output_port], drives_memory.GetInputPort(f"{cls.drive_name}Drive"))
 
-    # Multistep codelets (stage 3), the Plan and PlanRequest containers (stage 4),
+    # Multistep codelets (stage 3), the passive Plan and PlanRequest containers,
     # ActivityTracking (stage 5).
-    plan_memory = add(MemoryContainer("Plan", PLAN_SLOTS, period=period, robot=robot, offset=stage(4)))
-    request_memory = add(MemoryContainer("PlanRequest", tuple(f"R_{s}" for s in PLAN_SLOTS), period=period,
-                                         robot=robot, offset=stage(4)))
+    plan_memory = add(MemoryContainer("Plan", PLAN_SLOTS, robot=robot))
+    request_memory = add(MemoryContainer("PlanRequest", tuple(f"R_{s}" for s in PLAN_SLOTS), robot=robot))
     tracking = add(ActivityTrackingCodelet(robot, period=period, offset=stage(5)))
     s2 = scenario.mind.system2
 
@@ -212,8 +211,8 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
     b.Connect(percept, tracking.GetInputPort("percept"))
     executive = tracking.GetOutputPort("executive_plan")
 
-    # Action codelets (stage 6) and the Motor Memory containers (stage 7).
-    containers = {name: add(MemoryContainer(name, slots, period=period, robot=robot, offset=stage(7)))
+    # Action codelets (stage 6) and the passive Motor Memory containers.
+    containers = {name: add(MemoryContainer(name, slots, robot=robot))
                   for name, slots in MOTOR_MEMORY.items()}
     move = add(actions.MoveToLocationCodelet(robot, period=period, offset=stage(6)))
     pick = add(actions.PickCodelet(robot, fmap, period=period, offset=stage(6)))

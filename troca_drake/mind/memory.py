@@ -20,7 +20,7 @@ released it, or the input port is not connected) takes no part.  A
 ``setI(null, eval, name)`` does; a writer that wants out writes None itself.
 A NaN evaluation ranks below every number.
 
-Ports of ``MemoryContainer(name, slot_names, period)``:
+Ports of ``MemoryContainer(name, slot_names)``:
 
 ============  ======  ========================================================
 port          kind    value
@@ -30,10 +30,11 @@ winner        output  the winning ``MemoryObject``, or None when all are empty
 slots         output  tuple of every slot's current value, in slot order
 ============  ======  ========================================================
 
-Both outputs come from abstract state that a periodic update refreshes, so
-the container adds one period of latency between a write and its read (CST's
-``getI()`` is immediate; give the container a short period where that
-matters).
+A container is passive, as CST's is: it has no thread and no timer, and
+``getI()`` reads the slots when asked.  So it has no state and no event; both
+outputs are computed from the slot inputs alone (Drake caches them until a
+writer's output changes).  A reader sees a write at once, with no period of
+latency and no cost between writes.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from collections.abc import Sequence
 
 
 from troca_drake.interfaces import abstract_value, value_type
-from troca_drake.leaf import NOTHING, LeafSystem, eval_or
+from troca_drake.leaf import LeafSystem, eval_or
 from troca_drake.messages import Window
 
 DEFAULT_PERIOD = 0.3   # s, CST's Codelet.timeStep (300 ms)
@@ -90,12 +91,11 @@ class MemoryContainer(LeafSystem):
     """A CST MemoryContainer (policy MAX) with one input slot per writer (see module doc).
 
     `name` becomes the system name, prefixed by `robot` when given
-    (``"robot1.Plan"``).  The update runs every `period` s from t = 0 and
-    only writes state when a slot changed.
+    (``"robot1.Plan"``).  Stateless and event-free: ``winner`` and ``slots``
+    are computed from the slot inputs whenever a reader evaluates them.
     """
 
-    def __init__(self, name: str, slot_names: Sequence[str], period: float = DEFAULT_PERIOD,
-                 robot: str | None = None, offset: float = 0.0):
+    def __init__(self, name: str, slot_names: Sequence[str], robot: str | None = None):
         super().__init__()
         slot_names = tuple(slot_names)
         if not slot_names:
@@ -104,18 +104,14 @@ class MemoryContainer(LeafSystem):
             raise ValueError(f"MemoryContainer {name!r}: duplicate slot names in {slot_names}")
         if reserved := {"winner", "slots"} & set(slot_names):
             raise ValueError(f"MemoryContainer {name!r}: slot names {sorted(reserved)} are reserved")
-        if not period > 0:
-            raise ValueError(f"MemoryContainer {name!r}: period must be positive, got {period}")
         self.set_name(f"{robot}.{name}" if robot else name)
         self.slot_names = slot_names
-        self.period = float(period)
         self._inputs = tuple(self.DeclareAbstractInputPort(s, abstract_value(None)) for s in slot_names)
-        self._slots = self.DeclareAbstractState(abstract_value(Window((None,) * len(slot_names))))
-        self._winner = self.DeclareAbstractState(abstract_value(None))
-        self.DeclareStateOutputPort("winner", self._winner)
-        self.DeclareStateOutputPort("slots", self._slots)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, offset, self._update)
-        self.DeclareForcedUnrestrictedUpdateEvent(self._update)   # for tests: System.ExecuteForcedEvents runs one cycle now
+        inputs = {port.ticket() for port in self._inputs}
+        self._slots = self.DeclareAbstractOutputPort("slots", lambda: abstract_value(Window((None,) * len(slot_names))),
+                                                     self._calc_slots, prerequisites_of_calc=inputs)
+        self.DeclareAbstractOutputPort("winner", lambda: abstract_value(None), self._calc_winner,
+                                       prerequisites_of_calc={self._slots.cache_entry().ticket()})
 
     def read_slots(self, context) -> tuple[MemoryObject | None, ...]:
         """The values now on the slot inputs; an unconnected slot reads None."""
@@ -126,11 +122,10 @@ class MemoryContainer(LeafSystem):
                 raise TypeError(f"{self.get_name()}: slot {name!r} holds {type(value).__name__}, "
                                 f"not a MemoryObject or None")
             values.append(value)
-        return Window(values)    # shared, not deep-copied, by Drake's per-update state copy
+        return Window(values)    # shared, not deep-copied, by Drake's cache
 
-    def _update(self, context, state):
-        slots = self.read_slots(context)
-        if same(slots, context.get_abstract_state(int(self._slots)).get_value()):
-            return NOTHING
-        state.get_mutable_abstract_state(int(self._slots)).set_value(slots)
-        state.get_mutable_abstract_state(int(self._winner)).set_value(container_winner(slots))
+    def _calc_slots(self, context, output):
+        output.set_value(self.read_slots(context))
+
+    def _calc_winner(self, context, output):
+        output.set_value(container_winner(self._slots.Eval(context)))

@@ -426,6 +426,6 @@ def motivational_codelets(robot: str, **kwargs) -> list[MotivationalCodelet]:
     return [cls(robot, **kwargs) for cls in MOTIVATIONAL_CODELETS]
 
 
-def drives_memory(robot: str, period: float = DEFAULT_PERIOD) -> MemoryContainer:
+def drives_memory(robot: str) -> MemoryContainer:
     """The Drives memory: a MemoryContainer with one slot per drive; its winner is the strongest drive."""
-    return MemoryContainer("Drives", DRIVE_SLOTS, period=period, robot=robot)
+    return MemoryContainer("Drives", DRIVE_SLOTS, robot=robot)
