@@ -1,7 +1,7 @@
 """Two versions of the code on the same scenario, run by turns: how much faster, and is it the same run?
 
     python benchmarks/ab_speed.py --old REV [--new REV] [--pairs 3] [--duration 60]
-                                  [--scenario paper_factory] [--seed N] [--out FILE]
+                                  [--together] [--scenario paper_factory] [--seed N] [--out FILE]
 
 This machine's speed drifts by 10-40 % over minutes, so two versions timed at different
 moments say little.  Each pair runs the old version, then the new one, as separate
@@ -10,6 +10,10 @@ table gives every pair and their median.  Each version runs from a git worktree 
 it under a temporary folder (``--new`` defaults to the working tree as it is).  Each pair
 also compares the two runs' ``metrics.json`` and ``log.mcap`` byte for byte: a speed change
 that should not change behaviour shows as "identical".
+
+``--together`` runs the two of a pair at the same time, one on each of the two cores, so
+that a slow spell of the machine slows both.  Their ratio is steadier; the absolute times are
+those of a loaded machine.
 """
 
 from __future__ import annotations
@@ -40,15 +44,25 @@ def checkout(rev: str, where: Path) -> Path:
     return where
 
 
-def run_once(tree: Path, scenario: str, duration: float, seed: int | None, out: Path) -> float:
-    """One `troca run` from the code in `tree`; its simulate_s."""
+def start(tree: Path, scenario: str, duration: float, seed: int | None, out: Path) -> subprocess.Popen:
+    """Start one `troca run` from the code in `tree`, writing to `out`."""
     cmd = [sys.executable, "-m", "troca_drake.cli", "run", scenario, "--duration", str(duration),
            "--out", str(out), "--quiet", "--no-replay"]
     if seed is not None:
         cmd += ["--seed", str(seed)]
-    subprocess.run(cmd, cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)}, check=True,
-                   stdout=subprocess.DEVNULL)
+    return subprocess.Popen(cmd, cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)}, stdout=subprocess.DEVNULL)
+
+
+def finish(process: subprocess.Popen, out: Path) -> float:
+    """Wait for a run from `start`; its simulate_s."""
+    if process.wait() != 0:
+        raise subprocess.CalledProcessError(process.returncode, process.args)
     return float(json.loads((out / "timing.json").read_text())["simulate_s"])
+
+
+def run_once(tree: Path, scenario: str, duration: float, seed: int | None, out: Path) -> float:
+    """One `troca run` from the code in `tree`; its simulate_s."""
+    return finish(start(tree, scenario, duration, seed, out), out)
 
 
 def same_files(a: Path, b: Path, names=("metrics.json", "log.mcap")) -> bool:
@@ -63,6 +77,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--scenario", default="scenarios/paper_factory.yaml")
     ap.add_argument("--seed", type=int)
+    ap.add_argument("--together", action="store_true", help="run each pair's two at the same time")
     ap.add_argument("--out", type=Path, help="also write the table here (markdown)")
     args = ap.parse_args()
     if args.pairs < 1 or not args.duration > 0:
@@ -76,10 +91,14 @@ def main() -> None:
         rows = []
         try:
             for k in range(args.pairs):
-                times, outs = {}, {}
-                for side in ("old", "new"):
-                    outs[side] = tmp / f"{side}{k}"
-                    times[side] = run_once(trees[side], args.scenario, args.duration, args.seed, outs[side])
+                outs = {side: tmp / f"{side}{k}" for side in ("old", "new")}
+                if args.together:
+                    running = {side: start(trees[side], args.scenario, args.duration, args.seed, outs[side])
+                               for side in ("old", "new")}
+                    times = {side: finish(running[side], outs[side]) for side in ("old", "new")}
+                else:
+                    times = {side: run_once(trees[side], args.scenario, args.duration, args.seed, outs[side])
+                             for side in ("old", "new")}
                 rows.append((times["old"], times["new"], same_files(outs["old"], outs["new"])))
                 print(f"pair {k + 1}: old {times['old']:.2f} s, new {times['new']:.2f} s", file=sys.stderr)
         finally:
@@ -87,7 +106,8 @@ def main() -> None:
                 if trees[side] != REPO:
                     subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(trees[side])],
                                    capture_output=True)
-    lines = header(f"Old against new, by turns: {Path(args.scenario).stem}, {args.duration:g} s",
+    how = "at the same time" if args.together else "by turns"
+    lines = header(f"Old against new, {how}: {Path(args.scenario).stem}, {args.duration:g} s",
                    "ab_speed.py", sys.argv[1:])
     lines += [f"- old: {old_name}; new: {new_name}", "",
               "| pair | old simulate s | new simulate s | old / new | metrics.json and log.mcap |",

@@ -11,6 +11,7 @@ The command line (`troca run`) is a thin layer over `run`.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import math
 import os
@@ -315,6 +316,10 @@ def run(scenario: Scenario, *, out_dir: str | os.PathLike | None = None, control
         factory.visualizer.StartRecording(set_transforms_while_recording=live_meshcat)
     wall1 = time.perf_counter()
     simulator.Initialize()
+    # The diagram's objects live for the whole run: frozen, the cyclic collector stops re-scanning
+    # them at every full collection (it never frees them anyway).
+    gc.collect()
+    gc.freeze()
     bar = _progress_bar(scenario.duration, progress)
     chunk = max(0.5, min(5.0, scenario.duration / 200))
     t = 0.0
@@ -328,6 +333,7 @@ def run(scenario: Scenario, *, out_dir: str | os.PathLike | None = None, control
     if bar is not None:
         bar.close()
     sim_s = time.perf_counter() - wall1
+    gc.unfreeze()
     metrics = collect_metrics(factory, context)
     timing = {"build_s": build_s, "simulate_s": sim_s,
               "real_time_factor": scenario.duration / sim_s if sim_s > 0 else None,
