@@ -457,7 +457,11 @@ def test_the_broadcast_reaches_only_the_requesters_plan_slot(explorer, charger, 
     ch_ctx = run_once(charger, charger_inputs(0.0), t=0.0)
     ex_req = explorer.GetOutputPort("plan_request").Eval(ex_ctx)
     ch_req = charger.GetOutputPort("plan_request").Eval(ch_ctx)
-    assert explorer.GetOutputPort("plan").Eval(ex_ctx) is None and charger.GetOutputPort("plan").Eval(ch_ctx) is None
+    assert explorer.GetOutputPort("plan").Eval(ex_ctx) is None
+    # The charger keeps its slot with a hold while it waits (nothing weaker takes the robot meanwhile).
+    hold = charger.GetOutputPort("plan").Eval(ch_ctx)
+    assert hold.value.requester == "GoToEnergySpot" and len(hold.value.steps) == 1
+    assert hold.value.steps[0].param("hold") and hold.value.steps[0].termination == ("never",)
     assert ex_req.value.requester == "Exploration" and ex_req.value.goal == "explore" and ex_req.value.serial == 1
     assert ch_req.value.requester == "GoToEnergySpot" and ch_req.value.goal == "charge" and ch_req.value.serial == 1
     # System 2 answers Exploration's request: attention -> goal, saliency -> perception, planning, consciousness
@@ -476,7 +480,7 @@ def test_the_broadcast_reaches_only_the_requesters_plan_slot(explorer, charger, 
     assert adopted.value.steps == answer.value.steps and adopted.value.request_serial == 1
     assert explorer.GetOutputPort("plan_request").Eval(ex_ctx) is None          # the request is closed
     assert explorer.memory_value(ex_ctx).plan.plan_id == answer.value.plan_id
-    assert charger.GetOutputPort("plan").Eval(ch_ctx) is None                   # not its plan: ignored
+    assert charger.GetOutputPort("plan").Eval(ch_ctx).value.plan_id == hold.value.plan_id   # not its plan: ignored
     assert charger.GetOutputPort("plan_request").Eval(ch_ctx).value == ch_req.value   # still waiting
     assert charger.memory_value(ch_ctx).plan is None
 
@@ -506,7 +510,11 @@ def test_without_an_answer_the_static_plan_after_the_timeout(explorer, charger):
     t = ms.SYSTEM2_TIMEOUT - 0.1
     ex_ctx = run_once(explorer, explorer_inputs(t), t=t, ctx=ex_ctx)
     ch_ctx = run_once(charger, charger_inputs(t), t=t, ctx=ch_ctx)
-    assert explorer.GetOutputPort("plan").Eval(ex_ctx) is None and charger.GetOutputPort("plan").Eval(ch_ctx) is None
+    assert explorer.GetOutputPort("plan").Eval(ex_ctx) is None
+    # The charger keeps its slot with a hold while it waits (nothing weaker takes the robot meanwhile).
+    hold = charger.GetOutputPort("plan").Eval(ch_ctx)
+    assert hold.value.requester == "GoToEnergySpot" and len(hold.value.steps) == 1
+    assert hold.value.steps[0].param("hold") and hold.value.steps[0].termination == ("never",)
     assert explorer.GetOutputPort("plan_request").Eval(ex_ctx).value.serial == 1
     t = ms.SYSTEM2_TIMEOUT + 0.1
     ex_ctx = run_once(explorer, explorer_inputs(t), t=t, ctx=ex_ctx)

@@ -82,6 +82,7 @@ FINAL_APPROACH = 0.6          # m, straight in to a service pose
 MAX_MOVE_RETRIES = 3
 MAX_PICK_RETRIES = 1
 CLAIM_AVOID = 60.0            # s, a request whose claim was rejected is not claimed again for this long
+GM_CLOSE_WAIT = 3.0           # s, a robot holds this long at most for the GM to close a request it served
 INSPECTION_STANDOFF = 1.4     # m, a shelf pass drives parallel to the shelf face this far out
 STEPS_PER_PLAN = 256          # command ids: plan_id * STEPS_PER_PLAN + step index + 1
 CODELET_INDEX = {"GoToEnergySpot": 0, "AvoidCollision": 1, "ProvideTransportation": 2, "Exploration": 3}
@@ -123,6 +124,7 @@ class MultistepMemory:
     requested_at: float = 0.0
     requested_from: tuple = ()    # the robot's (x, y) when it asked
     request_serial: int = 0
+    waiting: tuple = ()           # (what it waits for, hold plan) kept in the slot meanwhile (holding)
     system2: bool = False         # System 2 is wired to the global input (the agent sets it)
     traffic: object = None        # AvoidCollision: the negotiation with other robots (traffic.TrafficState)
     outgoing: tuple = ()          # AvoidCollision: recent (serial, kind, recipient, fields) to send
@@ -317,10 +319,32 @@ def ask_system2(inputs: dict, memory: MultistepMemory, requester: str, goal: str
                 math.hypot(here[0] - memory.requested_from[0], here[1] - memory.requested_from[1]) > STALE_MOVE:
             # Planned from where the robot was: outdated now (its first leg starts elsewhere).
             return WAITING, replace(memory, request=None)
-        return plan, replace(memory, request=None)
+        return plan, replace(memory, request=None, waiting=())
     if t - memory.requested_at > SYSTEM2_TIMEOUT:
-        return None, replace(memory, request=None)
+        return None, replace(memory, request=None, waiting=())
     return WAITING, memory
+
+
+def holding(memory: MultistepMemory, requester: str, activation: float, p: Percept, key: tuple,
+            label: str) -> tuple[Plan, MultistepMemory]:
+    """The plan a codelet keeps in its slot while it waits for `key` (System 2's plan, the GM's
+    answer): stay where the robot is.
+
+    An empty slot would hand the robot to a weaker plan for the second the wait takes: an
+    exploration move started and cancelled, twice an errand (paper_factory, 300 s: 20 a robot).
+    One hold a wait: the same plan while `key` is the same."""
+    if not memory.waiting or memory.waiting[0] != key:
+        step = PlanStep("MoveToLocation", (("hold", True), ("label", label)), termination=("never",))
+        hold, made = new_plan(memory, requester, [step], activation, label, origin=(p.x, p.y))
+        memory = replace(made, plan=memory.plan, waiting=(key, hold))
+    return memory.waiting[1], memory
+
+
+def hold_while_planning(memory: MultistepMemory, requester: str, activation: float,
+                        p: Percept) -> tuple[Plan, MultistepMemory]:
+    """``holding`` for the open System 2 request (after ``ask_system2`` answered WAITING)."""
+    serial = memory.request.serial if memory.request is not None else -1
+    return holding(memory, requester, activation, p, ("system2", serial), "waiting for System 2")
 
 
 def _status(inputs: dict, memory: MultistepMemory) -> str:
@@ -375,7 +399,8 @@ def go_to_energy_spot_proc(inputs: dict, memory: MultistepMemory, params):
     if memory.plan is None:
         plan, memory = ask_system2(inputs, memory, me, "charge", (), activation, p.time)
         if plan is WAITING:
-            return _write(me, None, activation, memory.request), replace(memory, extra=(True,))
+            hold, memory = hold_while_planning(memory, me, activation, p)
+            return _write(me, hold, activation, memory.request), replace(memory, extra=(True,))
         if plan is not None:
             return _write(me, plan, activation), replace(memory, plan=plan, extra=(True,), note="system 2")
     if memory.plan is None:
@@ -914,7 +939,8 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
         requests = tuple(sorted(g.request_id for g in p.grants))
         plan, memory = ask_system2(inputs, memory, me, "transport", (("requests", requests),), act, t)
         if plan is WAITING:
-            return _write(me, None, act, memory.request), memory
+            hold, memory = hold_while_planning(memory, me, act, p)
+            return _write(me, hold, act, memory.request), memory
         carrying = grant.tag in p.cargo
         slot = p.cargo.index(grant.tag) if carrying else (p.free_slots()[0] if p.free_slots() else -1)
         if plan is None:
@@ -939,6 +965,13 @@ def provide_transportation_proc(inputs: dict, memory: MultistepMemory, params):
         return _write(me, memory.plan, act), memory
 
     # Otherwise claim the cheapest open request the arm can serve.
+    since = {r: until - CLAIM_AVOID for r, until in memory.avoid}
+    if p.grants and all(t - since.get(g.request_id, -math.inf) <= GM_CLOSE_WAIT for g in p.grants):
+        # Served or given up, and the GM has yet to close it: wait here for the next claim
+        # (the GM answers within a second; a grant it never closes is left to the old rule).
+        done = min(g.request_id for g in p.grants)
+        hold, memory = holding(memory, me, activation, p, ("gm", done), f"waiting for the GM to close {done}")
+        return _write(me, hold, activation), memory
     if not p.free_slots() or p.grants:
         return _write(me, None, activation), memory
     best = None
