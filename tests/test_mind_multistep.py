@@ -650,6 +650,58 @@ def test_provide_transportation_does_not_reclaim_a_rejected_request(transport):
     assert out["plan"].value.steps[0].param("request_id") == 7
 
 
+def test_provide_transportation_holds_its_slot_while_system2_plans(transport, fmap, grid):
+    """While System 2 plans, the slot keeps one hold (nothing weaker takes the robot); the answer replaces it."""
+    codelet = ms.ProvideTransportationCodelet(ROBOT, fmap, grid,
+                                              memory=replace(ms.ProvideTransportationCodelet.memory, system2=True))
+    grant = Grant(8, 201, "shelf_1.L0S0", "a_out")
+    memory = replace(codelet.memory, extra=("claim", 8))
+    weak = drive_memory("Transportation", 0.1)
+    holds = []
+    for t in (1.0, 1.1, 1.2):
+        out, memory = ms.provide_transportation_proc({"percept": pmo(time=t, grants=(grant,)),
+                                                      "transportation_drive": weak}, memory, codelet.params)
+        assert out["plan_request"].value.goal == "transport"
+        holds.append(out["plan"].value)
+    assert len({h.plan_id for h in holds}) == 1                  # one hold for the whole wait
+    (step,) = holds[0].steps
+    assert step.behavior == "MoveToLocation" and step.param("hold") and step.termination == ("never",)
+    assert out["plan"].evaluation >= ms.COMMITTED_ACTIVATION and memory.plan is None
+    request = out["plan_request"].value
+    answer = Plan(9 * 8 + 4 + 2, "ProvideTransportation", (ms.move_step(4.0, 5.0, 0.0, "pick spot"),), 0, 0.9,
+                  "transport (System 2)", request.serial)
+    out, memory = ms.provide_transportation_proc({"percept": pmo(time=1.3, grants=(grant,)), "transportation_drive": weak,
+                                                  "global_input": MemoryObject("GlobalWorkspace", answer, 0.9)},
+                                                 memory, codelet.params)
+    assert out["plan"].value.plan_id == answer.plan_id and out["plan_request"] is None
+    assert memory.waiting == ()
+
+
+def test_provide_transportation_holds_while_the_gm_closes_a_served_request(transport):
+    grant = Grant(8, 201, "shelf_1.L0S0", "a_out")
+    memory = replace(ms.ProvideTransportationCodelet.memory, extra=("serve", 8))
+    memory = replace(memory, plan=Plan(16 + 2, "ProvideTransportation", (ms.move_step(4.0, 5.0, 0.0),), 0, 0.9, "x"))
+    drive = drive_memory("Transportation", 0.8, True)
+    # Delivered: the plan is done, but the GM still lists the grant for a moment.
+    out, memory = serve(transport, {"percept": pmo(time=10.0, grants=(grant,), open_requests=REQUESTS),
+                                    "transportation_drive": drive, "plan_progress": progress(memory.plan, DONE)},
+                        memory)
+    hold = out["plan"].value
+    assert hold.steps[0].param("hold") and "close 8" in hold.purpose
+    out, memory = serve(transport, {"percept": pmo(time=10.5, grants=(grant,), open_requests=REQUESTS),
+                                    "transportation_drive": drive}, memory)
+    assert out["plan"].value.plan_id == hold.plan_id
+    held = memory
+    # The GM closed it: the next claim.
+    out, memory = serve(transport, {"percept": pmo(time=11.0, open_requests=REQUESTS),
+                                    "transportation_drive": drive}, memory)
+    assert out["plan"].value.steps[0].param("kind") == "claim"
+    # A grant the GM never closes is not waited for longer than GM_CLOSE_WAIT.
+    out, _ = serve(transport, {"percept": pmo(time=10.0 + ms.GM_CLOSE_WAIT + 0.1, grants=(grant,),
+                                              open_requests=REQUESTS), "transportation_drive": drive}, held)
+    assert out["plan"] is None
+
+
 def test_provide_transportation_codelet_as_a_leaf_system(transport):
     ctx = run_once(transport, {"percept": pmo(open_requests=REQUESTS, open_count=3),
                                "transportation_drive": drive_memory("Transportation", 0.8, True)}, t=0.1)
