@@ -323,17 +323,19 @@ def run(scenario: Scenario, *, out_dir: str | os.PathLike | None = None, control
     bar = _progress_bar(scenario.duration, progress)
     chunk = max(0.5, min(5.0, scenario.duration / 200))
     t = 0.0
-    while t < scenario.duration - 1e-9:
-        t = min(scenario.duration, t + chunk)
-        simulator.AdvanceTo(t)
-        if bar is not None:
-            elapsed = time.perf_counter() - wall1
-            bar.set_postfix_str(f"RTF {t / elapsed:.1f}x" if elapsed > 0 else "", refresh=False)
-            bar.update(t - bar.n)
+    try:
+        while t < scenario.duration - 1e-9:
+            t = min(scenario.duration, t + chunk)
+            simulator.AdvanceTo(t)
+            if bar is not None:
+                elapsed = time.perf_counter() - wall1
+                bar.set_postfix_str(f"RTF {t / elapsed:.1f}x" if elapsed > 0 else "", refresh=False)
+                bar.update(t - bar.n)
+    finally:
+        gc.unfreeze()
     if bar is not None:
         bar.close()
     sim_s = time.perf_counter() - wall1
-    gc.unfreeze()
     metrics = collect_metrics(factory, context)
     timing = {"build_s": build_s, "simulate_s": sim_s,
               "real_time_factor": scenario.duration / sim_s if sim_s > 0 else None,
