@@ -20,11 +20,10 @@ import os
 import re
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from ab_speed import REPO, _git, checkout  # noqa: E402
+from ab_speed import _git, worktrees  # noqa: E402
 from report_header import emit, header  # noqa: E402
 
 RUN = """\
@@ -68,19 +67,10 @@ def main() -> None:
         ap.error("--duration must be positive")
     old_name = _git("rev-parse", "--short", args.old)
     new_name = _git("rev-parse", "--short", args.new) if args.new else "working tree"
-    with tempfile.TemporaryDirectory(prefix="ab_instructions_") as tmp:
-        tmp = Path(tmp)
-        trees = {"old": checkout(args.old, tmp / "old"),
-                 "new": checkout(args.new, tmp / "new") if args.new else REPO}
-        try:
-            running = {side: start(trees[side], args.scenario, args.duration, tmp / f"{side}_out")
-                       for side in ("old", "new")}
-            counts = {side: finish(running[side]) for side in ("old", "new")}
-        finally:
-            for side in ("old", "new"):
-                if trees[side] != REPO:
-                    subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(trees[side])],
-                                   capture_output=True)
+    with worktrees(args.old, args.new, "ab_instructions_") as (tmp, trees):
+        running = {side: start(trees[side], args.scenario, args.duration, tmp / f"{side}_out")
+                   for side in ("old", "new")}
+        counts = {side: finish(running[side]) for side in ("old", "new")}
     lines = header(f"Old against new, in instructions: {Path(args.scenario).stem}, {args.duration:g} s",
                    "ab_instructions.py", sys.argv[1:])
     old, new = counts["old"], counts["new"]

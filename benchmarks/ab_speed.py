@@ -25,6 +25,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -42,6 +43,22 @@ def checkout(rev: str, where: Path) -> Path:
     subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", "-f", str(where), rev],
                    check=True, capture_output=True)
     return where
+
+
+@contextmanager
+def worktrees(old: str, new: str | None, prefix: str):
+    """(a temporary folder, {"old": tree, "new": tree}): worktrees of `old` and `new` (None: the
+    working tree itself), removed on leaving."""
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+        tmp = Path(tmp)
+        trees = {"old": checkout(old, tmp / "old"), "new": checkout(new, tmp / "new") if new else REPO}
+        try:
+            yield tmp, trees
+        finally:
+            for tree in trees.values():
+                if tree != REPO:
+                    subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(tree)],
+                                   capture_output=True)
 
 
 def start(tree: Path, scenario: str, duration: float, seed: int | None, out: Path) -> subprocess.Popen:
@@ -84,28 +101,19 @@ def main() -> None:
         ap.error("--pairs must be at least 1 and --duration positive")
     old_name = _git("rev-parse", "--short", args.old)
     new_name = _git("rev-parse", "--short", args.new) if args.new else "working tree"
-    with tempfile.TemporaryDirectory(prefix="ab_speed_") as tmp:
-        tmp = Path(tmp)
-        trees = {"old": checkout(args.old, tmp / "old"),
-                 "new": checkout(args.new, tmp / "new") if args.new else REPO}
-        rows = []
-        try:
-            for k in range(args.pairs):
-                outs = {side: tmp / f"{side}{k}" for side in ("old", "new")}
-                if args.together:
-                    running = {side: start(trees[side], args.scenario, args.duration, args.seed, outs[side])
-                               for side in ("old", "new")}
-                    times = {side: finish(running[side], outs[side]) for side in ("old", "new")}
-                else:
-                    times = {side: run_once(trees[side], args.scenario, args.duration, args.seed, outs[side])
-                             for side in ("old", "new")}
-                rows.append((times["old"], times["new"], same_files(outs["old"], outs["new"])))
-                print(f"pair {k + 1}: old {times['old']:.2f} s, new {times['new']:.2f} s", file=sys.stderr)
-        finally:
-            for side in ("old", "new"):
-                if trees[side] != REPO:
-                    subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(trees[side])],
-                                   capture_output=True)
+    rows = []
+    with worktrees(args.old, args.new, "ab_speed_") as (tmp, trees):
+        for k in range(args.pairs):
+            outs = {side: tmp / f"{side}{k}" for side in ("old", "new")}
+            if args.together:
+                running = {side: start(trees[side], args.scenario, args.duration, args.seed, outs[side])
+                           for side in ("old", "new")}
+                times = {side: finish(running[side], outs[side]) for side in ("old", "new")}
+            else:
+                times = {side: run_once(trees[side], args.scenario, args.duration, args.seed, outs[side])
+                         for side in ("old", "new")}
+            rows.append((times["old"], times["new"], same_files(outs["old"], outs["new"])))
+            print(f"pair {k + 1}: old {times['old']:.2f} s, new {times['new']:.2f} s", file=sys.stderr)
     how = "at the same time" if args.together else "by turns"
     lines = header(f"Old against new, {how}: {Path(args.scenario).stem}, {args.duration:g} s",
                    "ab_speed.py", sys.argv[1:])
