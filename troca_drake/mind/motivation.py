@@ -54,7 +54,7 @@ import numpy as np
 
 from troca_drake.interfaces import value_type
 from troca_drake.mind.codelet import Codelet
-from troca_drake.mind.memory import DEFAULT_PERIOD, MemoryContainer, MemoryObject
+from troca_drake.mind.memory import MemoryContainer, MemoryObject
 
 NEVER_URGENT = math.inf
 
