@@ -63,6 +63,9 @@ ACTIVE = (OPEN, CLAIMED, PICKED)
 OFFLINE, AVAILABLE, UNAVAILABLE = "offline", "available", "unavailable"
 # Inventory discrepancy kinds (paper 3, Warehouse Inventory).
 MISSING, MISPLACED, UNKNOWN_TAG = "missing", "misplaced", "unknown_tag"
+# m: a claimed package seen this close to the robot that claimed it may be in its gripper, its
+# pickup not yet reported (seed 29, 193 s: seen lifted past the slot above its own, and "moved" there).
+PICKING_RADIUS = 2.0
 LIST_KINDS = ("packages", "requests", "persons", "locations", "discrepancies")
 
 # scrypt parameters for the stored password hashes (about 5 ms per hash here).
@@ -728,7 +731,8 @@ def _on_inventory_report(w: _Work, m: Message) -> None:
     """Compare what the robot saw with the registry.  An observation older than the
     registry's last change of a package says nothing about that package (it was
     picked, delivered or reported since), and a package the registry has on board a
-    robot is that robot's to account for: it reports the delivery or the failure."""
+    robot is that robot's to account for: it reports the delivery or the failure.  So is
+    a claimed package seen near the robot that claimed it: it may be in its gripper."""
     _need(w, m, "robot")
     checked, seen = _observations(m)
     for name in sorted(checked):
@@ -761,6 +765,8 @@ def _on_inventory_report(w: _Work, m: Message) -> None:
                 continue    # acknowledged into the cell, still on its spot until the cell takes it in
             if package.located_at > when or package.location in w.cfg.robots:
                 continue    # a sighting from before its last move, or one in a robot's hands
+            if _being_picked(w, package, name):
+                continue
             if package.location != name:
                 others = [t for t in at.get(name, []) if t != tag]
                 expected = f"; the registry expects package {others[0]} there" if others else ""
@@ -773,6 +779,19 @@ def _on_inventory_report(w: _Work, m: Message) -> None:
             discrepancy(UNKNOWN_TAG, name, tag, f"tag {tag} is not in the registry")
             w.put("unknown_tags", tag, name)
     w.send("accepted", m.sender, ref_msg_id=m.msg_id, about="inventory_report")
+
+
+def _being_picked(w: _Work, package: PackageRec, location: str) -> bool:
+    """Whether the robot that claimed `package` stands within PICKING_RADIUS of `location`
+    (by its last status): the package seen there may be in its gripper."""
+    request = w.get("requests").get(package.request_id)
+    if request is None or request.status != CLAIMED:
+        return False
+    robot = w.get("robots").get(request.robot)
+    if robot is None or robot.x is None or robot.y is None:
+        return False
+    loc = w.s.locations[location]
+    return math.hypot(robot.x - loc.x, robot.y - loc.y) <= PICKING_RADIUS
 
 
 def _describe_tag(w: _Work, tag: int) -> dict:
