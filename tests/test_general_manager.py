@@ -333,7 +333,7 @@ def test_inventory_report_ignores_stale_sightings_and_packages_in_transit(d):
 def test_a_claimed_package_seen_beside_its_robot_is_being_picked_not_misplaced(d):
     # troca_1 stands at shelf_1 and has claimed request 2 (package 201 at shelf_1.L0S0); before it
     # reports the pick, troca_2 sees 201 lifted past the slot above: no discrepancy, no move.
-    slot, above = d.state.locations["shelf_1.L0S0"], d.state.locations["shelf_1.L1S0"]
+    slot = d.state.locations["shelf_1.L0S0"]
     d.step(d.msg(M.status, "troca_1", slot.x + 0.9, slot.y, 0.0, 0.9, 0), d.msg(M.claim, "troca_1", 2))
     d.step(d.msg(M.inventory_report, "troca_2", (), (("shelf_1.L1S0", 201, d.t),)))
     assert d.state.discrepancies == () and d.state.packages[201].location == "shelf_1.L0S0"
@@ -341,7 +341,7 @@ def test_a_claimed_package_seen_beside_its_robot_is_being_picked_not_misplaced(d
     d.step(d.msg(M.status, "troca_1", slot.x + 0.9 + gmm.PICKING_RADIUS + 1.0, slot.y, 0.0, 0.9, 0))
     d.step(d.msg(M.inventory_report, "troca_2", (), (("shelf_1.L1S0", 201, d.t),)))
     assert [(x.kind, x.tag) for x in d.state.discrepancies] == [("misplaced", 201)]
-    assert d.state.packages[201].location == "shelf_1.L1S0" and above.name == "shelf_1.L1S0"
+    assert d.state.packages[201].location == "shelf_1.L1S0"
 
 
 def test_silent_robot_reopens_its_request(d):
