@@ -5,9 +5,8 @@
 - ``motivation``: MECA's drive formula and the 8 motivational codelets (4.1.4, Fig. 9).
 """
 
-from troca_drake.mind.codelet import Codelet, always_active, codelet_cycle
+from troca_drake.mind.codelet import DEFAULT_PERIOD, Codelet, always_active, codelet_cycle
 from troca_drake.mind.memory import (
-                                         DEFAULT_PERIOD,
                                          MemoryContainer,
                                          MemoryObject,
                                          container_winner,

@@ -57,7 +57,9 @@ from pydrake.common.value import AbstractValue
 from troca_drake.interfaces import abstract_value, replace
 from troca_drake.leaf import NOTHING, LeafSystem, eval_or
 from troca_drake.messages import Window
-from troca_drake.mind.memory import DEFAULT_PERIOD, MemoryObject, same
+from troca_drake.mind.memory import MemoryObject, same
+
+DEFAULT_PERIOD = 0.3   # s, CST's Codelet.timeStep (300 ms)
 
 Proc = Callable[[dict, Any, Any], tuple[dict, Any]]
 Activation = Callable[[dict, Any, Any], float]

@@ -42,12 +42,9 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-
 from troca_drake.interfaces import abstract_value, value_type
 from troca_drake.leaf import LeafSystem, eval_or
 from troca_drake.messages import Window
-
-DEFAULT_PERIOD = 0.3   # s, CST's Codelet.timeStep (300 ms)
 
 
 @value_type
