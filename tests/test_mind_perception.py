@@ -341,6 +341,39 @@ def test_structure_seen_through_a_pose_error_is_no_obstacle_and_a_person_beside_
     assert math.hypot(o.x - seen_at[0], o.y - seen_at[1]) < 0.25
 
 
+def test_the_fit_is_skipped_only_when_no_correction_could_explain_a_free_point(fmap):
+    """_fit_can_explain's bound: a point it calls out of reach stays unexplained under every
+    correction align_to_map may return (shift <= ALIGN_MAX_SHIFT, turn <= ALIGN_MAX_TURN)."""
+    rng = np.random.default_rng(3)
+    centre = (10.0, 5.0)
+    pts = np.array(centre) + rng.uniform(-5.0, 5.0, (4000, 2))
+    r = np.hypot(pts[:, 0] - centre[0], pts[:, 1] - centre[1])
+    near, far = r <= pc.FAR_RANGE, (r > pc.FAR_RANGE) & (r <= pc.MAX_OBSTACLE_RANGE)
+    free = pc.mg.unexplained_near_far(pts, fmap.grid, near, pc.MAP_MARGIN, far, pc.FAR_MARGIN)
+    out_of_reach = [k for k in np.flatnonzero(free)
+                    if not pc._fit_can_explain(pts, np.arange(len(pts)) == k, near, far, fmap.grid)]
+    within = [k for k in np.flatnonzero(free) if k not in set(out_of_reach)]
+    assert len(out_of_reach) > 500 and len(within) > 50     # both kinds are in the sample
+    idx = np.array(out_of_reach)
+    for _ in range(200):
+        shift = rng.uniform(0.0, pc.mg.ALIGN_MAX_SHIFT)
+        angle = rng.uniform(0.0, 2.0 * math.pi)
+        correction = (shift * math.cos(angle), shift * math.sin(angle),
+                      rng.choice([-1.0, 1.0]) * rng.uniform(0.9, 1.0) * pc.mg.ALIGN_MAX_TURN)
+        moved = pc.mg.move_points(pts[idx], centre, correction)
+        assert pc.mg.unexplained_near_far(moved, fmap.grid, near[idx], pc.MAP_MARGIN, far[idx], pc.FAR_MARGIN).all()
+    # And a lone person in open floor (4 m from any structure) starts no fit: the last
+    # correction is kept.
+    pose = (6.5, 5.25, 0.0)
+    person = arc(1.0, 0.0, 0.25, math.pi / 2, 3 * math.pi / 2, 20)
+    assert not pc._fit_can_explain(pc.mg.to_world(person, pose), np.ones(len(person), bool),
+                                   np.ones(len(person), bool), np.zeros(len(person), bool), fmap.grid)
+    kept = (0.01, -0.02, 0.001)
+    memory = pc.replace(pc.initial_memory(fmap), map_correction=kept)
+    _, memory = perceive(fmap, memory=memory, t=0.0, pose=pose, laser=laser(person))
+    assert memory.map_correction == kept
+
+
 def test_a_quarter_metre_cluster_is_a_human_at_the_right_distance(fmap):
     pose = (6.0, 5.0, 0.5)
     centre_b = np.array([1.5, 0.4])

@@ -58,9 +58,10 @@ _OSQP_SETTINGS = {              # OSQP >= 1.0 setting names
 }
 _QP_FEAS_TOL = 1e-6              # m, slack accepted on the QP's constraints
 
-# Extent directions for cluster radius: the max width over 64 directions is the
-# diameter within 1 - cos(pi/128) = 0.03 %, in O(64 N) instead of O(N^2).
-_N_DIRS = 64
+# Extent directions for cluster radius: the max width over 16 directions is the
+# diameter within 1 - cos(pi/32) = 0.5 % (1 mm on a person), in O(16 N) instead of O(N^2).
+# Perception clusters every scan, and 64 directions cost it as much as all the rest.
+_N_DIRS = 16
 _DIRS = np.stack([np.cos(np.arange(_N_DIRS) * math.pi / _N_DIRS),
                   np.sin(np.arange(_N_DIRS) * math.pi / _N_DIRS)], axis=1)
 
@@ -396,13 +397,20 @@ def cluster_points(points: np.ndarray, gap: float = 0.2, min_points: int = 3) ->
     if len(pts) == 0:
         return ()
     step = np.hypot(*np.diff(pts, axis=0).T)
-    cuts = np.nonzero(step > gap)[0] + 1
-    segments = [s for s in np.split(pts, cuts) if len(s) >= min_points]
-    if not segments:
+    starts = np.concatenate(([0], np.nonzero(step > gap)[0] + 1))
+    counts = np.diff(np.append(starts, len(pts)))
+    keep = counts >= min_points
+    if not keep.any():
         return ()
+    # Segments are runs of consecutive points, so one reduceat per statistic serves them all
+    # (a Perception cycle has tens of them).
+    centroids = (np.add.reduceat(pts, starts) / counts[:, None])[keep]
+    proj = pts @ _DIRS.T
+    extents = (np.maximum.reduceat(proj, starts) - np.minimum.reduceat(proj, starts)).max(axis=1)[keep]
+    starts, counts = starts[keep], counts[keep]
     # Merge transitively (union-find over segment indices) so the result does not
     # depend on which pair is looked at first.
-    parent = list(range(len(segments)))
+    parent = list(range(len(starts)))
 
     def root(i: int) -> int:
         while parent[i] != i:
@@ -410,20 +418,19 @@ def cluster_points(points: np.ndarray, gap: float = 0.2, min_points: int = 3) ->
             i = parent[i]
         return i
 
-    cent = [s.mean(axis=0) for s in segments]
-    if len(segments) > 1:
-        c = np.array(cent)
+    if len(starts) > 1:
+        c = centroids
         d = np.hypot(c[:, None, 0] - c[None, :, 0], c[:, None, 1] - c[None, :, 1])
         for i, j in zip(*np.nonzero(np.triu(d < gap, k=1))):
             ri, rj = root(int(i)), root(int(j))
             if ri != rj:
                 parent[max(ri, rj)] = min(ri, rj)
     groups: dict[int, list[int]] = {}
-    for i in range(len(segments)):
+    for i in range(len(starts)):
         groups.setdefault(root(i), []).append(i)
-    # A lone segment's centroid is the one computed for the merge test.
-    clusters = [_cluster_of(segments[g[0]], cent[g[0]]) if len(g) == 1 else
-                _cluster_of(np.vstack([segments[i] for i in g])) for g in groups.values()]
+    cl, el, nl = centroids.tolist(), extents.tolist(), counts.tolist()
+    clusters = [Cluster(cl[g[0]][0], cl[g[0]][1], 0.5 * el[g[0]], nl[g[0]]) if len(g) == 1 else
+                _cluster_of(np.vstack([pts[starts[i]:starts[i] + counts[i]] for i in g])) for g in groups.values()]
     return tuple(sorted(clusters, key=lambda c: (c.x, c.y)))
 
 

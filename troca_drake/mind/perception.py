@@ -465,7 +465,7 @@ def perceive_obstacles(laser, pose, previous: tuple, dt: float, fmap: FactoryMap
     far = ~near & (r <= MAX_OBSTACLE_RANGE)
 
     free = mg.unexplained_near_far(pts_w, fmap.grid, near, MAP_MARGIN, far, FAR_MARGIN)
-    if free.any():
+    if free.any() and _fit_can_explain(pts_w, free, near, far, fmap.grid):
         # Judged against the map with the scan laid onto it: the SLAM pose may be a few cm off,
         # and structure seen beside itself is no obstacle.  The points keep the SLAM frame,
         # the robot's own, so the obstacles' distances to it stay as sensed.
@@ -478,6 +478,23 @@ def perceive_obstacles(laser, pose, previous: tuple, dt: float, fmap: FactoryMap
     clusters = mg.cluster_points(pts_w[free], CLUSTER_GAP)
     tracked = mg.track(previous, clusters, dt if dt > 0 else SYSTEM1_PERIOD)
     return tracked, pts_w[free], correction
+
+
+def _fit_can_explain(pts_w: np.ndarray, free: np.ndarray, near: np.ndarray, far: np.ndarray,
+                     grid: OccupancyGrid) -> bool:
+    """Could some scan-to-map correction explain one of the `free` points?
+
+    The fit's correction moves a point at range r by at most ALIGN_MAX_SHIFT + 2 r sin(ALIGN_MAX_TURN / 2),
+    and its cell's centre by a cell's diagonal more.  A point still unexplained with its
+    margin grown by that much stays unexplained after any correction: when every free point
+    is such a one (people and robots in open floor), the fit would change nothing, and its
+    cost (a third of this codelet's) is saved.  The last correction is kept as the next start."""
+    idx = np.flatnonzero(free)
+    slack = grid.resolution * math.sqrt(2.0)
+    def reach(r):
+        return mg.ALIGN_MAX_SHIFT + 2.0 * r * math.sin(mg.ALIGN_MAX_TURN / 2) + slack
+    return not mg.unexplained_near_far(pts_w[idx], grid, near[idx], MAP_MARGIN + reach(FAR_RANGE),
+                                       far[idx], FAR_MARGIN + reach(MAX_OBSTACLE_RANGE)).all()
 
 
 def nearest_edge(points: np.ndarray, centre, radius: float, pose) -> float:
