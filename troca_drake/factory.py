@@ -261,8 +261,10 @@ def connect_custody(builder, custody: PackageCustody, hardware: RobotHardware) -
     hardware.outputs["slot_occupancy"] = occupancy
 
 
-def make_controller(kind: str, scenario: Scenario, index: int, grid: OccupancyGrid) -> LeafSystem:
-    """The controller of robot `index`; it talks to the robot only through interface port names."""
+def make_controller(kind: str, scenario: Scenario, index: int, grid: OccupancyGrid,
+                    static: OccupancyGrid | None = None) -> LeafSystem:
+    """The controller of robot `index`; it talks to the robot only through interface port names.
+    `static` is the uninflated map of static structure (made from the scenario if not given)."""
     name = scenario.robots[index].name
     if kind == "scripted":
         return ScriptedController(name, tour_script(scenario, index, grid))
@@ -271,7 +273,7 @@ def make_controller(kind: str, scenario: Scenario, index: int, grid: OccupancyGr
         return BaselineController(name, scenario, index, grid)
     if kind == "troca":
         from troca_drake.mind.agent import troca_agent
-        return troca_agent(scenario, index, grid, static_map(scenario))
+        return troca_agent(scenario, index, grid, static if static is not None else static_map(scenario))
     raise ValueError(f"unknown controller {kind!r}; choose one of {CONTROLLERS}")
 
 
@@ -281,6 +283,9 @@ def add_controllers(builder, scenario: Scenario, robots: dict[str, RobotHardware
     named like a robot output (feedback, battery, inbox...) reads it, and a controller
     output named like a robot input (move_to_position, arm_command, outbox...) drives it."""
     controllers = {}
+    # One static map for the fleet's minds: the fields and inflations their perception
+    # derives from it are cached per map object, so they are made once, not per robot.
+    static = static_map(scenario)
     for i, cfg in enumerate(scenario.robots):
         kind = default or cfg.controller or scenario.controller
         if kind not in CONTROLLERS:
@@ -288,7 +293,7 @@ def add_controllers(builder, scenario: Scenario, robots: dict[str, RobotHardware
         if kind == "none":
             continue
         hw = robots[cfg.name]
-        controller = builder.AddSystem(make_controller(kind, scenario, i, grid))
+        controller = builder.AddSystem(make_controller(kind, scenario, i, grid, static))
         for k in range(controller.num_input_ports()):
             port = controller.get_input_port(k)
             if port.get_name() not in hw.outputs:
