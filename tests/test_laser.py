@@ -424,3 +424,42 @@ def test_runs_are_deterministic_and_noise_has_the_configured_sigma(one_cell_text
     assert len(errors) > 5000
     assert abs(errors.mean()) < 4 * sigma / math.sqrt(len(errors))
     assert errors.std() == pytest.approx(sigma, rel=0.05)
+
+
+def test_geometry_poses_follow_moved_frames_and_reuse_the_others():
+    """SceneSection.geometry_poses reads poses per frame and re-reads a geometry only when its
+    frame moved: after each move every pose is bit for bit SceneGraph's own GetPoseInWorld."""
+    from pydrake.geometry import FramePoseVector, GeometryFrame
+    sg = SceneGraph()
+    source = sg.RegisterSource("test")
+    frames = [sg.RegisterFrame(source, GeometryFrame(f"f{i}")) for i in range(2)]
+    X_FG = [RigidTransform(RollPitchYaw(0.0, 0.0, 0.3), [0.2, -0.1, 0.25]), RigidTransform([0.0, 0.0, 0.25])]
+    gids = []
+    for f in frames:
+        for X in X_FG:
+            gid = sg.RegisterGeometry(source, f, GeometryInstance(X, Box(0.3, 0.2, 0.5), f"box{len(gids)}"))
+            sg.AssignRole(source, gid, ProximityProperties())
+            gids.append(gid)
+    context = sg.CreateDefaultContext()
+    port = sg.get_source_pose_port(source)
+
+    def posed(X0, X1):
+        poses = FramePoseVector()
+        poses.set_value(frames[0], X0)
+        poses.set_value(frames[1], X1)
+        port.FixValue(context, poses)
+        return sg.get_query_output_port().Eval(context)
+
+    section = ls.SceneSection(sg.model_inspector(), geo.LASER_HEIGHT)
+    truth = lambda q: np.array([q.GetPoseInWorld(g).GetAsMatrix34() for g in section.dynamic_ids])
+    X_a = RigidTransform(RollPitchYaw(0.0, 0.0, 1.1), [1.0, 2.0, 0.0])
+    X_b = RigidTransform(RollPitchYaw(0.0, 0.0, -0.4), [3.0, -1.0, 0.0])
+    moves = [(X_a, X_b), (X_a, RigidTransform([0.5, 0.5, 0.0])), (X_b, RigidTransform([0.5, 0.5, 0.0])),
+             (X_b, RigidTransform([0.5, 0.5, 0.0]))]
+    for X0, X1 in moves:
+        q = posed(X0, X1)
+        assert section.geometry_poses(q).tobytes() == truth(q).tobytes()
+        X_WF = section.frame_poses(q)
+        assert section.geometry_poses(q, X_WF).tobytes() == truth(q).tobytes()
+        segments, _ = section.dynamic_segments(q)
+        assert len(segments) == 16

@@ -236,6 +236,12 @@ class SceneSection:
     geometry's frame in `dynamic_frames`, so a caller can drop, say, a robot's
     own body.  Works for any inspector (`scene_graph.model_inspector()` or
     `query.inspector()`).
+
+    Geometry poses are read through their frames (`frame_poses`): a geometry
+    whose frame has not moved (bit for bit) since the last call keeps its
+    cached pose, which SceneGraph computes from the frame's pose alone; only
+    the geometries of moved frames are read again.  So a scene of parked
+    packages costs one pose query a frame, not a geometry.
     """
 
     def __init__(self, inspector, height: float, role: Role = Role.kProximity,
@@ -272,6 +278,9 @@ class SceneSection:
         self._prism_edge_geom = np.repeat(np.arange(len(prism)), [len(e) for e in edges]).astype(int)
         self._prism_z = np.array([[self._dyn_local[k].z0, self._dyn_local[k].z1] for k in prism]).reshape(-1, 2)
         self._other = [k for k, loc in enumerate(self._dyn_local) if loc.kind != "prism"]
+        # The frame poses (F x 3 x 4) and geometry poses (N x 3 x 4) of the last call.
+        self._X_WF: np.ndarray | None = None
+        self._X_WG: np.ndarray | None = None
 
     @staticmethod
     def _hull(inspector, gid):
@@ -290,12 +299,41 @@ class SceneSection:
         """Whether `inspector`'s geometry (of this role) is still what this section was cut from."""
         return inspector.geometry_version().IsSameAs(self.version, self.role)
 
-    def dynamic_segments(self, query) -> tuple[Segments, np.ndarray]:
-        """(segments N x 4, frame index N) of the dynamic geometry posed as in `query`."""
+    def frame_poses(self, query) -> np.ndarray:
+        """The world poses (F x 3 x 4) of `dynamic_frames` in `query`."""
+        if not self.dynamic_frames:
+            return np.zeros((0, 3, 4))
+        return np.array([query.GetPoseInWorld(f).GetAsMatrix34() for f in self.dynamic_frames])
+
+    def geometry_poses(self, query, X_WF: np.ndarray | None = None) -> np.ndarray:
+        """The world poses (N x 3 x 4) of `dynamic_ids` in `query`; `X_WF` (from `frame_poses`) if known.
+
+        A geometry's pose is X_WF X_FG with X_FG fixed, so one whose frame pose
+        is bit-identical to the last call's is taken from the cache; the others
+        are read from `query` (Drake's own product, so the same bits either way).
+        """
+        X_WF = self.frame_poses(query) if X_WF is None else X_WF
+        if self._X_WG is None:
+            moved = range(len(self.dynamic_ids))
+            self._X_WG = np.zeros((len(self.dynamic_ids), 3, 4))
+        else:
+            # Bytes, not ==: a pose whose only change is the sign of a zero is read again.
+            frame_moved = (X_WF.view(np.uint64) != self._X_WF.view(np.uint64)).any(axis=(1, 2))
+            moved = np.flatnonzero(frame_moved[self._dyn_frame]).tolist()
+        for k in moved:
+            self._X_WG[k] = query.GetPoseInWorld(self.dynamic_ids[k]).GetAsMatrix34()
+        self._X_WF = X_WF.copy()
+        return self._X_WG.copy()
+
+    def dynamic_segments(self, query, X_WF: np.ndarray | None = None) -> tuple[Segments, np.ndarray]:
+        """(segments N x 4, frame index N) of the dynamic geometry posed as in `query`.
+
+        `X_WF`: the poses of `dynamic_frames` in `query` (`frame_poses`), if the caller has them.
+        """
         n = len(self.dynamic_ids)
         if n == 0:
             return np.zeros((0, 4)), np.zeros(0, dtype=int)
-        X = np.array([query.GetPoseInWorld(gid).GetAsMatrix34() for gid in self.dynamic_ids])
+        X = self.geometry_poses(query, X_WF)
         out_segments, out_frames = [], []
         if len(self._prism):
             Xp = X[self._prism]
@@ -315,8 +353,12 @@ class SceneSection:
             tilted = np.zeros(0, dtype=int)
         for k in list(tilted) + self._other:
             seg = polygon_segments(section_polygon(self._dyn_local[k], X[k], self.height))
+            if not len(seg):
+                continue    # the plane misses it (a person's head)
             out_segments.append(seg)
             out_frames.append(np.full(len(seg), self._dyn_frame[k], dtype=int))
+        if not out_segments:
+            return np.zeros((0, 4)), np.zeros(0, dtype=int)
         return np.vstack(out_segments), np.concatenate(out_frames).astype(int)
 
 
@@ -527,6 +569,7 @@ class S300Scanners(LeafSystem):
         self._noise = np.array([t.samples for t in tables]) if tables else np.zeros((0, 1))
         self._section: SceneSection | None = None
         self._frame_owner = np.zeros(0, dtype=int)
+        self._base_row: list[int] = []
 
         K, n = len(self._rows), self._beams["n_beams"]
         self._query = self.DeclareAbstractInputPort("query_object", _query_model())
@@ -570,16 +613,22 @@ class S300Scanners(LeafSystem):
             section = SceneSection(inspector, self._height)
             index = {fid: k for k, r in enumerate(self._robots) for fid in (r.base_frame, *r.own_frames)}
             self._frame_owner = np.array([index.get(fid, -1) for fid in section.dynamic_frames], dtype=int)
+            # Each robot's base pose, as a row of section.frame_poses (-1: not a dynamic frame).
+            rows = {fid: i for i, fid in enumerate(section.dynamic_frames)}
+            self._base_row = [rows.get(r.base_frame, -1) for r in self._robots]
             self._section = section
         return self._section
 
     def true_ranges(self, query) -> np.ndarray:
         """Noise-free ranges (K x n_beams) of every scanner in the scene of `query`."""
         section = self.section(query.inspector())
-        X_WB = np.array([query.GetPoseInWorld(r.base_frame).GetAsMatrix34() for r in self._robots])
+        # One pose query a frame serves the bases and the dynamic geometry alike.
+        X_WF = section.frame_poses(query)
+        X_WB = np.array([X_WF[i] if i >= 0 else query.GetPoseInWorld(r.base_frame).GetAsMatrix34()
+                         for i, r in zip(self._base_row, self._robots)])
         xy, yaw = scanner_poses(X_WB[self._row_robot], self._mounts) if len(self._rows) else \
             (np.zeros((0, 2)), np.zeros(0))
-        dynamic, frame = section.dynamic_segments(query)
+        dynamic, frame = section.dynamic_segments(query, X_WF)
         segments = np.vstack([section.static_segments, dynamic])
         owner = np.concatenate([np.full(len(section.static_segments), -1, dtype=int), self._frame_owner[frame]])
         exclude = owner[None, :] == self._row_robot[:, None]
