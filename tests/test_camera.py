@@ -438,3 +438,14 @@ def test_every_shelf_slot_is_checked_on_its_shelf_pass():
 
     for shelf, (checked, slots) in pass_checks(load_scenario(str(paths.SCENARIOS / "paper_factory.yaml"))).items():
         assert len(slots) == 9 and checked == slots, f"{shelf}: the pass never checks {sorted(slots - checked)}"
+
+
+def test_row_norms_and_unit_clip_are_numpys_bit_for_bit():
+    """The geometric model's shortcuts for np.linalg.norm(axis=-1) and np.clip(0, 1) must not
+    change a single bit (the simulation is byte-for-byte deterministic)."""
+    rng = np.random.default_rng(3)
+    for shape in ((7, 3), (5, 4, 2), (0, 3)):
+        v = rng.normal(size=shape) * 10.0 ** rng.integers(-6, 4, size=shape)
+        assert camera._norms(v).tobytes() == np.linalg.norm(v, axis=-1).tobytes()
+    x = np.concatenate([rng.normal(size=50), [0.0, -0.0, 1.0, np.inf, -np.inf, np.nan, -np.nan]])
+    assert camera._unit_clip(x).tobytes() == np.clip(x, 0.0, 1.0).tobytes()

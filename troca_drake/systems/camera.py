@@ -386,6 +386,20 @@ _MARKER_SAMPLES = np.array([[0, 0, 0], [-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -
 _CORNERS = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], dtype=float)
 _BORDER_SAMPLES = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0],
                             [0, 1, 0], [1, 0, 0], [0, -1, 0], [-1, 0, 0]], dtype=float) * (7.0 / 6.0)
+_SAMPLES = np.concatenate([_MARKER_SAMPLES, _BORDER_SAMPLES])   # one ray pass casts both sets
+_NEXT_CORNER = np.array([1, 2, 3, 0])                          # np.roll(corners, -1) as an index
+
+
+def _norms(v: np.ndarray) -> np.ndarray:
+    """np.linalg.norm(v, axis=-1) by the same products and sum, without its dispatch (the arrays
+    here are small: the call's set-up costs more than the arithmetic)."""
+    return np.sqrt(np.add.reduce(v * v, axis=-1))
+
+
+def _unit_clip(x: np.ndarray) -> np.ndarray:
+    """np.clip(x, 0.0, 1.0) as the two comparisons it is, without its dispatch (in this
+    argument order, -0.0 and NaN come out as np.clip gives them)."""
+    return np.minimum(1.0, np.maximum(0.0, x))
 
 
 @dataclass(frozen=True)
@@ -445,17 +459,17 @@ def _clip_segments(p0: np.ndarray, p1: np.ndarray, normals: np.ndarray, offsets:
     nd = np.einsum("npk,sk->snp", normals, d)
     n0 = np.einsum("npk,sk->snp", normals, p0)
     slack = offsets[None] - n0          # >= 0 where p0 is inside the plane
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = slack / nd
     parallel = np.abs(nd) < 1e-12
     entering = nd < -1e-12
     exiting = nd > 1e-12
-    t_in = np.where(entering, t, -np.inf)
+    # slack / nd only where the plane is crossed (no division by zero to silence).
+    t_in = np.divide(slack, nd, out=np.full(nd.shape, -np.inf), where=entering)
     plane = t_in.argmax(axis=2)
     t_enter = t_in.max(axis=2)
-    t_exit = np.where(exiting, t, np.inf).min(axis=2)
+    t_exit = np.divide(slack, nd, out=np.full(nd.shape, np.inf), where=exiting).min(axis=2)
     outside_parallel = (parallel & (slack < 0)).any(axis=2)
-    tmax = np.broadcast_to(np.asarray(t_max, dtype=float), (len(p0),))[:, None]
+    tmax = np.asarray(t_max, dtype=float)
+    tmax = tmax[:, None] if tmax.ndim else tmax     # one t_max per segment, or one for all
     lo = np.maximum(t_enter, 0.0)
     hi = np.minimum(t_exit, tmax)
     return (hi - lo > 1e-9) & ~outside_parallel, t_enter, plane
@@ -561,7 +575,7 @@ def tag_observables(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: in
         raise ValueError("tag_observables: one camera per tag row is for the tests without occlusion")
     R_CW = np.swapaxes(R_WC, -1, -2)
     p_CT = _into_camera(R_CW, p_WT - p_WC)          # (M, 3)
-    dist = np.linalg.norm(p_CT, axis=1)
+    dist = _norms(p_CT)
     normal_W = R_WT[:, :, 2] if len(R_WT) else np.zeros((0, 3))
     to_cam = (p_WC - p_WT) / np.maximum(dist, 1e-9)[:, None]
     cos_inc = np.einsum("mk,mk->m", normal_W, to_cam)
@@ -577,8 +591,8 @@ def tag_observables(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: in
     u = K[0, 0] * corners_C[:, :, 0] / z + K[0, 2]
     v = K[1, 1] * corners_C[:, :, 1] / z + K[1, 2]
     uv = np.stack([u, v], axis=2)
-    edge_vec = np.roll(uv, -1, axis=1) - uv
-    edges = np.linalg.norm(edge_vec, axis=2)
+    edge_vec = uv[:, _NEXT_CORNER] - uv
+    edges = _norms(edge_vec)
     side_px = np.abs(edge_vec).max(axis=2).sum(axis=1) / 4
     d1, d2 = uv[:, 2] - uv[:, 0], uv[:, 3] - uv[:, 1]
     area = 0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
@@ -597,21 +611,16 @@ def tag_observables(R_WC: np.ndarray, p_WC: np.ndarray, K: np.ndarray, width: in
     if occlusion and m and occluders is not None and len(occluders.see_through_alpha):
         see_through = occluders.see_through(p_WC, p_WT[idx])
     if occlusion and m and occluders is not None and len(occluders.offsets):
-        local = np.concatenate([_MARKER_SAMPLES, _BORDER_SAMPLES])            # (17, 3)
-        n_s = len(local)
-        targets = (p_WT[idx, None, :] + np.einsum("mij,cj->mci", R_WT[idx], local) * h[:, None, None]).reshape(-1, 3)
+        targets = (p_WT[idx, None, :] + np.einsum("mij,cj->mci", R_WT[idx], _SAMPLES) * h[:, None, None]).reshape(-1, 3)
         # Rays start on the near clip plane (the camera's own housing is clipped there too).
         z_t = (targets - p_WC) @ R_CW[2]
         start = p_WC + (targets - p_WC) * (CLIP_NEAR / np.maximum(z_t, CLIP_NEAR))[:, None]
-        lengths = np.linalg.norm(targets - start, axis=1)
-        t_max = np.clip(1.0 - RAY_STOP_SHORT / np.maximum(lengths, 1e-9), 0.0, 1.0)
+        t_max = _unit_clip(1.0 - RAY_STOP_SHORT / np.maximum(_norms(targets - start), 1e-9))
         nm = len(_MARKER_SAMPLES)
-        marker = np.arange(m * n_s).reshape(m, n_s)[:, :nm].ravel()
-        border = np.arange(m * n_s).reshape(m, n_s)[:, nm:].ravel()
         # One ray pass for both sample sets: a marker sample hidden, a border sample's hiding shade.
         hidden, shade = occluders.hits(start, targets, t_max, R_WC[:, 2])
-        marker_hidden = hidden[marker].reshape(m, nm).any(axis=1)
-        shade = shade[border].reshape(m, -1)
+        marker_hidden = hidden.reshape(m, -1)[:, :nm].any(axis=1)
+        shade = shade.reshape(m, -1)[:, nm:]
         border_hidden = (~np.isnan(shade)).mean(axis=1)
         border_shade = np.where(np.isnan(shade), np.inf, shade).min(axis=1)
     return TagObservables(idx, dist[idx], width_px, edges.min(axis=1) if m else np.zeros(0), side_px,
@@ -745,8 +754,7 @@ class Occluders:
     def see_through(self, p_WC: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """Per target, the product of (1 - alpha) over the see-through volumes between it and the camera."""
         p0 = np.broadcast_to(p_WC, targets.shape)
-        lengths = np.linalg.norm(targets - p0, axis=1)
-        t_max = np.clip(1.0 - RAY_STOP_SHORT / np.maximum(lengths, 1e-9), 0.0, 1.0)
+        t_max = _unit_clip(1.0 - RAY_STOP_SHORT / np.maximum(_norms(targets - p0), 1e-9))
         hits = segments_blocked(p0, targets, self.see_through_normals, self.see_through_offsets, t_max,
                                 per_polytope=True)
         return np.prod(np.where(hits, 1.0 - self.see_through_alpha[None, :], 1.0), axis=1)
@@ -765,8 +773,8 @@ class Occluders:
         d = p1 - p0
         dd = np.maximum(np.einsum("sk,sk->s", d, d), 1e-18)
         w = self.centres[None, cand, :] - p0[:, None, :]                    # (S, N', 3)
-        t = np.clip(np.einsum("snk,sk->sn", w, d) / dd[:, None], 0.0, 1.0)
-        gap = np.linalg.norm(w - t[:, :, None] * d[:, None, :], axis=2)
+        t = _unit_clip(np.einsum("snk,sk->sn", w, d) / dd[:, None])
+        gap = _norms(w - t[:, :, None] * d[:, None, :])
         return cand[(gap <= self.radii[None, cand]).any(axis=0)]
 
     def blocked(self, p0: np.ndarray, p1: np.ndarray, t_max) -> np.ndarray:
