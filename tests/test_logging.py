@@ -216,3 +216,28 @@ def test_infer_schema_and_json_encoding():
         b'{"x":null,"v":[1,2],"r":{"type":"Reading","step":2,"label":"b"}}'
     assert mcap_logging.time_message(1.25) == {"sec": 1, "nsec": 250_000_000}
     assert mcap_logging.pose7_of((1.0, 2.0, 0.0)) == (1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def test_plain_encoding_gives_the_converted_bytes():
+    # A plain message is encoded as it is, falling back to the conversion for values
+    # the encoder refuses: either way the bytes are those of the full conversion.
+    messages = [
+        {"a": 1, "b": (0.1, np.float64(2.5), None, True), "c": {"d": "e", "f": []}},
+        {"x": np.float64(np.nan), "v": np.array([1, 2]), "r": Reading(2, "b")},
+        {"x": math.inf, "n": np.int64(3), "ok": np.bool_(True)},
+        {"ranges": np.array([1.5, np.inf, 0.25, np.nan]), "grid": np.array([[1.0, np.inf]])},
+    ]
+    for message in messages:
+        assert mcap_logging.encode_message(message, plain=True) == mcap_logging.encode_message(message)
+    assert mcap_logging.encode_message(messages[3]) == \
+        b'{"ranges":[1.5,null,0.25,null],"grid":[[1.0,null]]}'
+    assert mcap_logging.pose7_of(np.array([1.0, 2.0, 0.0])) == (1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    assert mcap_logging.pose7_of(np.array([1, 2, 0])) == (1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def test_static_transforms_follow_the_moving_ones():
+    mount = ("troca_1/base_link", "troca_1/laser_front", (0.4, 0.2, 0.3, 0.0, 0.0, 0.38, 0.92))
+    moving = ("map", "troca_1/base_link", np.array([1.0, 2.0, 0.5]))
+    static = frame_transforms_topic("/tf", static=[mount]).to_message([moving], 1.5)
+    assert static == frame_transforms_topic("/tf").to_message([moving, mount], 1.5)
+    assert [tr["child_frame_id"] for tr in static["transforms"]] == ["troca_1/base_link", "troca_1/laser_front"]

@@ -362,30 +362,32 @@ def add_mcap_log(builder, plant, scenario: Scenario, robots: dict[str, RobotHard
     """log.mcap: poses, odometry, battery, commands, feedback and custody, named like ROS topics."""
     logger = builder.AddSystem(mcap_log.McapLogger(path, 1.0 / scenario.output.log_rate_hz))
     logger.set_name("mcap_logger")
+    # The messages built here have literal str keys: their topics are `plain` (TopicSpec).
     body_poses = plant.get_body_poses_output_port()
     frames = [(f"{name}/base_link", hw.handles.base_body_index) for name, hw in robots.items()]
-    tf = mcap_log.frame_transforms_topic("/tf")
     # The scanners' mounts too, so Foxglove can place the scans on the robots.
     mounts = [(f"{name}/base_link", f"{name}/laser_{side}", pose7_from_xyz_yaw(*mount))
               for name in robots for side, mount in (("front", geo.LASER_FRONT), ("back", geo.LASER_BACK))]
+    tf = mcap_log.frame_transforms_topic("/tf", static=mounts)
     tf_spec = mcap_log.TopicSpec(tf.topic, tf.schema_name, tf.schema, lambda poses, t, f=tf.to_message: f(
-        [("map", child, poses[i]) for child, i in frames] + mounts, t))
+        [("map", child, poses[i]) for child, i in frames], t), plain=True)
     builder.Connect(body_poses, logger.add_abstract_topic(tf_spec, body_poses.Allocate()))
     for name, hw in robots.items():
         base = plant.get_state_output_port(hw.handles.base)
         pose = mcap_log.pose_in_frame_topic(f"/{name}/pose", "map")
         builder.Connect(base, logger.add_vector_topic(
             mcap_log.TopicSpec(pose.topic, pose.schema_name, pose.schema,
-                               lambda v, t, f=pose.to_message: f(v[:3], t)), 6))
+                               lambda v, t, f=pose.to_message: f(v[:3], t), plain=True), 6))
         builder.Connect(hw.outputs["odometry"], logger.add_vector_topic(
             mcap_log.pose_in_frame_topic(f"/{name}/odometry", "odom"), 3))
         builder.Connect(hw.outputs["battery"], logger.add_vector_topic(mcap_log.json_topic(
             f"/{name}/battery", "troca.BatteryState", {"percentage": 100.0},
-            lambda v, t: {"percentage": 100.0 * float(v[0])}), 1))
+            lambda v, t: {"percentage": 100.0 * float(v[0])}, plain=True), 1))
         occupancy = hw.outputs["slot_occupancy"]
         builder.Connect(occupancy, logger.add_vector_topic(mcap_log.json_topic(
             f"/{name}/slot_occupancy", "troca.SlotOccupancy", {"occupied": [True]},
-            lambda v, t: {"occupied": [bool(x > 0.5) for x in v]}), occupancy.size(), only_on_change=True))
+            lambda v, t: {"occupied": [bool(x > 0.5) for x in v]}, plain=True), occupancy.size(),
+            only_on_change=True))
         for topic, source, example in (
                 (f"/{name}/feedback/move", hw.outputs["move_feedback"], ActionFeedback("move")),
                 (f"/{name}/feedback/arm", hw.outputs["arm_feedback"], ActionFeedback("pick"))):
@@ -403,7 +405,7 @@ def add_mcap_log(builder, plant, scenario: Scenario, robots: dict[str, RobotHard
             spec = mcap_log.laser_scan_topic(f"/{name}/{scanner}", f"{name}/laser_{scanner[5:]}",
                                              SCAN_ANGLE_MIN, SCAN_ANGLE_MIN + SCAN_FOV)
             scan_spec = mcap_log.TopicSpec(spec.topic, spec.schema_name, spec.schema,
-                                           lambda v, t, f=spec.to_message: f(v.ranges, v.stamp))
+                                           lambda v, t, f=spec.to_message: f(v.ranges, v.stamp), plain=True)
             # One scan a second is plenty to look at and keeps the log small.
             builder.Connect(hw.outputs[scanner], logger.add_abstract_topic(
                 scan_spec, None, every=max(1, round(scenario.output.log_rate_hz))))
@@ -415,22 +417,22 @@ def add_mcap_log(builder, plant, scenario: Scenario, robots: dict[str, RobotHard
                  "right": [{"id": 1, "pose": [0.0] * 7}]},
                 lambda v, t: {"stamp": v.stamp, "json": v.to_json(),
                               "left": [{"id": d.id, "pose": list(d.pose)} for d in v.left],
-                              "right": [{"id": d.id, "pose": list(d.pose)} for d in v.right]})
+                              "right": [{"id": d.id, "pose": list(d.pose)} for d in v.right]}, plain=True)
             builder.Connect(hw.outputs["tag_detections"], logger.add_abstract_topic(spec, None, only_on_change=True))
         text = mcap_log.json_topic(f"/{name}/display", "troca.DisplayText", {"lines": ["text"]},
-                                   lambda v, t: {"lines": list(v.lines)})
+                                   lambda v, t: {"lines": list(v.lines)}, plain=True)
         builder.Connect(hw.display.GetOutputPort("shown_text"), logger.add_abstract_topic(text, None, only_on_change=True))
     custody_spec = mcap_log.json_topic("/packages/custody", "troca.PackageCustody",
                                        {"packages": [{"tag": 1, "kind": "location", "holder": "x", "slot": -1}]},
                                        lambda v, t: {"packages": [
                                            {"tag": info.tag, "kind": c.kind, "holder": c.holder, "slot": c.slot}
-                                           for info, c in zip(custody.package_info, v.packages)]})
+                                           for info, c in zip(custody.package_info, v.packages)]}, plain=True)
     builder.Connect(custody.GetOutputPort("custody"), logger.add_abstract_topic(custody_spec, None, only_on_change=True))
     if humans is not None:
         people = [person_name(k) for k in range(scenario.humans.count)]
         spec = mcap_log.json_topic("/humans", "troca.People", {"people": [{"name": "x", "x": 0.0, "y": 0.0}]},
                                    lambda v, t: {"people": [{"name": n, "x": float(v[2 * k]), "y": float(v[2 * k + 1])}
-                                                            for k, n in enumerate(people)]})
+                                                            for k, n in enumerate(people)]}, plain=True)
         builder.Connect(humans.GetOutputPort("human_poses"), logger.add_vector_topic(spec, 2 * len(people)))
     return logger
 

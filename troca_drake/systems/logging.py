@@ -55,12 +55,17 @@ class TopicSpec:
     for vector topics, the Python object for abstract ones) into a JSON-able
     dict.  Numpy arrays and scalars, tuples and dataclasses inside it are
     converted; non-finite floats become ``null``.
+
+    ``plain`` promises that every dict key in the messages is a str: the
+    JSON encoder then writes them as the conversion would, and the conversion
+    pass is skipped unless a value needs it (see ``encode_message``).
     """
 
     topic: str
     schema_name: str
     schema: dict
     to_message: Callable[[Any, float], dict]
+    plain: bool = False
 
 
 def port_name_for(topic: str) -> str:
@@ -88,7 +93,10 @@ def pose7_of(value) -> tuple[float, ...]:
         p = value.translation()
         q = value.rotation().ToQuaternion()
         return (p[0], p[1], p[2], q.x(), q.y(), q.z(), q.w())
-    v = [float(e) for e in value]
+    if isinstance(value, np.ndarray) and value.dtype.kind == "f":
+        v = value.tolist()      # the same Python floats as float(e), in one call
+    else:
+        v = [float(e) for e in value]
     if len(v) == 3:
         x, y, theta = v
         return (x, y, 0.0, 0.0, 0.0, math.sin(theta / 2), math.cos(theta / 2))
@@ -170,7 +178,7 @@ def pose_in_frame_topic(topic: str, frame_id: str = "map") -> TopicSpec:
     def to_message(value, t):
         return {"timestamp": time_message(t), "frame_id": frame_id,
                 "pose": pose_message(value)}
-    return TopicSpec(topic, "foxglove.PoseInFrame", POSE_IN_FRAME_SCHEMA, to_message)
+    return TopicSpec(topic, "foxglove.PoseInFrame", POSE_IN_FRAME_SCHEMA, to_message, plain=True)
 
 
 def poses_in_frame_topic(topic: str, frame_id: str = "map") -> TopicSpec:
@@ -178,22 +186,28 @@ def poses_in_frame_topic(topic: str, frame_id: str = "map") -> TopicSpec:
     def to_message(value, t):
         poses = [] if value is None else [pose_message(p) for p in value]
         return {"timestamp": time_message(t), "frame_id": frame_id, "poses": poses}
-    return TopicSpec(topic, "foxglove.PosesInFrame", POSES_IN_FRAME_SCHEMA, to_message)
+    return TopicSpec(topic, "foxglove.PosesInFrame", POSES_IN_FRAME_SCHEMA, to_message,
+                     plain=True)
 
 
-def frame_transforms_topic(topic: str = "/tf") -> TopicSpec:
-    """``foxglove.FrameTransforms`` of a sequence of ``(parent, child, pose-like)``."""
+def frame_transforms_topic(topic: str = "/tf", static=()) -> TopicSpec:
+    """``foxglove.FrameTransforms`` of a sequence of ``(parent, child, pose-like)``.
+
+    ``static`` transforms (same form: fixed ones such as sensor mounts) follow
+    the value's in every message; their poses are converted once.
+    """
+    fixed = [(parent, child, pose_message(pose)) for parent, child, pose in static]
+
     def to_message(value, t):
         stamp = time_message(t)
         transforms = []
-        for parent, child, pose in value:
-            p = pose_message(pose)
+        for parent, child, p in [(a, b, pose_message(pose)) for a, b, pose in value] + fixed:
             transforms.append({"timestamp": stamp, "parent_frame_id": parent,
                                "child_frame_id": child, "translation": p["position"],
                                "rotation": p["orientation"]})
         return {"transforms": transforms}
     return TopicSpec(topic, "foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA,
-                     to_message)
+                     to_message, plain=True)
 
 
 def laser_scan_topic(topic: str, frame_id: str, start_angle: float, end_angle: float,
@@ -208,8 +222,8 @@ def laser_scan_topic(topic: str, frame_id: str, start_angle: float, end_angle: f
     def to_message(value, t):
         return {"timestamp": time_message(t), "frame_id": frame_id, "pose": origin,
                 "start_angle": float(start_angle), "end_angle": float(end_angle),
-                "ranges": np.asarray(value, dtype=float), "intensities": []}
-    return TopicSpec(topic, "foxglove.LaserScan", LASER_SCAN_SCHEMA, to_message)
+                "ranges": _jsonable(np.asarray(value, dtype=float)), "intensities": []}
+    return TopicSpec(topic, "foxglove.LaserScan", LASER_SCAN_SCHEMA, to_message, plain=True)
 
 
 def log_topic(topic: str = "/rosout", name: str = "") -> TopicSpec:
@@ -218,7 +232,7 @@ def log_topic(topic: str = "/rosout", name: str = "") -> TopicSpec:
         level, text = (LOG_INFO, value) if isinstance(value, str) else value
         return {"timestamp": time_message(t), "level": int(level),
                 "message": str(text), "name": name, "file": "", "line": 0}
-    return TopicSpec(topic, "foxglove.Log", LOG_SCHEMA, to_message)
+    return TopicSpec(topic, "foxglove.Log", LOG_SCHEMA, to_message, plain=True)
 
 
 def as_record(value, time_s: float = 0.0) -> dict:
@@ -256,16 +270,18 @@ def infer_schema(example) -> dict:
 
 
 def json_topic(topic: str, schema_name: str, example_message: dict,
-               to_message: Callable[[Any, float], dict] | None = None) -> TopicSpec:
+               to_message: Callable[[Any, float], dict] | None = None,
+               plain: bool = False) -> TopicSpec:
     """A custom JSON topic whose schema is inferred from ``example_message``.
 
     ``to_message`` defaults to ``as_record`` (a dataclass's fields).  For the
     battery vector, for instance:
     ``json_topic("/troca_1/battery", "troca.Battery", {"state_of_charge": 1.0},
-    lambda v, t: {"state_of_charge": v[0]})``.
+    lambda v, t: {"state_of_charge": float(v[0])}, plain=True)``
+    (``plain`` as in ``TopicSpec``).
     """
     schema = {"title": schema_name, **infer_schema(example_message)}
-    return TopicSpec(topic, schema_name, schema, to_message or as_record)
+    return TopicSpec(topic, schema_name, schema, to_message or as_record, plain)
 
 
 def _jsonable(x):
@@ -281,7 +297,13 @@ def _jsonable(x):
         return {str(k): _jsonable(v) for k, v in x.items()}
     if isinstance(x, np.ndarray):
         if x.dtype.kind == "f" and not np.isfinite(x).all():
-            return [_jsonable(v) for v in x.tolist()]
+            if x.ndim != 1:
+                return [_jsonable(v) for v in x.tolist()]
+            # A scan's no-return beams: null the few non-finite ones in place.
+            out = x.tolist()
+            for i in np.flatnonzero(~np.isfinite(x)).tolist():
+                out[i] = None
+            return out
         return x.tolist()
     if isinstance(x, (list, tuple)):
         return [_jsonable(v) for v in x]
@@ -297,10 +319,27 @@ def _jsonable(x):
     return x
 
 
-def encode_message(message: dict) -> bytes:
-    """The JSON bytes of a message: compact, key order kept, deterministic."""
-    return json.dumps(_jsonable(message), separators=(",", ":"),
-                      allow_nan=False).encode()
+# One encoder for every message: json.dumps with options builds a new one per call.
+# No circular check: _jsonable's output is a fresh tree, and a circular plain message
+# still fails (RecursionError, as _jsonable's own recursion would).
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False, check_circular=False)
+
+
+def encode_message(message: dict, plain: bool = False) -> bytes:
+    """The JSON bytes of a message: compact, key order kept, deterministic.
+
+    A ``plain`` message (str keys, see ``TopicSpec``) is first encoded as it
+    is, which gives the bytes the conversion would: the C encoder writes
+    tuples as lists and numpy float64 (a float subclass) by float's repr.  A
+    value it refuses (a non-finite float, a numpy array or integer, a
+    dataclass) sends the message through the conversion instead.
+    """
+    if plain:
+        try:
+            return _ENCODER.encode(message).encode()
+        except (TypeError, ValueError):
+            pass
+    return _ENCODER.encode(_jsonable(message)).encode()
 
 
 def _same(a, b) -> bool:
@@ -435,7 +474,7 @@ class McapLogger(LeafSystem):
                     continue
                 channel.last_value = copy.deepcopy(value)
                 channel.written = True
-            data = encode_message(channel.spec.to_message(value, t))
+            data = encode_message(channel.spec.to_message(value, t), channel.spec.plain)
             self._writer.add_message(channel_id=channel.channel_id, log_time=stamp,
                                      data=data, publish_time=stamp,
                                      sequence=channel.sequence)
