@@ -460,6 +460,32 @@ def test_icp_recovers_a_known_offset():
     assert abs(match.pose[2] - truth[2]) < 0.005
 
 
+def test_beam_normals_match_the_row_by_row_fit():
+    # The shifted-beam windows, built at once, must give the exact numbers of
+    # filling one neighbour offset at a time.
+    rays = S.scan_rays(synthetic_scan((6.0, 2.5, 0.3), geo.LASER_FRONT, np.random.default_rng(1), 0.0),
+                       geo.LASER_FRONT)
+    P, hit = rays.ends, rays.hit
+    n, K = len(P), S.NORMAL_BEAMS
+    edge = np.clip(np.arange(-K, n + K), 0, n - 1)
+    assert np.array_equal(S._edge_index(n), edge) and not S._edge_index(n).flags.writeable
+    px, py = P[:, 0], P[:, 1]
+    X, Y, W = np.empty((2 * K + 1, n)), np.empty((2 * K + 1, n)), np.empty((2 * K + 1, n))
+    for j in range(2 * K + 1):
+        X[j], Y[j] = px[edge][j:j + n], py[edge][j:j + n]
+        W[j] = hit[edge][j:j + n] & ((X[j] - px) ** 2 + (Y[j] - py) ** 2 <= S.NORMAL_RADIUS ** 2)
+    W *= hit
+    count = W.sum(axis=0)
+    keep = hit & (count >= S.NORMAL_MIN_NEIGHBOURS)
+    count = np.maximum(count, 1.0)
+    dx, dy = X - (W * X).sum(axis=0) / count, Y - (W * Y).sum(axis=0) / count
+    angle = 0.5 * np.arctan2(2 * (W * dx * dy).sum(axis=0), (W * dx * dx).sum(axis=0) - (W * dy * dy).sum(axis=0))
+    points, normals = S._beam_normals(rays)
+    assert keep.sum() > 100
+    assert points.tobytes() == P[keep].tobytes()
+    assert normals.tobytes() == (angle + math.pi / 2)[keep].tobytes()
+
+
 def _scans_at(pose, rng, segments=SEGMENTS):
     return [S.scan_rays(synthetic_scan(pose, m, rng, 0.0, segments), m) for m in (geo.LASER_FRONT, geo.LASER_BACK)]
 

@@ -376,8 +376,10 @@ def tag_measurements(detections: Optional[TagDetections], camera_mounts,
         for d in side:
             if landmark_tags is not None and d.id not in landmark_tags:
                 continue
+            if not all(map(math.isfinite, d.pose)):
+                continue
             p_O = np.array(d.pose[:3], dtype=float)
-            if not np.all(np.isfinite(d.pose)) or np.linalg.norm(p_O) > TAG_MAX_RANGE:
+            if math.sqrt(p_O.dot(p_O)) > TAG_MAX_RANGE:   # np.linalg.norm's own sum, unwrapped
                 continue
             p_B = R_BO @ p_O + p_BO
             R_BT = R_BO @ _rotation_of_quaternion(*d.pose[3:])
@@ -437,6 +439,19 @@ def _thin(points: np.ndarray, limit: int) -> np.ndarray:
     return points[np.arange(limit, dtype=np.int64) * (n - 1) // max(limit - 1, 1)]
 
 
+@functools.lru_cache(maxsize=8)
+def _edge_index(n: int) -> np.ndarray:
+    """Beam indices -K .. n + K - 1 clamped to the scan (read-only: every scan has the same n)."""
+    edge = np.clip(np.arange(-NORMAL_BEAMS, n + NORMAL_BEAMS), 0, n - 1)
+    edge.setflags(write=False)
+    return edge
+
+
+def _shifts(v: np.ndarray, n: int) -> np.ndarray:
+    """The (2K + 1, n) view whose row j is v[j:j + n]."""
+    return np.lib.stride_tricks.sliding_window_view(v, n)
+
+
 def _beam_normals(rays: ScanRays) -> tuple[np.ndarray, np.ndarray]:
     """(points, normal angles) of a scan's returns, each normal fitted to the beams beside it.
 
@@ -447,12 +462,11 @@ def _beam_normals(rays: ScanRays) -> tuple[np.ndarray, np.ndarray]:
     P, hit = rays.ends, rays.hit
     n, K = len(P), NORMAL_BEAMS
     px, py = P[:, 0], P[:, 1]
-    edge = np.clip(np.arange(-K, n + K), 0, n - 1)
+    edge = _edge_index(n)
     x, y, h = px[edge], py[edge], hit[edge]
-    X, Y, W = np.empty((2 * K + 1, n)), np.empty((2 * K + 1, n)), np.empty((2 * K + 1, n))
-    for j in range(2 * K + 1):
-        X[j], Y[j] = x[j:j + n], y[j:j + n]
-        W[j] = h[j:j + n] & ((X[j] - px) ** 2 + (Y[j] - py) ** 2 <= NORMAL_RADIUS ** 2)
+    # Row j is the beams shifted by j - K (contiguous copies: the same sums as row by row).
+    X, Y = np.ascontiguousarray(_shifts(x, n)), np.ascontiguousarray(_shifts(y, n))
+    W = (_shifts(h, n) & ((X - px) ** 2 + (Y - py) ** 2 <= NORMAL_RADIUS ** 2)).astype(float)
     W *= hit
     count = W.sum(axis=0)
     keep = hit & (count >= NORMAL_MIN_NEIGHBOURS)
