@@ -130,6 +130,10 @@ def test_eval_or_reads_a_value_gives_the_default_for_none_and_raises_upstream_er
     reader.a.FixValue(context, Value[object]("x"))
     reader.v.FixValue(context, [1.0, 2.0])
     assert eval_or(reader.a, context) == "x" and eval_or(reader.v, context).tolist() == [1.0, 2.0]
+    # The abstract path reads the very object Eval does, and the default for no value.
+    assert eval_or(reader.a, context, abstract=True) is eval_or(reader.a, context)
+    empty = Reader()
+    assert eval_or(empty.a, empty.CreateDefaultContext(), "none", abstract=True) == "none"
     builder = DiagramBuilder()
     failing, reader = builder.AddSystem(Failing()), builder.AddSystem(Reader())
     builder.Connect(failing.get_output_port(0), reader.v)

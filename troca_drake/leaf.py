@@ -28,14 +28,16 @@ class LeafSystem(_DrakeLeafSystem):
     DoGetWitnessFunctions = _DrakeLeafSystem.GetWitnessFunctions
 
 
-def eval_or(port, context, default=None):
+def eval_or(port, context, default=None, abstract: bool = False):
     """``port.Eval(context)``, or `default` when the port has no value (not connected, not fixed).
 
     One call where ``HasValue`` then ``Eval`` is two: Drake raises only for a port
     with no value, and then ``HasValue`` confirms it (an error raised upstream, while
-    computing a connected port's value, is raised again)."""
+    computing a connected port's value, is raised again).  With `abstract` (an abstract
+    port), ``EvalAbstract(context).get_value()``: the same object, without the type
+    dispatch of pydrake's ``Eval`` (a quarter of its 2.4 us)."""
     try:
-        return port.Eval(context)
+        return port.EvalAbstract(context).get_value() if abstract else port.Eval(context)
     except RuntimeError:
         if port.HasValue(context):
             raise

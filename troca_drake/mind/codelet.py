@@ -188,7 +188,7 @@ class Codelet(LeafSystem):
         """The proc's inputs now: vector ports as read-only arrays, missing values as None."""
         values = {}
         for key, (port, is_vector) in self._ports.items():
-            value = eval_or(port, context)
+            value = eval_or(port, context, abstract=not is_vector)
             if is_vector and value is not None:
                 value = np.array(value, dtype=float)
                 value.flags.writeable = False
