@@ -378,10 +378,11 @@ class Cluster:
     n: int
 
 
-def _cluster_of(pts: np.ndarray, centroid: np.ndarray | None = None) -> Cluster:
+def _cluster_of(pts: np.ndarray) -> Cluster:
+    """The cluster of merged segments' points (a lone segment's comes from cluster_points' reduceat)."""
     proj = pts @ _DIRS.T
     extent = float(np.max(proj.max(axis=0) - proj.min(axis=0)))
-    c = pts.mean(axis=0) if centroid is None else centroid
+    c = pts.mean(axis=0)
     return Cluster(float(c[0]), float(c[1]), 0.5 * extent, len(pts))
 
 
