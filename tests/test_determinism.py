@@ -32,6 +32,23 @@ def test_same_seed_gives_byte_identical_metrics_and_log(twin_runs):
     assert a.metric("robots.troca_1.distance_m") > 1.0
 
 
+def _messages_before(log: Path, t: float) -> list:
+    from mcap.reader import make_reader
+    with open(log, "rb") as f:
+        return [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages(log_time_order=True)
+                if m.log_time < t * 1e9]
+
+
+def test_a_shorter_run_is_the_start_of_a_longer_one(twin_runs, one_cell_path, tmp_path):
+    """The duration only says when to stop: nothing seeded is spread over it (an operator's
+    break once was), so the first 12 s of a 20 s run are a 12 s run."""
+    a, _ = twin_runs
+    short = _run(one_cell_path, tmp_path, "duration=12")
+    early = _messages_before(short.out_dir / "log.mcap", 11.9)
+    assert len(early) > 300
+    assert early == _messages_before(a.out_dir / "log.mcap", 11.9)
+
+
 def test_a_different_seed_still_runs(twin_runs, one_cell_path, tmp_path):
     a, _ = twin_runs
     c = _run(one_cell_path, tmp_path, "seed=7")

@@ -265,6 +265,34 @@ def test_receipt_at_a_cell_frees_its_spot(d):
     assert d.state.packages[300].location == "a_out"
 
 
+def test_late_and_repeated_registrations_change_nothing(d):
+    """A registration seen before the registry last placed the package is stale; one that
+    repeats a live request is a duplicate: both get package_info, and nothing moves."""
+    d.login("alice")
+    seen = d.t
+    d.step(d.msg(M.register_package, "phone.alice", 300, "bolts", "a_out", "shelf_1.L2S2", seen_at=seen))
+    created = d.state.counter("created")
+    request = d.state.packages[300].request_id
+    # The same registration again (a second phone, a retry): the live request stands alone.
+    d.step(d.msg(M.register_package, "phone.alice", 300, "bolts", "a_out", "shelf_1.L2S2", seen_at=seen))
+    assert d.to("phone.alice", "package_info")[0].get("tag") == 300 and not d.to("phone.alice", "rejected")
+    assert d.state.counter("created") == created and d.state.rejected_by_reason["duplicate"] == 1
+    # Carried to the shelf, then the old sighting arrives once more: it must not move it back.
+    d.step(d.msg(M.claim, "troca_1", request))
+    d.step(d.msg(M.picked, "troca_1", request, tag=300))
+    d.step(d.msg(M.delivered, "troca_1", request))
+    assert d.state.packages[300].location == "shelf_1.L2S2"
+    d.step(d.msg(M.register_package, "phone.alice", 300, "bolts", "a_out", "shelf_1.L2S2", seen_at=seen))
+    info = d.to("phone.alice", "package_info")[0]
+    assert info.get("tag") == 300 and not d.to("phone.alice", "rejected")
+    assert d.state.packages[300].location == "shelf_1.L2S2" and d.state.counter("created") == created
+    assert d.state.rejected_by_reason["stale"] == 1
+    assert "seen at a_out" in d.state.journal[-1].detail and "placed it at shelf_1.L2S2" in d.state.journal[-1].detail
+    # Seen there after that (the package came back), or with no time: a registration as ever.
+    d.step(d.msg(M.register_package, "phone.alice", 300, "bolts", "a_out", "shelf_1.L2S1", seen_at=d.t))
+    assert d.state.packages[300].location == "a_out" and d.state.counter("created") == created + 1
+
+
 def test_claim_conflict_grants_exactly_one(d):
     # Both robots claim request 1 in the same period; troca_2's claim was sent earlier.
     a = d.msg(M.claim, "troca_1", 1, sent_at=0.40)

@@ -304,6 +304,33 @@ def test_help_answers_are_seeded_delayed_and_mostly_the_first_option():
     assert choices.count("skip") > 10 and choices.count("cancel") > 10
 
 
+def test_absences_are_seeded_and_a_shorter_run_sees_a_prefix_of_them():
+    long = ph.absence_schedule(5, "ana", 36000.0)
+    assert long == ph.absence_schedule(5, "ana", 36000.0) and long != ph.absence_schedule(6, "ana", 36000.0)
+    assert long != ph.absence_schedule(5, "ben", 36000.0)
+    for cut in (180.0, 700.0, 1800.0):
+        assert ph.absence_schedule(5, "ana", cut) == tuple(a for a in long if a[0] < cut)
+    # About BREAKS_PER_HOUR breaks an hour of presence, each within ABSENCE, never overlapping.
+    assert 0.5 * 10 * ph.BREAKS_PER_HOUR < len(long) < 1.6 * 10 * ph.BREAKS_PER_HOUR
+    assert all(ph.ABSENCE[0] <= length <= ph.ABSENCE[1] for _, length in long)
+    assert all(a[0] + a[1] < b[0] for a, b in zip(long, long[1:]))
+
+
+def test_a_phone_registers_an_arrival_with_the_time_it_was_seen(one_cell_path):
+    scenario, phones = _phones(one_cell_path)
+    k = next(i for i, op in enumerate(scenario.operators) if op.cell)
+    cell = scenario.operators[k].cell
+    arrival = dm.Arrival(1, 12.5, 300, "bolts", "a_out", "shelf_1.L2S2", cell)
+    phone = ph.Phone(scenario.operators[k].user, logged_in=True, last_ping=13.0)
+    phone, out = phones.phone_step(k, phone, 13.0, (), (arrival,))
+    reg = [m for m in out if m.kind == "register_package"]
+    assert len(reg) == 1 and reg[0].get("seen_at") == 12.5 and validate_ok(reg[0])
+    # The GM knows better (a stale or repeated registration): package_info ends the retries.
+    info = M.make("package_info", "gm", "phone." + phone.user, 1, 13.5, tag=300)
+    phone, out = phones.phone_step(k, phone, 14.0, ((1, info),), (arrival,))
+    assert phone.pending == () and not [m for m in out if m.kind == "register_package"]
+
+
 def test_a_phone_answers_a_help_question_after_its_delay(one_cell_path):
     scenario, phones = _phones(one_cell_path)
     k = 0

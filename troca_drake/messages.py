@@ -343,7 +343,10 @@ _kind("ping", P, G, "The phone is still here (paper 3: the app keeps pinging).")
 _kind("logout", P, G, "End this phone's session.")
 _kind("register_package", P, G, "Register a package (or point out the destination of a known one).",
       Field("tag", COUNT), Field("contents", TEXT), Field("location", NAME),
-      Field("destination", OPT_NAME, doc="'' for none; otherwise a transport request is created"))
+      Field("destination", OPT_NAME, doc="'' for none; otherwise a transport request is created"),
+      Field("seen_at", FLOAT, required=False,
+            doc="s, when the operator saw it there; a registry that has placed it elsewhere since "
+                "refuses it as stale and answers package_info"))
 _kind("acknowledge", P, G, "Receipt of a delivered package at the operator's cell.", Field("tag", COUNT))
 _kind("list", P, G, "List a part of the registry.",
       Field("what", NAME, doc="packages, requests, persons, locations or discrepancies"))
@@ -542,9 +545,10 @@ def logout(sender, recipient, msg_id, sent_at):
     return make("logout", sender, recipient, msg_id, sent_at)
 
 
-def register_package(sender, recipient, msg_id, sent_at, tag, contents, location, destination=""):
+def register_package(sender, recipient, msg_id, sent_at, tag, contents, location, destination="", seen_at=None):
+    extra = {} if seen_at is None else {"seen_at": float(seen_at)}
     return make("register_package", sender, recipient, msg_id, sent_at, tag=int(tag), contents=contents,
-                location=location, destination=destination)
+                location=location, destination=destination, **extra)
 
 
 def acknowledge(sender, recipient, msg_id, sent_at, tag):

@@ -388,10 +388,14 @@ def initial_state(scenario, config: GMConfig) -> GMState:
 # ---- the working copy one step edits ----------------------------------------------------
 
 class _Reject(Exception):
-    def __init__(self, category: str, reason: str):
+    """A refused message.  `info_tag`: answer with that package's package_info instead of
+    `rejected` (a stale registration: the sender learns what the registry knows)."""
+
+    def __init__(self, category: str, reason: str, info_tag: int | None = None):
         super().__init__(reason)
         self.category = category
         self.reason = reason
+        self.info_tag = info_tag
 
 
 class _Work:
@@ -905,13 +909,26 @@ def _on_register_package(w: _Work, m: Message) -> None:
     if destination == location:
         raise _Reject("invalid", f"register_package: destination is the package's own location '{location}'")
     packages = w.get("packages")
+    existing = packages.get(tag)
+    seen_at = m.get("seen_at")
+    if existing is not None and seen_at is not None and existing.location != location \
+            and existing.located_at > seen_at:
+        # The operator saw it there before the registry last placed it (a delivery, a pick,
+        # another person's registration): a late or repeated registration must not move it back.
+        raise _Reject("stale", f"register_package: package {tag} was seen at {location} at {seen_at:.1f} s; "
+                               f"the registry placed it at {existing.location or 'an unknown place'} since, "
+                               f"at {existing.located_at:.1f} s", info_tag=tag)
     for other in packages.values():
         if other.location == location and other.tag != tag:
             raise _Reject("location taken", f"register_package: {location} already holds package {other.tag}")
-    existing = packages.get(tag)
     if existing is not None:
         request = w.get("requests").get(existing.request_id)
         if request is not None and request.status in ACTIVE:
+            if request.pickup == location and request.destination == destination:
+                # Someone registered it so already (a supervisor covering the cell): nothing to do.
+                raise _Reject("duplicate", f"register_package: package {tag} at {location} already has "
+                                           f"{request.status} request {request.request_id} to {destination}",
+                              info_tag=tag)
             raise _Reject("active request", f"register_package: package {tag} already has {request.status} "
                                             f"request {request.request_id}")
         w.put("packages", tag, replace(existing, contents=contents, location=location, destination=destination,
@@ -1150,7 +1167,9 @@ def _reject(w: _Work, m: Any, rejection: _Reject, reply: bool = True) -> None:
     sender = sender[:MAX_NAME]
     w.rejections.append((w.t, sender, msg_id, rejection.reason[:300]))
     w.event("rejected", sender, str(getattr(m, "kind", type(m).__name__))[:MAX_NAME], rejection.reason[:300])
-    if reply and isinstance(m, Message) and w.may_answer(m.sender) and rejection.category != "failed login":
+    if reply and rejection.info_tag is not None and isinstance(m, Message) and w.may_answer(m.sender):
+        w.send("package_info", m.sender, tag=rejection.info_tag, **_package_fields(w, rejection.info_tag))
+    elif reply and isinstance(m, Message) and w.may_answer(m.sender) and rejection.category != "failed login":
         about = m.kind if isinstance(m.kind, str) and len(m.kind) <= MAX_NAME else "?"
         w.send("rejected", m.sender, ref_msg_id=msg_id if msg_id >= 0 else 0, about=about,
                reason=rejection.reason[:300])

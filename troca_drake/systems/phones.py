@@ -3,9 +3,12 @@
 Every operator's phone is a network agent, `phone.<user>`.  It logs in with the
 operator's password (the simulation derives it from the seed; now and then an
 operator mistypes it first), keeps pinging the General Manager while its owner
-is on the floor, and stops when they leave for a while.  When a new package
-appears at the operator's cell, its phone registers it with its destination;
-when the GM announces a delivery to the operator's cell, the phone
+is on the floor, and stops when they leave for a while (seeded Poisson
+breaks, `absence_schedule`).  When a new package appears at the operator's
+cell, its phone registers it with its destination and the time it was seen
+there (`seen_at`: a registry that has placed it since answers package_info
+instead of taking a late or repeated registration, say one made on return
+from a break); when the GM announces a delivery to the operator's cell, the phone
 acknowledges receipt; when the GM asks for advice, the operator answers: at
 once on the GM's own questions, and after a human-like seeded delay
 (`HELP_DELAY`, 10-40 s) on a robot's help question (an advice_request naming
@@ -31,8 +34,9 @@ from troca_drake.systems.general_manager import operator_password, phone_of
 
 PING_PERIOD = 10.0          # s between pings while on the floor
 MISTYPE_PROBABILITY = 0.2   # chance an operator mistypes the password at a login
-# Some operators leave the floor once for a while (their phone stops pinging).
-LEAVE_PROBABILITY = 0.5
+# Operators leave the floor for a while now and then (their phone stops pinging): a seeded
+# Poisson stream per operator, drawn in time order, so a shorter run is a prefix of a longer one.
+BREAKS_PER_HOUR = 1.0
 ABSENCE = (60.0, 240.0)     # s, the range of an absence
 OUTBOX_CAPACITY = 64
 # A registration the GM rejects (say the package it expects at the spot is being
@@ -56,6 +60,23 @@ def help_answer_plan(seed: int, user: str, advice_id: int, options: tuple) -> tu
     others = options[1:]
     k = min(int((u[1] - HELP_FIRST_OPTION) / (1.0 - HELP_FIRST_OPTION) * len(others)), len(others) - 1)
     return delay, others[k]
+
+
+def absence_schedule(seed: int, user: str, duration: float,
+                     rate_per_hour: float = BREAKS_PER_HOUR) -> tuple[tuple[float, float], ...]:
+    """((start, length), ...) of `user`'s absences from the floor before `duration`: seeded, and
+    independent of `duration` up to it."""
+    if rate_per_hour <= 0:
+        return ()
+    rng = rng_for(seed, f"phones.absences.{user}")
+    out, t = [], 0.0
+    while True:
+        t += float(rng.exponential(3600.0 / rate_per_hour))
+        length = round(ABSENCE[0] + float(rng.random()) * (ABSENCE[1] - ABSENCE[0]), 1)
+        if t >= duration:
+            return tuple(out)
+        out.append((round(t, 1), length))
+        t += length
 
 
 def operator_message_schedule(seed: int, user: str, rate_per_hour: float, duration: float, robots, tags):
@@ -109,14 +130,11 @@ class OperatorPhones(LeafSystem):
         self._ops = tuple(scenario.operators)
         self._agents = tuple(phone_of(op.user) for op in self._ops)
         rng = rng_for(scenario.seed, "phones")
-        draws = rng.random((len(self._ops), 4))
-        # Per operator: when they first log in, whether they mistype, and an absence.
+        draws = rng.random((len(self._ops), 2))
+        # Per operator: when they first log in, and whether they mistype the password.
         self._login_at = tuple(1.0 + 4.0 * d[0] for d in draws)
         self._mistype = tuple(bool(d[1] < MISTYPE_PROBABILITY) for d in draws)
-        self._absence = tuple(
-            (round(0.2 * scenario.duration + d[2] * 0.5 * scenario.duration, 1),
-             round(ABSENCE[0] + d[3] * (ABSENCE[1] - ABSENCE[0]), 1)) if d[3] < LEAVE_PROBABILITY else None
-            for d in draws)
+        self._absences = tuple(absence_schedule(scenario.seed, op.user, scenario.duration) for op in self._ops)
         robots = tuple(r.name for r in scenario.robots)
         tags = tuple(int(p.tag) for p in scenario.packages)
         self.operator_messages_per_hour = float(operator_messages_per_hour)
@@ -135,8 +153,7 @@ class OperatorPhones(LeafSystem):
         return self._agents
 
     def present(self, k: int, t: float) -> bool:
-        absence = self._absence[k]
-        return t >= self._login_at[k] and not (absence and absence[0] <= t < absence[0] + absence[1])
+        return t >= self._login_at[k] and not any(start <= t < start + length for start, length in self._absences[k])
 
     def phone_step(self, k: int, phone: Phone, t: float, inbox, arrivals) -> tuple[Phone, list]:
         """One cycle of operator k's phone: (new phone state, messages to send)."""
@@ -153,7 +170,7 @@ class OperatorPhones(LeafSystem):
         answers = list(phone.answers)
         replies = phone.operator_replies
         for m in fresh:
-            if m.kind == "package_info":   # the GM's answer to a registration it applied
+            if m.kind == "package_info":   # the GM applied the registration, or knows better (stale, duplicate)
                 for key in [k for k, e in pending.items() if e[1] < len(arrivals) and arrivals[e[1]].tag == m.get("tag")]:
                     del pending[key]
             elif m.kind in ("accepted", "rejected") and m.get("about") == "register_package":
@@ -205,7 +222,7 @@ class OperatorPhones(LeafSystem):
             arrival = arrivals[index]
             msg_id = phone.next_msg_id + len(out)
             send("register_package", tag=arrival.tag, contents=arrival.contents,
-                 location=arrival.location, destination=arrival.destination)
+                 location=arrival.location, destination=arrival.destination, seen_at=arrival.time)
             pending[msg_id] = (msg_id, index, -1.0, tries + 1)
 
         if logged_in and here:
