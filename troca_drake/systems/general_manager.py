@@ -389,7 +389,7 @@ def initial_state(scenario, config: GMConfig) -> GMState:
 
 class _Reject(Exception):
     """A refused message.  `info_tag`: answer with that package's package_info instead of
-    `rejected` (a stale registration: the sender learns what the registry knows)."""
+    `rejected` (a stale or duplicate registration: the sender learns what the registry knows)."""
 
     def __init__(self, category: str, reason: str, info_tag: int | None = None):
         super().__init__(reason)
