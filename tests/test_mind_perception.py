@@ -117,6 +117,34 @@ def location_tag_seen(fmap, name, pose, side=0, stamp=0.0, package=0):
     return camera(left=dets if side == 0 else [], right=dets if side == 1 else [], stamp=stamp)
 
 
+def test_a_slot_counts_as_viewed_only_with_the_whole_marker_in_the_image():
+    """`_in_frame` against the cameras' own model: wherever it says a package marker would be
+    in the image, turned up to CHECK_INCIDENCE, the geometric detector has every corner inside
+    (seed 11, 1452.6 s: the centre 45 px from the edge at 0.64 m, a corner off it)."""
+    from troca_drake.systems import camera as C
+    params = C.GeometricParams()
+    K_inv = np.linalg.inv(pc._K)
+    facing = np.diag([1.0, -1.0, -1.0])     # upright, its normal (the tag's z) at the camera
+    inside = 0
+    for z in (0.5, 0.64, 1.0, 2.0, 3.5):
+        for u in np.linspace(0.0, pc._IMAGE[0], 65):
+            for v in (20.0, 240.0, 460.0):
+                p_C = z * (K_inv @ np.array([u, v, 1.0]))
+                if not pc._in_frame(p_C):
+                    continue
+                inside += 1
+                for turn in np.radians([-50.0, -25.0, 0.0, 25.0, 50.0]):
+                    c, s = math.cos(turn), math.sin(turn)
+                    R_CT = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ facing
+                    obs = C.tag_observables(np.eye(3), np.zeros(3), pc._K, *pc._IMAGE, R_CT[None], p_C[None],
+                                            np.array([pc._MARKER]), None, occlusion=False)
+                    assert obs.margin_px[0] >= params.image_margin_px, (z, u, v, math.degrees(turn))
+    assert inside > 150
+    # The seed-11 frame is out; beyond 1.5 m the rule is the centre's 40 px, as before.
+    assert not pc._in_frame(0.642 * (K_inv @ np.array([594.8, 338.5, 1.0])))
+    assert pc._in_frame(2.0 * (K_inv @ np.array([pc._IMAGE[0] - 41.0, 240.0, 1.0])))
+
+
 def test_a_location_in_close_view_for_three_frames_is_checked(fmap):
     name = "shelf_1.L1S1"
     gx, gy = fmap.locations[name].grasp[:2]

@@ -70,13 +70,14 @@ VISIT_RADIUS = 1.5         # m, the robot visits the regions within this distanc
 AT_LOCATION = 0.12         # m, a package tag this close to a location's grasp point stands there
 # A location is "checked" when the cameras had it in close view in CHECK_VIEWS frames within
 # CHECK_WINDOW: its own tag detected, and a package standing there would have shown its
-# front tag within CHECK_RANGE, turned at most CHECK_INCIDENCE from the camera, its centre
-# CHECK_MARGIN_PX inside the image, its marker CHECK_WIDTH_PX wide, in clear view past the
-# shelf's boards and lips.  What the cameras did not see there is missing.
+# front tag within CHECK_RANGE, turned at most CHECK_INCIDENCE from the camera, inside the
+# image (`_in_frame`), its marker CHECK_WIDTH_PX wide, in clear view past the shelf's boards
+# and lips.  What the cameras did not see there is missing.
 CHECK_RANGE = 3.5          # m
 CHECK_WIDTH_PX = 14.0      # px, the package marker's narrow side (the cameras decode from 13: MIN_MARKER_SIDE_PX)
 CHECK_INCIDENCE = math.radians(50.0)
-CHECK_MARGIN_PX = 40.0
+CHECK_MARGIN_PX = 40.0     # px, the least room from the predicted centre to the image's edge
+CHECK_EDGE_PX = 16.0       # px, the least room from the marker, turned any way, to the edge
 CHECK_VIEWS = 3
 BODY_MARGIN = 0.10         # m, a line of sight this near a person's or robot's outline is blocked
 # A package tag stands at the location when it lies on the camera's line of sight to where the
@@ -328,8 +329,7 @@ def locations_viewed(camera, pose, fmap: FactoryMap, bodies: tuple = ()) -> tupl
             if cos_incidence < math.cos(CHECK_INCIDENCE) or \
                     _K[0, 0] * _MARKER / dist * cos_incidence < CHECK_WIDTH_PX:
                 continue
-            u, v, _ = _K @ (p_CP / p_CP[2])
-            if min(u, v, _IMAGE[0] - u, _IMAGE[1] - v) < CHECK_MARGIN_PX:
+            if not _in_frame(p_CP):
                 continue
             # The tag and its white border in clear view of the camera past the shelf's boards
             # and lips (the lip of the level above hides it from close by).
@@ -341,6 +341,18 @@ def locations_viewed(camera, pose, fmap: FactoryMap, bodies: tuple = ()) -> tupl
                 continue
             out.setdefault(name, 0)
     return tuple(sorted(out.items()))
+
+
+def _in_frame(p_C: np.ndarray) -> bool:
+    """Would a package marker centred at p_C (camera frame) lie wholly inside the image, with
+    room for the prediction's error?  The cameras read a marker only with all its corners in
+    the image.  Close by, the marker's half-diagonal outgrows CHECK_MARGIN_PX (45 px at 0.64 m):
+    seed 11, 1452.6 s, troca_1 counted shelf_s1.L1S0 empty with its package's centre 42 px
+    from the edge and the marker's corner off it, and filed the package it had just placed as
+    missing."""
+    u, v, _ = _K @ (p_C / p_C[2])
+    reach = max(CHECK_MARGIN_PX, _K[0, 0] * _MARKER / math.sqrt(2.0) / p_C[2] + CHECK_EDGE_PX)
+    return min(u, v, _IMAGE[0] - u, _IMAGE[1] - v) >= reach
 
 
 def _sight_offset(q_pose, p_C: np.ndarray) -> float:
