@@ -347,7 +347,7 @@ def _in_frame(p_C: np.ndarray) -> bool:
     """Would a package marker centred at p_C (camera frame) lie wholly inside the image, with
     room for the prediction's error?  The cameras read a marker only with all its corners in
     the image.  Close by, the marker's half-diagonal outgrows CHECK_MARGIN_PX (45 px at 0.64 m):
-    seed 11, 1452.6 s, troca_1 counted shelf_s1.L1S0 empty with its package's centre 42 px
+    seed 11, 1452.6 s, troca_1 counted shelf_s1.L1S0 empty with its package's centre 43-48 px
     from the edge and the marker's corner off it, and filed the package it had just placed as
     missing."""
     u, v, _ = _K @ (p_C / p_C[2])
