@@ -288,7 +288,7 @@ def test_late_and_repeated_registrations_change_nothing(d):
     assert d.state.packages[300].location == "shelf_1.L2S2" and d.state.counter("created") == created
     assert d.state.rejected_by_reason["stale"] == 1
     assert "seen at a_out" in d.state.journal[-1].detail and "placed it at shelf_1.L2S2" in d.state.journal[-1].detail
-    # Seen there after that (the package came back), or with no time: a registration as ever.
+    # Seen there after that (the package came back): a registration as ever.
     d.step(d.msg(M.register_package, "phone.alice", 300, "bolts", "a_out", "shelf_1.L2S1", seen_at=d.t))
     assert d.state.packages[300].location == "a_out" and d.state.counter("created") == created + 1
 

@@ -120,7 +120,7 @@ def location_tag_seen(fmap, name, pose, side=0, stamp=0.0, package=0):
 def test_a_slot_counts_as_viewed_only_with_the_whole_marker_in_the_image():
     """`_in_frame` against the cameras' own model: wherever it says a package marker would be
     in the image, turned up to CHECK_INCIDENCE, the geometric detector has every corner inside
-    (seed 11, 1452.6 s: the centre 45 px from the edge at 0.64 m, a corner off it)."""
+    (seed 11, 1452.6 s: the centre 43-48 px from the edge at 0.64 m, a corner off it)."""
     from troca_drake.systems import camera as C
     params = C.GeometricParams()
     K_inv = np.linalg.inv(pc._K)
