@@ -49,6 +49,28 @@ def test_a_shorter_run_is_the_start_of_a_longer_one(twin_runs, one_cell_path, tm
     assert early == _messages_before(a.out_dir / "log.mcap", 11.9)
 
 
+def test_the_paper_factory_is_a_prefix_too(tmp_path):
+    """The same on the paper factory: three TROCA minds, walking people, the operators' phones
+    logging in and the GM granting claims.  (Its first arrivals and perturbations come later
+    than 12 s; `phones.absence_schedule` and the other schedules have unit tests of their own.)"""
+    import sqlite3
+    path = Path(__file__).resolve().parents[1] / "scenarios" / "paper_factory.yaml"
+    runs = []
+    for duration in (12, 20):
+        scenario = load_scenario(str(path), overrides=[f"duration={duration}"])
+        runs.append(simulation.run(scenario, out_dir=tmp_path / str(duration), replay=False, progress=False))
+    logs = [_messages_before(r.out_dir / "log.mcap", 11.9) for r in runs]
+    assert len(logs[0]) > 500 and logs[0] == logs[1]
+    journals = []
+    for r in runs:
+        db = sqlite3.connect(f"file:{r.out_dir / 'gm.sqlite'}?mode=ro", uri=True)
+        journals.append(db.execute("select time, kind, actor, subject, detail from journal where time < 11.9").fetchall())
+        db.close()
+    assert journals[0] == journals[1]
+    kinds = {row[1] for row in journals[0]}
+    assert {"login", "claimed"} <= kinds, kinds
+
+
 def test_a_different_seed_still_runs(twin_runs, one_cell_path, tmp_path):
     a, _ = twin_runs
     c = _run(one_cell_path, tmp_path, "seed=7")
