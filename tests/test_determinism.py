@@ -10,8 +10,8 @@ from troca_drake import simulation
 from troca_drake.scenario import load_scenario
 
 
-def _run(one_cell_path, out, *overrides):
-    scenario = load_scenario(str(one_cell_path), overrides=["duration=20", *overrides])
+def _run(path, out, *overrides):
+    scenario = load_scenario(str(path), overrides=["duration=20", *overrides])
     return simulation.run(scenario, out_dir=out, replay=False, progress=False)
 
 
@@ -53,21 +53,14 @@ def test_the_paper_factory_is_a_prefix_too(tmp_path):
     """The same on the paper factory: three TROCA minds, walking people, the operators' phones
     logging in and the GM granting claims.  (Its first arrivals and perturbations come later
     than 12 s; `phones.absence_schedule` and the other schedules have unit tests of their own.)"""
-    import sqlite3
+    from troca_drake.gm_store import read_table
     path = Path(__file__).resolve().parents[1] / "scenarios" / "paper_factory.yaml"
-    runs = []
-    for duration in (12, 20):
-        scenario = load_scenario(str(path), overrides=[f"duration={duration}"])
-        runs.append(simulation.run(scenario, out_dir=tmp_path / str(duration), replay=False, progress=False))
+    runs = [_run(path, tmp_path / "12", "duration=12"), _run(path, tmp_path / "20")]
     logs = [_messages_before(r.out_dir / "log.mcap", 11.9) for r in runs]
     assert len(logs[0]) > 500 and logs[0] == logs[1]
-    journals = []
-    for r in runs:
-        db = sqlite3.connect(f"file:{r.out_dir / 'gm.sqlite'}?mode=ro", uri=True)
-        journals.append(db.execute("select time, kind, actor, subject, detail from journal where time < 11.9").fetchall())
-        db.close()
+    journals = [[row for row in read_table(r.out_dir, "journal") if row["time"] < 11.9] for r in runs]
     assert journals[0] == journals[1]
-    kinds = {row[1] for row in journals[0]}
+    kinds = {row["kind"] for row in journals[0]}
     assert {"login", "claimed"} <= kinds, kinds
 
 
