@@ -328,3 +328,72 @@ def test_a_straight_back_off_the_negotiation_decided_comes_before_a_danger_corre
     _, mid = avoid(inputs, params)
     out, _ = avoid({**inputs, "plan_progress": running}, params, replace(mid, traffic=state))
     assert out["plan"].value.purpose == f"step aside for {PEER}"
+
+
+# ---- giving way at a crossing (multistep.crossing_peer) ------------------------------------
+
+def crossing_inputs(t, me_v, other_xy, other_v, other_name=PEER, request_id=5, my_grants=()):
+    """I stand at HOME (facing east) moving at me_v; the other robot's seen side is a 0.3 m
+    cluster at other_xy moving at other_v, announced by its intent (its priority: request_id)."""
+    from troca_drake.mind.memories import PerceivedObstacle
+    tr = traffic()
+    peer = tr.make_intent(other_name, (*other_xy, math.atan2(other_v[1], other_v[0])), (), created_at=float(request_id),
+                          request_id=request_id, moving=True, heard_at=t)
+    cluster = PerceivedObstacle(other_xy[0], other_xy[1], 0.3, other_v[0], other_v[1], "robot")
+    inputs = inputs_with(t, peers=(peer,), grants=my_grants)
+    p = inputs["percept"].value
+    inputs["percept"] = MemoryObject("Percept", replace(p, vx=me_v[0], vy=me_v[1], obstacles=(cluster,)))
+    return inputs
+
+
+def test_a_robot_driving_into_my_flank_is_given_way_to_until_it_has_gone_by(params):
+    # I drive east at 0.8 m/s; the other comes south at 0.6 m/s, 1.2 m north of my path and
+    # 0.9 m ahead: in about 1 s its seen side would reach my outline.  It has the older request.
+    inputs = crossing_inputs(1.0, (0.8, 0.0), (HOME["x"] + 0.9, HOME["y"] + 1.2), (0.0, -0.6))
+    out, memory = avoid(inputs, params)
+    plan = out["plan"].value
+    assert plan.purpose == f"giving way to {PEER} at a crossing"
+    assert plan.steps[0].param("hold") is True and memory.crossing[0] == PEER
+    # Stopped (my speed now 0) the hold stays while, at the speed I stopped from, I would still hit it.
+    later = crossing_inputs(1.5, (0.0, 0.0), (HOME["x"] + 0.9, HOME["y"] + 0.9), (0.0, -0.6))
+    out, memory = avoid(later, params, memory)
+    assert out["plan"].value.purpose == f"giving way to {PEER} at a crossing"
+    # It has crossed my path and drives on south, away: the hold ends and the errand goes on.
+    gone = crossing_inputs(4.0, (0.0, 0.0), (HOME["x"] + 0.9, HOME["y"] - 2.5), (0.0, -0.6))
+    out, memory = avoid(gone, params, memory)
+    assert out["plan"] is None and memory.crossing == ()
+
+
+def test_the_robot_with_the_right_of_way_drives_on_at_a_crossing(params):
+    # The same crossing, but my request is older (3 < 5): the other gives way, I do not stop.
+    mine = (Grant(3, 201, "a_out", "b_in"),)
+    inputs = crossing_inputs(1.0, (0.8, 0.0), (HOME["x"] + 0.9, HOME["y"] + 1.2), (0.0, -0.6), my_grants=mine)
+    tr = traffic()
+    me = ms.my_intent(inputs["percept"].value, None, ROBOT)
+    assert tr.priority_wins(me, inputs["percept"].value.peers[0])
+    out, memory = avoid(inputs, params)
+    assert (out["plan"] is None or "crossing" not in out["plan"].value.purpose) and memory.crossing == ()
+
+
+@pytest.mark.parametrize("other_xy, other_v", [
+    ((HOME["x"] + 2.5, HOME["y"] + 1.1), (-0.8, 0.0)),   # passing the other way, 1.1 m to the side
+    ((HOME["x"] + 1.5, HOME["y"] + 0.9), (0.8, 0.0)),    # driving beside me the same way
+    ((HOME["x"] + 0.9, HOME["y"] - 1.2), (0.0, -0.6)),   # driving away from my path
+    ((HOME["x"] + 0.9, HOME["y"] + 1.2), (0.0, -0.05)),  # standing (the negotiation's case)
+])
+def test_passing_side_by_side_or_driving_away_is_no_crossing(params, other_xy, other_v):
+    inputs = crossing_inputs(1.0, (0.8, 0.0), other_xy, other_v)
+    p = inputs["percept"].value
+    assert ms.crossing_peer(p, ms.my_intent(p, None, ROBOT), (p.vx, p.vy)) is None
+
+
+def test_a_crossing_hold_is_given_up_after_its_longest_wait(params):
+    inputs = crossing_inputs(1.0, (0.8, 0.0), (HOME["x"] + 0.9, HOME["y"] + 1.2), (0.0, -0.6))
+    _, memory = avoid(inputs, params)
+    stuck = crossing_inputs(1.0 + ms.CROSS_MAX_HOLD + 0.1, (0.0, 0.0), (HOME["x"] + 0.9, HOME["y"] + 1.2), (0.0, -0.6))
+    out, memory = avoid(stuck, params, memory)
+    assert out["plan"] is None or "crossing" not in out["plan"].value.purpose
+    # Not taken up again for the same robot while the threat lasts.
+    again = replace(stuck["percept"].value, time=stuck["percept"].value.time + 0.2)
+    out, memory = avoid({**stuck, "percept": MemoryObject("Percept", again)}, params, memory)
+    assert out["plan"] is None or "crossing" not in out["plan"].value.purpose

@@ -75,6 +75,14 @@ CLEAR_MARGIN = 0.3            # m, resume only once the human is this much farth
 # base brakes, and the base needs a moment to stop.
 HUMAN_LOOKAHEAD = 0.5         # s
 TURNING_RATE = 0.05           # rad/s, yaw rate above which the stop also looks at the turning outline
+# Giving way at a crossing (crossing_peer): another robot within CROSS_RANGE, moving, whose
+# seen side would come within CROSS_GAP of my outline within CROSS_HORIZON s.
+CROSS_RANGE = 3.0             # m
+CROSS_MOVING = 0.15           # m/s
+CROSS_HORIZON = 1.5           # s
+CROSS_SAMPLES = 15
+CROSS_GAP = 0.15              # m
+CROSS_MAX_HOLD = 6.0          # s: then the negotiation's rules take over (a peer that stopped in my way)
 TURN_SAMPLES = 5              # outline poses checked over the look-ahead of a turn
 SWEEP_STEP = math.radians(5)  # rad between the outline poses checked over a turn about to be made
 CLEARANCE = geo.FOOTPRINT_RADIUS + 0.15   # m, AvoidCollision keeps obstacle points this far from the centre
@@ -133,6 +141,7 @@ class MultistepMemory:
     retreated_at: float = -1.0    # AvoidCollision: when it last made way for a person
     correct_since: float = -1.0   # AvoidCollision: when the current danger correction began
     held_at: tuple = ()           # AvoidCollision: (x, y) where a correction was held and given up
+    crossing: tuple = ()          # AvoidCollision: (peer, since, my vx, my vy) while giving way at a crossing
 
 
 def number_plan(plan_id: int, requester: str, steps: list[PlanStep], activation: float, purpose: str) -> Plan:
@@ -534,6 +543,48 @@ def human_too_close(p: Percept, security_distance: float) -> bool:
     return False
 
 
+def crossing_gap(p: Percept, o, v_me: tuple[float, float]) -> tuple[float, float]:
+    """(gap now, smallest gap within CROSS_HORIZON s): my outline against obstacle `o`'s
+    cluster, both carried on at their velocities (mine `v_me`).  The cluster is the side of
+    the other body the lasers see, the side that would touch."""
+    k = np.linspace(0.0, CROSS_HORIZON, CROSS_SAMPLES + 1)
+    rel = np.stack([o.x + (o.vx - v_me[0]) * k, o.y + (o.vy - v_me[1]) * k], axis=1)
+    gaps = geo.outline_distance(rel, p.pose) - o.radius
+    return float(gaps[0]), float(gaps.min())
+
+
+def crossing_peer(p: Percept, me, v_me: tuple[float, float], only: str | None = None) -> str | None:
+    """The moving robot I would run into within CROSS_HORIZON s, both of us carrying on, and
+    that goes first (``traffic.priority_wins``): I give way to it.  `only`: that peer alone.
+
+    The negotiation leaves crossings alone (waiting for every crossing within its horizon
+    kept the fleet standing), and a protective field looks only where its robot drives:
+    one robot driving into another's flank is stopped by neither (paper_factory seed 19 with
+    System 1 at 5 Hz, 1441.4 s).  This looks only CROSS_HORIZON ahead, at footprints, so
+    robots passing side by side or driving away are no crossing."""
+    from troca_drake.mind import traffic
+    for o in p.obstacles:
+        if o.kind != "robot" or math.hypot(o.vx, o.vy) < CROSS_MOVING:
+            continue
+        if math.hypot(o.x - p.x, o.y - p.y) > CROSS_RANGE:
+            continue
+        peer = min(p.peers, key=lambda q: math.hypot(q.x - o.x, q.y - o.y), default=None)
+        if peer is None or (only is not None and peer.name != only) or traffic.priority_wins(me, peer):
+            continue
+        now, soonest = crossing_gap(p, o, v_me)
+        if soonest < CROSS_GAP and soonest < now - 0.05:
+            return peer.name
+    return None
+
+
+def crossing_hold(memory: MultistepMemory, p: Percept, peer: str, errand) -> MultistepMemory:
+    """AvoidCollision's plan while it gives way to `peer` at a crossing: stand still."""
+    hold = PlanStep("MoveToLocation", (("hold", True), ("label", f"giving way to {peer}")), termination=("never",))
+    plan, memory = new_plan(memory, "AvoidCollision", [hold], TRAFFIC_ACTIVATION,
+                            f"giving way to {peer} at a crossing", origin=(p.x, p.y))
+    return replace(memory, extra=("crossing", errand), note=f"crossing {peer}")
+
+
 def step_goal(plan: Plan, k: int) -> tuple[float, float, float] | None:
     """The (x, y, theta) of `plan`'s step k if it drives the base somewhere, else None."""
     if not 0 <= k < len(plan.steps) or plan.steps[k].behavior != "MoveToLocation":
@@ -726,9 +777,28 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
             plan, memory = new_plan(memory, me, [step], 1.0, "keeping clear of an obstacle", origin=(p.x, p.y))
             return write(plan, 1.0), replace(memory, extra=("correct", errand), note="obstacle",
                                              correct_since=p.time, held_at=())
+    # A robot about to run into my flank or I into its: the one without the right of way
+    # stops until the other has gone by (crossing_peer), at most CROSS_MAX_HOLD s.
+    if params.robot and not backing:
+        me_now = my_intent(p, errand, params.robot)
+        held = memory.crossing
+        if held:
+            # Judged at the speed I stopped from: stopped, I would run into nobody.
+            if crossing_peer(p, me_now, (held[2], held[3]), only=held[0]) is None:
+                memory, held = replace(memory, crossing=()), ()
+            elif p.time - held[1] < CROSS_MAX_HOLD:
+                if memory.note != f"crossing {held[0]}" or memory.plan is None:
+                    memory = crossing_hold(memory, p, held[0], errand)
+                return write(memory.plan, TRAFFIC_ACTIVATION), memory
+        if not held:
+            peer = crossing_peer(p, me_now, (p.vx, p.vy))
+            if peer is not None:
+                memory = replace(crossing_hold(memory, p, peer, errand), crossing=(peer, p.time, p.vx, p.vy))
+                return write(memory.plan, TRAFFIC_ACTIVATION), memory
     # Other robots: wait, or step aside, as the negotiation decided (below the safety stops).
-    # Crossing paths are left to the protective fields and the danger correction: waiting
-    # for every crossing within the horizon kept the fleet standing (paper_factory, 600 s).
+    # Crossing paths are left to the guard above, the protective fields and the danger
+    # correction: waiting for every crossing within the horizon kept the fleet standing
+    # (paper_factory, 600 s).
     if decision is not None and decision.action == "detour":
         # Round a robot that stands on the way, to the errand's next waypoint (the errand goes on from there).
         key = ("traffic", decision.action, decision.peer, decision.target)
