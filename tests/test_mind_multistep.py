@@ -740,3 +740,19 @@ def test_exploration_codelet_as_a_leaf_system(explorer):
                               "curiosity_drive": drive_memory("Curiosity", 0.8)}, t=0.1)
     plan = explorer.GetOutputPort("plan").Eval(ctx).value
     assert (plan.steps[-1].param("x"), plan.steps[-1].param("y")) == pytest.approx((4.5, 6.5))
+
+
+def test_the_human_care_stop_looks_one_mind_period_farther_at_a_slower_rate():
+    """A person unseen for one period more is one period's closing nearer: at 1.0 m/s
+    towards a person 1.55 m off, 10 Hz looks 0.5 s ahead (1.05 m: drive on), 5 Hz 0.6 s (0.95 m: stop)."""
+    person = PerceivedObstacle(x=0.445 + 0.25 + 1.55, y=0.0, radius=0.25, kind="human")
+    towards = Percept(obstacles=(person,), closest_human_distance=1.55, vx=1.0)
+    assert ms.human_lookahead(0.1) == pytest.approx(0.5) and ms.human_lookahead(0.2) == pytest.approx(0.6)
+    assert not ms.human_too_close(towards, ms.SECURITY_DISTANCE, ms.human_lookahead(0.1))
+    assert ms.human_too_close(towards, ms.SECURITY_DISTANCE, ms.human_lookahead(0.2))
+    for period, stops in ((0.1, False), (0.2, True)):
+        params = ms.AvoidParams(ms.SECURITY_DISTANCE, period=period)
+        out, _ = ms.avoid_collision_proc({**CALM, "percept": MemoryObject("Percept", towards)},
+                                         ms.AvoidCollisionCodelet.memory, params)
+        held = out["plan"] is not None and out["plan"].value.steps[0].param("hold") is True
+        assert held == stops

@@ -187,7 +187,7 @@ class DriveConfig:
 
 @dc.dataclass
 class Mind:
-    period: float = 0.1            # s, System 1 codelets (sensory to motor)
+    period: float = 0.2            # s, System 1 codelets (sensory to motor)
     slow_period: float = 0.5       # s, the slowly changing needs (energy, curiosity...) and errands (charge, explore)
     security_distance: float = 1.0 # m, HumanCare: the robot stops while a person is this close
     system2: bool = True           # System 2 (Soar planning) makes the multistep codelets' plans

@@ -11,11 +11,11 @@ controller).  The flow (DESIGN.md, "The mind"):
   PlanRequest -> System 2 (attention, map, Soar planning, consciousness, 1 Hz)
       -> the Global Workspace broadcast -> the multistep codelets' global inputs
 
-Pipelining.  The System 1 codelets run every ``mind.period`` (10 Hz; the
+Pipelining.  The System 1 codelets run every ``mind.period`` (5 Hz; the
 slowly changing needs and errands every ``mind.slow_period``), and outputs come from
 state, so each stage sees what the stage before wrote in an earlier update.
 The stages are offset by one plant step, in flow order, so a sensation
-reaches the motors within the same 0.1 s period instead of eight later.  The
+reaches the motors within the same period instead of eight later.  The
 scenario's ``mind`` section sets the period, the security distance and each
 drive's priority and urgency threshold.
 
@@ -186,7 +186,7 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
         return replace(cls.memory, system2=s2)
     multistep = {
         "AvoidCollision": add(AvoidCollisionCodelet(
-            robot, params=AvoidParams(scenario.mind.security_distance, grid, TRAFFIC, robot, fmap.grid),
+            robot, params=AvoidParams(scenario.mind.security_distance, grid, TRAFFIC, robot, fmap.grid, period),
             period=period, offset=stage(3))),
         "GoToEnergySpot": add(GoToEnergySpotCodelet(robot, fmap, grid, memory=with_system2(GoToEnergySpotCodelet),
                                                     period=slow, offset=stage(3))),

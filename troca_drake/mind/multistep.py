@@ -73,7 +73,15 @@ CLEAR_MARGIN = 0.3            # m, resume only once the human is this much farth
 # The stop comes this long before a person would reach the security distance at the
 # present closing speed: a laser scan, a mind cycle and a driver tick pass before the
 # base brakes, and the base needs a moment to stop.
-HUMAN_LOOKAHEAD = 0.5         # s
+HUMAN_REACTION = 0.4          # s: the stop's look-ahead beyond one mind period (a person unseen that long)
+
+
+def human_lookahead(period: float) -> float:
+    """How far ahead (s) the human-care stop looks, with System 1 running every `period` s."""
+    return HUMAN_REACTION + period
+
+
+HUMAN_LOOKAHEAD = human_lookahead(SYSTEM1_PERIOD)
 TURNING_RATE = 0.05           # rad/s, yaw rate above which the stop also looks at the turning outline
 # Giving way at a crossing (crossing_peer): another robot within CROSS_RANGE, moving, whose
 # seen side would come within CROSS_GAP of my outline within CROSS_HORIZON s.
@@ -464,6 +472,7 @@ class AvoidParams:
     traffic: object = None
     robot: str = ""
     static: object = None      # the uninflated map of static structure (corrections keep off it)
+    period: float = SYSTEM1_PERIOD   # s, System 1's (the human-care stop looks one period farther)
 
 
 def my_intent(p: Percept, plan: Plan | None, robot: str):
@@ -513,9 +522,9 @@ def keeps_off_structure(static, here, target, radius: float = CLEARANCE) -> bool
     return nearest(target) >= min(nearest(here), radius) - 1e-9
 
 
-def human_too_close(p: Percept, security_distance: float) -> bool:
+def human_too_close(p: Percept, security_distance: float, lookahead: float = HUMAN_LOOKAHEAD) -> bool:
     """Whether a perceived person is within the security distance of the robot's outline,
-    or would be within HUMAN_LOOKAHEAD s at the speed robot and person close in on each other,
+    or would be within `lookahead` s at the speed robot and person close in on each other,
     or as the robot turns: a turn in place swings the corners of its outline out by up to
     FOOTPRINT_RADIUS - BASE_WIDTH / 2 (0.24 m on a MiR100) with no closing speed at all."""
     if p.closest_human_distance <= security_distance:
@@ -529,12 +538,12 @@ def human_too_close(p: Percept, security_distance: float) -> bool:
         if d < 1e-9:
             return True
         closing = ((p.vx - o.vx) * (o.x - p.x) + (p.vy - o.vy) * (o.y - p.y)) / d
-        if gap - max(0.0, closing) * HUMAN_LOOKAHEAD <= security_distance:
+        if gap - max(0.0, closing) * lookahead <= security_distance:
             return True
-        if turning and gap - HUMAN_LOOKAHEAD * (abs(p.omega) * geo.FOOTPRINT_RADIUS
-                                                + math.hypot(p.vx - o.vx, p.vy - o.vy)) <= security_distance:
+        if turning and gap - lookahead * (abs(p.omega) * geo.FOOTPRINT_RADIUS
+                                          + math.hypot(p.vx - o.vx, p.vy - o.vy)) <= security_distance:
             # The outline over the look-ahead, the turn and both motions carried on.
-            s = HUMAN_LOOKAHEAD * np.arange(1, TURN_SAMPLES + 1) / TURN_SAMPLES
+            s = lookahead * np.arange(1, TURN_SAMPLES + 1) / TURN_SAMPLES
             for k in s:
                 ahead = (p.x + p.vx * k, p.y + p.vy * k, p.theta + p.omega * k)
                 person = ((o.x + o.vx * k, o.y + o.vy * k),)
@@ -710,7 +719,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
     executing = inputs.get("executive_plan")
     goal = move_goal(executing.value if isinstance(executing, MemoryObject) and isinstance(executing.value, Plan)
                      else None, inputs.get("plan_progress"))
-    near_human = drive_urgent(human) or human_too_close(p, security_distance) \
+    near_human = drive_urgent(human) or human_too_close(p, security_distance, human_lookahead(params.period)) \
         or (goal is not None and turn_sweeps_near_human(p, goal, security_distance))
     if near_human or (mode == "hold" and status == RUNNING_PLAN):
         # A retreat's move stops too when a person comes near while it drives or turns.

@@ -50,7 +50,9 @@ from troca_drake.mind.memory import MemoryObject
 
 HOLDS, PENDING, BROKEN = "holds", "pending", "broken"
 PROGRESS_MEMORY = 32      # plans remembered (their multistep codelets read how they ended)
-SYSTEM1_PERIOD = 0.1      # s, DESIGN.md: sensory and System 1 codelets at 10 Hz
+# s: sensory and System 1 codelets at 5 Hz (DESIGN.md suggests 10 Hz, CST's default is 300 ms;
+# docs/architecture.md says why 5 Hz).
+SYSTEM1_PERIOD = 0.2
 
 
 def condition_status(condition: tuple, percept: Percept, step_since: float = 0.0) -> tuple[str, str]:
