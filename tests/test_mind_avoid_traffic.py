@@ -384,7 +384,7 @@ def test_the_robot_with_the_right_of_way_drives_on_at_a_crossing(params):
 def test_passing_side_by_side_or_driving_away_is_no_crossing(params, other_xy, other_v):
     inputs = crossing_inputs(1.0, (0.8, 0.0), other_xy, other_v)
     p = inputs["percept"].value
-    assert ms.crossing_peer(p, ms.my_intent(p, None, ROBOT), (p.vx, p.vy)) is None
+    assert ms.crossing_peer(p, ROBOT, (p.vx, p.vy)) is None
 
 
 def test_a_crossing_hold_is_given_up_after_its_longest_wait(params):

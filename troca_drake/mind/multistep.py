@@ -562,9 +562,9 @@ def crossing_gap(p: Percept, o, v_me: tuple[float, float]) -> tuple[float, float
     return float(gaps[0]), float(gaps.min())
 
 
-def crossing_peer(p: Percept, me, v_me: tuple[float, float], only: str | None = None) -> str | None:
-    """The moving robot I would run into within CROSS_HORIZON s, both of us carrying on, and
-    that goes first (``traffic.priority_wins``): I give way to it.  `only`: that peer alone.
+def crossing_peer(p: Percept, robot: str, v_me: tuple[float, float], only: str | None = None) -> str | None:
+    """The moving robot I (`robot`) would run into within CROSS_HORIZON s, both of us carrying
+    on, and that goes first (``traffic.priority_wins``): I give way to it.  `only`: that peer alone.
 
     The negotiation leaves crossings alone (waiting for every crossing within its horizon
     kept the fleet standing), and a protective field looks only where its robot drives:
@@ -572,13 +572,18 @@ def crossing_peer(p: Percept, me, v_me: tuple[float, float], only: str | None = 
     System 1 at 5 Hz, 1441.4 s).  This looks only CROSS_HORIZON ahead, at footprints, so
     robots passing side by side or driving away are no crossing."""
     from troca_drake.mind import traffic
+    me = None
     for o in p.obstacles:
         if o.kind != "robot" or math.hypot(o.vx, o.vy) < CROSS_MOVING:
             continue
         if math.hypot(o.x - p.x, o.y - p.y) > CROSS_RANGE:
             continue
         peer = min(p.peers, key=lambda q: math.hypot(q.x - o.x, q.y - o.y), default=None)
-        if peer is None or (only is not None and peer.name != only) or traffic.priority_wins(me, peer):
+        if peer is None or (only is not None and peer.name != only):
+            continue
+        # The right of way reads only the request's priority key, not the path: no plan needed.
+        me = me or my_intent(p, None, robot)
+        if traffic.priority_wins(me, peer):
             continue
         now, soonest = crossing_gap(p, o, v_me)
         if soonest < CROSS_GAP and soonest < now - 0.05:
@@ -789,18 +794,17 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
     # A robot about to run into my flank or I into its: the one without the right of way
     # stops until the other has gone by (crossing_peer), at most CROSS_MAX_HOLD s.
     if params.robot and not backing:
-        me_now = my_intent(p, errand, params.robot)
         held = memory.crossing
         if held:
             # Judged at the speed I stopped from: stopped, I would run into nobody.
-            if crossing_peer(p, me_now, (held[2], held[3]), only=held[0]) is None:
+            if crossing_peer(p, params.robot, (held[2], held[3]), only=held[0]) is None:
                 memory, held = replace(memory, crossing=()), ()
             elif p.time - held[1] < CROSS_MAX_HOLD:
                 if memory.note != f"crossing {held[0]}" or memory.plan is None:
                     memory = crossing_hold(memory, p, held[0], errand)
                 return write(memory.plan, TRAFFIC_ACTIVATION), memory
         if not held:
-            peer = crossing_peer(p, me_now, (p.vx, p.vy))
+            peer = crossing_peer(p, params.robot, (p.vx, p.vy))
             if peer is not None:
                 memory = replace(crossing_hold(memory, p, peer, errand), crossing=(peer, p.time, p.vx, p.vy))
                 return write(memory.plan, TRAFFIC_ACTIVATION), memory
