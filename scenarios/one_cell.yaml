@@ -5,7 +5,7 @@
 name: one_cell
 seed: 1
 duration: 60.0
-time_step: 0.01
+time_step: 0.02
 controller: scripted
 
 floor:

@@ -8,6 +8,7 @@ import pytest
 
 from troca_drake import interfaces as itf
 from troca_drake import robot_geometry as geo
+from troca_drake.scenario import Scenario
 from troca_drake.systems import arm_driver as ad
 from troca_drake.systems import ur5_kinematics as kin
 
@@ -188,7 +189,7 @@ def test_leaf_system_ports_and_one_update():
     assert not np.allclose(driver.GetOutputPort("desired_state").Eval(ctx)[:6], kin.Q_HOME)
 
 
-def _closed_loop(gravity: bool):
+def _closed_loop(gravity: bool, time_step: float = Scenario.time_step):
     from pydrake.math import RigidTransform
     from pydrake.multibody.parsing import Parser
     from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
@@ -198,7 +199,7 @@ def _closed_loop(gravity: bool):
 
     builder = DiagramBuilder()
     plant, _ = AddMultibodyPlant(
-        MultibodyPlantConfig(time_step=0.01, discrete_contact_approximation="sap"), builder)
+        MultibodyPlantConfig(time_step=time_step, discrete_contact_approximation="sap"), builder)
     arm = Parser(plant).AddModels(URDF)[0]
     # The world stands in for the robot base frame B.
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base_link", arm),
@@ -250,9 +251,10 @@ def _closed_loop(gravity: bool):
     return run
 
 
-@pytest.fixture(scope="module")
-def closed_loop():
-    return _closed_loop(gravity=False)
+# The shipped plant step, and the 0.01 s the gains were first checked at.
+@pytest.fixture(scope="module", params=sorted({0.01, Scenario.time_step}))
+def closed_loop(request):
+    return _closed_loop(gravity=False, time_step=request.param)
 
 
 def test_closed_loop_pick_succeeds_and_reaches_the_grasp_point(closed_loop):

@@ -10,6 +10,7 @@ from pydrake.systems.analysis import Simulator
 
 from troca_drake import robot_geometry as geo
 from troca_drake.interfaces import FAILED, RUNNING, SUCCEEDED, ActionFeedback, MoveToPosition
+from troca_drake.scenario import Scenario
 from troca_drake.systems import base_driver as bd
 from troca_drake.systems.robot import wrap_angle
 
@@ -308,7 +309,7 @@ def test_leaf_odometry_follows_base_state_input():
 # ---------------------------------------------------------------- closed loop on the MiR100 plant
 
 
-def _closed_loop(pose=START):
+def _closed_loop(pose=START, time_step=Scenario.time_step):
     from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
     from pydrake.systems.framework import DiagramBuilder
 
@@ -317,7 +318,7 @@ def _closed_loop(pose=START):
 
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(
-        MultibodyPlantConfig(time_step=0.01, discrete_contact_approximation="sap"), builder)
+        MultibodyPlantConfig(time_step=time_step, discrete_contact_approximation="sap"), builder)
     handles = add_robot(plant, "r", pose)
     set_arm_default(plant, handles, Q_HOME)
     plant.Finalize()
@@ -365,9 +366,10 @@ def _assert_at(base, goal):
     assert abs(wrap_angle(b[2] - goal[2])) <= geo.MOVE_YAW_TOLERANCE
 
 
-@pytest.fixture(scope="module")
-def loop():
-    return _closed_loop()
+# The shipped plant step, and the 0.01 s the gains were first checked at.
+@pytest.fixture(scope="module", params=sorted({0.01, Scenario.time_step}))
+def loop(request):
+    return _closed_loop(time_step=request.param)
 
 
 def test_closed_loop_reaches_goals_and_reports_success(loop):

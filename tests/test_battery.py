@@ -107,7 +107,7 @@ def test_leaf_system_ports_update_and_outputs():
     assert all(system.get_output_port(i).size() == 1 for i in range(3))
 
     arm = np.zeros(12)
-    arm[6] = 1.0  # shoulder pan moving
+    arm[0] = 0.5 * DT  # the shoulder pan turned at 0.5 rad/s since the last update (at q = 0)
     ctx = make_context(system, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0], arm)
     assert system.GetOutputPort("battery").Eval(ctx)[0] == pytest.approx(0.8)
     update = system.EvalUniquePeriodicDiscreteUpdate(ctx)
@@ -123,6 +123,37 @@ def test_leaf_system_ports_update_and_outputs():
     ctx.SetDiscreteState(system.EvalUniquePeriodicDiscreteUpdate(ctx))
     assert system.GetOutputPort("docked").Eval(ctx)[0] == 1.0
     assert system.GetOutputPort("battery").Eval(ctx)[0] > soc_before
+
+
+def test_the_arm_draws_by_how_far_it_moved_not_by_its_velocity_at_the_sample():
+    """The 10 Hz set-points make the arm surge and settle within each tenth of a second:
+    the velocity at the sample says little about the period behind it."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    def arm_energy(q_of_t, v_at_samples):
+        builder = DiagramBuilder()
+        battery = builder.AddSystem(Battery(PARAMS, initial_soc=0.9, docks=[], period=DT))
+        times = np.arange(0.0, 10.0 + DT / 2, DT)
+        # Positions follow q_of_t; the velocity half of the state is v_at_samples, whatever q does.
+        values = np.array([np.concatenate([np.full(6, q_of_t(t)), np.full(6, v_at_samples)]) for t in times]).T
+        source = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(times, values)))
+        builder.Connect(source.get_output_port(), battery.get_input_port(1))
+        builder.ExportInput(battery.get_input_port(0), "base")
+        diagram = builder.Build()
+        ctx = diagram.CreateDefaultContext()
+        diagram.get_input_port(0).FixValue(ctx, np.zeros(6))
+        sim = Simulator(diagram, ctx)
+        sim.Initialize()
+        sim.AdvanceTo(10.0)
+        used = battery.GetOutputPort("energy_used").Eval(battery.GetMyContextFromRoot(ctx))[0]
+        return used - PARAMS.idle_power_w * DT * 100
+
+    # Parked, with a velocity reading at every sample: no arm power.
+    assert arm_energy(lambda t: 1.0, 0.5) == pytest.approx(0.0, abs=1e-6)
+    # Turning at 0.1 rad/s per joint, read at rest: arm power for the 99 periods after the first update.
+    assert arm_energy(lambda t: 0.1 * t, 0.0) == pytest.approx(PARAMS.arm_power_w * DT * 99, rel=1e-6)
 
 
 def test_simulator_run_with_constant_inputs_drains_as_predicted():

@@ -6,7 +6,8 @@ import pytest
 
 from troca_drake import factory
 from troca_drake.interfaces import COMMAND_PORTS, SENSOR_PORTS, DisplayText
-from troca_drake.mind.agent import MONITOR_PORTS, troca_agent
+from troca_drake.mind.agent import MONITOR_PORTS, STAGE_STEP, troca_agent
+from troca_drake.mind.codelet import Codelet
 
 # Names that would mean the mind reads the simulator's truth instead of its senses.
 GROUND_TRUTH_WORDS = ("state", "pose", "position", "velocit", "body", "query", "custody", "contact", "truth")
@@ -79,3 +80,20 @@ def test_in_the_factory_every_agent_input_is_fed_by_a_robot_interface_output(one
     # and the agent's commands drive the robot's command inputs
     for name in ("move_to_position", "arm_command", "outbox", "display_text"):
         assert f.robots[robot].command_sources[name].get_system() is agent
+
+
+def test_the_stages_keep_their_offsets_whatever_the_plant_step(one_cell):
+    """A coarser plant step must not slow the lasers-to-motors path the human-care look-ahead counts on."""
+    from dataclasses import replace
+
+    def timing(time_step):
+        scenario = replace(one_cell, time_step=time_step)
+        agent = troca_agent(scenario, 0, factory.known_map(scenario), factory.static_map(scenario))
+        return {s.get_name(): (s.period, s.offset) for s in agent.GetSystems() if isinstance(s, Codelet)}
+
+    fine, coarse = timing(0.01), timing(0.02)
+    assert fine == coarse
+    robot = one_cell.robots[0].name
+    assert fine[f"{robot}.PerceptionCodelet"][1] == pytest.approx(STAGE_STEP)
+    motors = [offset for name, (_, offset) in fine.items() if name.endswith("MotorCodelet")]
+    assert motors and max(motors) == pytest.approx(8 * STAGE_STEP)

@@ -52,6 +52,17 @@ FAST_DRIVES = ("HumanCare", "DangerAvoidance", "Transportation")   # at the full
 # way holds only while the other is really in its way (a 4 m horizon kept the fleet waiting).
 TRAFFIC = TrafficParams(horizon=2.5, hold_margin=0.05, pass_clearance=0.05)
 # Plan container slots: AvoidCollision first, so it wins an evaluation tie.
+# The stages of one mind period are this far apart (docs/mind.md), whatever the plant step:
+# a sensation reaches the motors 8 stages after it is read, and the human-care look-ahead
+# (multistep.human_lookahead) counts on that latency.
+STAGE_STEP = 0.01   # s
+
+
+def stage_step(period: float) -> float:
+    """The time between two stages of a mind running every `period` s."""
+    return min(STAGE_STEP, period / 10)
+
+
 PLAN_SLOTS = ("AvoidCollision", "GoToEnergySpot", "ProvideTransportation", "Exploration")
 MOTOR_MEMORY = {"MIR100": ("MoveToLocation",), "UR5": ("Pick", "Place"), "Socket": ("Communication",),
                 "Display": ("DisplayWriting",)}
@@ -104,7 +115,7 @@ def add_system2(b: DiagramBuilder, robot: str, scenario, index: int, fmap: Facto
     from troca_drake.mind.system2 import codelets as s2
     battery = scenario.robots[index].battery
     per_m = s2.energy_per_metre(battery.idle_power_w, s2.DRIVE_POWER_W, battery.capacity_wh)
-    step = min(scenario.time_step, scenario.mind.period / 10)
+    step = stage_step(scenario.mind.period)
     # Offsets inside the second, after System 1's multistep codelets have written their requests.
     request = b.AddSystem(s2.PlanRequestAttentionCodelet(robot, offset=5 * step))
     saliency = b.AddSystem(s2.SaliencyAttentionCodelet(robot, offset=5 * step))
@@ -136,7 +147,7 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
     # safety path (lasers -> Perception -> HumanCare / DangerAvoidance -> AvoidCollision ->
     # ActivityTracking -> actions -> motors) keeps the full rate.
     slow = max(period, scenario.mind.slow_period)
-    step = min(scenario.time_step, period / 10)
+    step = stage_step(period)
 
     def stage(k: int) -> float:
         return k * step

@@ -138,6 +138,7 @@ class Codelet(LeafSystem):
         self.memory = cls.memory if memory is _UNSET else memory
         self.params = cls.params if params is _UNSET else params
         self.period = float(cls.period if period is None else period)
+        self.offset = float(offset)
         self.threshold = float(cls.threshold if threshold is None else threshold)
         self.clock = bool(cls.clock if clock is None else clock)
         self.skip_unchanged = bool(cls.skip_unchanged if skip_unchanged is None else skip_unchanged)
@@ -161,7 +162,7 @@ class Codelet(LeafSystem):
         for key, index in self._outputs.items():
             self.DeclareStateOutputPort(key, index)
         self.DeclareStateOutputPort("activation", self._activation)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, offset, self._update)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, self.offset, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)   # for tests: System.ExecuteForcedEvents runs one cycle now
 
     def _check(self):

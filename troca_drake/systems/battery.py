@@ -20,9 +20,14 @@ Choices, and why:
   draw too (absolute value): the MiR100 does not regenerate.
 - Rolling resistance uses the mean wheel ground speed of a differential drive,
   ``max(|v|, |omega| * track / 2)``, so turning in place costs friction as well.
-- The arm draws ``arm_power_w`` whenever the norm of its joint velocities
-  exceeds ``arm_speed_threshold`` (rad/s): servo power of a UR5 barely depends on
-  speed, and a threshold keeps parked-arm jitter from draining the battery.
+- The arm draws ``arm_power_w`` whenever its mean joint speed over the battery's
+  period, ``|q - q_prev| / dt``, exceeds ``arm_speed_threshold`` (rad/s): servo power
+  of a UR5 barely depends on speed, and a threshold keeps parked-arm jitter from
+  draining the battery.  The mean, not the velocity at the sample: the arm driver's
+  10 Hz set-points make the arm surge and settle within each tenth of a second, so
+  an instant's velocity said "parked" or "moving" by where the sample fell in that
+  cycle, and that moved with the plant step (0.01 s: 8 s of arm power in 120 s of
+  the paper factory; 0.02 s: 31 s).
 - Docked, the charger supplies the robot's load first and the rest, up to
   ``charge_power_w``, fills the battery until it is full (Open-RMF's linear,
   constant-current charge).  Away from a dock an empty battery stays empty.
@@ -82,7 +87,7 @@ class BatteryParams:
     charge_power_w: float = 320.0           # W the dock delivers
     drive_efficiency: float = 0.8           # mechanical W out per electrical W in
     wheel_track: float = WHEEL_TRACK        # m, for the turning-in-place friction term
-    arm_speed_threshold: float = 0.01       # rad/s, norm of joint velocities above which the arm draws
+    arm_speed_threshold: float = 0.01       # rad/s, mean joint speed over a period above which the arm draws
 
     @property
     def capacity_j(self) -> float:
@@ -173,9 +178,10 @@ class Battery(LeafSystem):
     `docks` are the robot-side dock poses (x, y, yaw in radians; a scenario
     charger's ``pose`` gives yaw in degrees).  Discrete state groups: ``soc``
     [1], ``energy_used`` [1] (J), ``docked`` [1] and ``aux`` [vx_prev, vy_prev,
-    wz_prev, charged_j] (charged_j: J delivered by docks since t=0, for metrics).
-    An initialization event seeds the previous velocity and the dock contact from
-    the inputs, so a robot that starts moving pays no phantom acceleration.
+    wz_prev, charged_j] (charged_j: J delivered by docks since t=0, for metrics) and
+    ``arm_prev`` [6], the arm's joint positions at the last update.  An initialization
+    event seeds the previous velocity, arm positions and dock contact from the inputs,
+    so a robot that starts moving pays no phantom acceleration or arm motion.
     """
 
     def __init__(self, params: BatteryParams, initial_soc: float,
@@ -194,6 +200,7 @@ class Battery(LeafSystem):
         self._energy = self.DeclareDiscreteState(np.zeros(1))
         self._docked = self.DeclareDiscreteState(np.zeros(1))
         self._aux = self.DeclareDiscreteState(np.zeros(4))
+        self._arm_prev = self.DeclareDiscreteState(np.zeros(6))   # arm joint positions at the last update
 
         self.DeclareStateOutputPort("battery", self._soc)
         self.DeclareStateOutputPort("docked", self._docked)
@@ -214,6 +221,7 @@ class Battery(LeafSystem):
         aux = np.array(context.get_discrete_state(self._aux).get_value())
         aux[_AUX_V_PREV] = base[3:6]
         discrete_state.get_mutable_vector(self._aux).SetFromVector(aux)
+        discrete_state.get_mutable_vector(self._arm_prev).SetFromVector(self._arm_state.Eval(context)[:6])
         docked = is_docked(base[0], base[1], base[2], self._docks)
         discrete_state.get_mutable_vector(self._docked).SetFromVector([1.0 if docked else 0.0])
 
@@ -225,7 +233,8 @@ class Battery(LeafSystem):
         aux = np.array(context.get_discrete_state(self._aux).get_value())
 
         docked = is_docked(base[0], base[1], base[2], self._docks)
-        arm_speed = float(np.linalg.norm(arm[6:12]))
+        arm_prev = context.get_discrete_state(self._arm_prev).get_value()
+        arm_speed = float(np.linalg.norm(arm[:6] - arm_prev)) / self._period
         soc_new, used_j = battery_step(soc, base[3:6], aux[_AUX_V_PREV], arm_speed,
                                        docked, self._period, self._params)
         charged_j = charge_accepted_j(soc, used_j, docked, self._period, self._params)
@@ -236,3 +245,4 @@ class Battery(LeafSystem):
         discrete_state.get_mutable_vector(self._energy).SetFromVector([energy + used_j])
         discrete_state.get_mutable_vector(self._docked).SetFromVector([1.0 if docked else 0.0])
         discrete_state.get_mutable_vector(self._aux).SetFromVector(aux)
+        discrete_state.get_mutable_vector(self._arm_prev).SetFromVector(arm[:6])
