@@ -440,6 +440,32 @@ def test_a_correction_that_would_push_the_robot_into_a_shelf_is_refused():
     assert out["plan"] is None
 
 
+def test_the_base_stands_while_the_arm_works():
+    """Seed 7 at 110.8 s: troca_3 backed off for troca_2 0.6 s into a pick, which failed 38.6 cm
+    from the package.  With a Pick or a Place current, AvoidCollision moves the base nowhere;
+    once the arm is done, the correction comes back.  The human-care stop still holds."""
+    x, y = 6.0, 5.0
+    box = PerceivedObstacle(x, y + geo.BASE_WIDTH / 2 + 0.2 + 0.1, 0.1)
+    pick = ms.number_plan(12, "ProvideTransportation",
+                          [ms.move_step(x, y, 0.0, "approach"),
+                           PlanStep("Pick", (("tag", 201), ("slot", 0), ("location", "a_out"), ("retry", False)),
+                                    termination=("arm_succeeded", "?"))], 0.7, "transport 201")
+    danger = {"danger_avoidance_drive": drive_memory("DangerAvoidance", 0.95, True),
+              "human_care_drive": drive_memory("HumanCare", 0.0),
+              "percept": pmo(x=x, y=y, theta=0.0, obstacles=(box,)),
+              "executive_plan": MemoryObject("Plans", pick, 0.7)}
+    assert ms.arm_working(pick, progress(pick, RUNNING_PLAN, step=1))
+    assert not ms.arm_working(pick, progress(pick, RUNNING_PLAN, step=0))
+    picking, _ = avoid({**danger, "plan_progress": progress(pick, RUNNING_PLAN, step=1)})
+    assert picking["plan"] is None
+    driving, _ = avoid({**danger, "plan_progress": progress(pick, RUNNING_PLAN, step=0)})
+    assert driving["plan"].value.purpose == "keeping clear of an obstacle"
+    person = {**danger, "human_care_drive": drive_memory("HumanCare", 0.95, True),
+              "plan_progress": progress(pick, RUNNING_PLAN, step=1)}
+    out, _ = avoid(person)
+    assert out["plan"].value.purpose == "waiting for a human to pass"
+
+
 def test_a_correction_held_where_it_stands_is_given_up_and_not_tried_again_from_there():
     """Seed 23, 960-1030 s: troca_3's correction away from troca_1, 1.15 m off, needed a turn
     its protective field held; each stood 30 s (the driver's blocked timeout) and the next

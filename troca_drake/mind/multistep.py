@@ -617,6 +617,15 @@ def move_goal(plan: Plan | None, progress) -> tuple[float, float, float] | None:
     return step_goal(plan, record.current_step if record is not None else plan.current_step)
 
 
+def arm_working(plan: Plan | None, progress) -> bool:
+    """Whether `plan`'s current step is the arm's (a Pick or a Place under way)."""
+    if plan is None:
+        return False
+    record = find_progress(progress or (), plan.plan_id)
+    k = record.current_step if record is not None else plan.current_step
+    return 0 <= k < len(plan.steps) and plan.steps[k].behavior in ("Pick", "Place")
+
+
 def turn_sweeps_near_human(p: Percept, goal: tuple[float, float, float], security_distance: float) -> bool:
     """Whether the turn in place the base makes first on its way to `goal` (to face it, or at
     the goal to its yaw: systems.base_driver.plan_move, from where the robot stands) would
@@ -722,8 +731,15 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
     # Human care (its drive is urgent within the security distance): stop and wait
     # until the closest human is beyond the security limit.
     executing = inputs.get("executive_plan")
-    goal = move_goal(executing.value if isinstance(executing, MemoryObject) and isinstance(executing.value, Plan)
-                     else None, inputs.get("plan_progress"))
+    executing = executing.value if isinstance(executing, MemoryObject) and isinstance(executing.value, Plan) else None
+    goal = move_goal(executing, inputs.get("plan_progress"))
+    # With the arm out in a shelf or on a table, the base stands until it is done: a correction,
+    # a side step or a back-off would pull the gripper off its package (seed 7, 110.8 s: troca_3
+    # backed off 0.6 m for troca_2 0.6 s into a pick, which then failed 38.6 cm from the package).
+    # Only the human-care stop applies, and a standing robot's protective field does the rest.
+    arm_out = arm_working(executing, inputs.get("plan_progress"))
+    if arm_out and decision is not None:
+        decision = None
     near_human = drive_urgent(human) or human_too_close(p, security_distance, human_lookahead(params.period)) \
         or (goal is not None and turn_sweeps_near_human(p, goal, security_distance))
     if near_human or (mode == "hold" and status == RUNNING_PLAN):
@@ -740,7 +756,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
         humans = [o for o in p.obstacles if o.kind == "human"]
         still = all(math.hypot(o.vx, o.vy) < STILL_SPEED for o in humans)
         if humans and still and memory.note in ("human", "retreated") and params.grid is not None \
-                and p.time - max(memory.hold_since, memory.retreated_at) >= RETREAT_AFTER:
+                and not arm_out and p.time - max(memory.hold_since, memory.retreated_at) >= RETREAT_AFTER:
             # People give way to robots: one who stands and waits for us is waiting for us to
             # move.  Back off, away from them, and wait there; again while they still wait (a
             # person cornered north of cell_a stood 1.14 m from troca_1 for 800 s, each waiting
@@ -782,7 +798,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
         memory = replace(memory, plan=None, extra=("", errand), note="", held_at=origin)
         mode = ""
     held_here = bool(memory.held_at) and math.hypot(p.x - memory.held_at[0], p.y - memory.held_at[1]) < HELD_SPOT
-    if drive_urgent(danger) and not held_here and not backing:
+    if drive_urgent(danger) and not held_here and not backing and not arm_out:
         target = mg.clearance_correction(obstacle_points(p), p.pose[:2], CLEARANCE)
         if target is not None and not keeps_off_structure(params.static, p.pose[:2], target):
             target = None      # the correction would push the robot into a shelf or a wall: hold on instead
@@ -793,7 +809,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
                                              correct_since=p.time, held_at=())
     # A robot about to run into my flank or I into its: the one without the right of way
     # stops until the other has gone by (crossing_peer), at most CROSS_MAX_HOLD s.
-    if params.robot and not backing:
+    if params.robot and not backing and not arm_out:
         held = memory.crossing
         if held:
             # Judged at the speed I stopped from: stopped, I would run into nobody.
