@@ -51,7 +51,6 @@ FAST_DRIVES = ("HumanCare", "DangerAvoidance", "Transportation")   # at the full
 # Passages are negotiated only for conflicts this close ahead, and a robot with the right of
 # way holds only while the other is really in its way (a 4 m horizon kept the fleet waiting).
 TRAFFIC = TrafficParams(horizon=2.5, hold_margin=0.05, pass_clearance=0.05)
-# Plan container slots: AvoidCollision first, so it wins an evaluation tie.
 # The stages of one mind period are this far apart (docs/mind.md), whatever the plant step:
 # a sensation reaches the motors 8 stages after it is read, and the human-care look-ahead
 # (multistep.human_lookahead) counts on that latency.
@@ -63,6 +62,7 @@ def stage_step(period: float) -> float:
     return min(STAGE_STEP, period / 10)
 
 
+# Plan container slots: AvoidCollision first, so it wins an evaluation tie.
 PLAN_SLOTS = ("AvoidCollision", "GoToEnergySpot", "ProvideTransportation", "Exploration")
 MOTOR_MEMORY = {"MIR100": ("MoveToLocation",), "UR5": ("Pick", "Place"), "Socket": ("Communication",),
                 "Display": ("DisplayWriting",)}

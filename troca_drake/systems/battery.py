@@ -26,8 +26,8 @@ Choices, and why:
   draining the battery.  The mean, not the velocity at the sample: the arm driver's
   10 Hz set-points make the arm surge and settle within each tenth of a second, so
   an instant's velocity said "parked" or "moving" by where the sample fell in that
-  cycle, and that moved with the plant step (0.01 s: 8 s of arm power in 120 s of
-  the paper factory; 0.02 s: 31 s).
+  cycle, and that moved with the plant step (troca_1 in the first 120 s of the paper
+  factory: 8 s of arm power at 0.01 s, 31 s at 0.02 s).
 - Docked, the charger supplies the robot's load first and the rest, up to
   ``charge_power_w``, fills the battery until it is full (Open-RMF's linear,
   constant-current charge).  Away from a dock an empty battery stays empty.
