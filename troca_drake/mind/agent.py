@@ -14,8 +14,8 @@ controller).  The flow (DESIGN.md, "The mind"):
 Pipelining.  The System 1 codelets run every ``mind.period`` (5 Hz; the
 slowly changing needs and errands every ``mind.slow_period``), and outputs come from
 state, so each stage sees what the stage before wrote in an earlier update.
-The stages are offset by one plant step, in flow order, so a sensation
-reaches the motors within the same period instead of eight later.  The
+The stages are offset by ``stage_step`` (0.01 s, whatever the plant step), in flow
+order, so a sensation reaches the motors within the same period instead of eight later.  The
 scenario's ``mind`` section sets the period, the security distance and each
 drive's priority and urgency threshold.
 

@@ -609,20 +609,22 @@ def step_goal(plan: Plan, k: int) -> tuple[float, float, float] | None:
     return (float(args["x"]), float(args["y"]), float(args["theta"]))
 
 
+def current_step(plan: Plan, progress) -> int:
+    """The index of `plan`'s current step, as ActivityTracking's progress records it."""
+    record = find_progress(progress or (), plan.plan_id)
+    return record.current_step if record is not None else plan.current_step
+
+
 def move_goal(plan: Plan | None, progress) -> tuple[float, float, float] | None:
     """The (x, y, theta) of `plan`'s current step if it drives the base somewhere, else None."""
-    if plan is None:
-        return None
-    record = find_progress(progress or (), plan.plan_id)
-    return step_goal(plan, record.current_step if record is not None else plan.current_step)
+    return None if plan is None else step_goal(plan, current_step(plan, progress))
 
 
 def arm_working(plan: Plan | None, progress) -> bool:
     """Whether `plan`'s current step is the arm's (a Pick or a Place under way)."""
     if plan is None:
         return False
-    record = find_progress(progress or (), plan.plan_id)
-    k = record.current_step if record is not None else plan.current_step
+    k = current_step(plan, progress)
     return 0 <= k < len(plan.steps) and plan.steps[k].behavior in ("Pick", "Place")
 
 
@@ -738,7 +740,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
     # backed off 0.6 m for troca_2 0.6 s into a pick, which then failed 38.6 cm from the package).
     # Only the human-care stop applies, and a standing robot's protective field does the rest.
     arm_out = arm_working(executing, inputs.get("plan_progress"))
-    if arm_out and decision is not None:
+    if arm_out:
         decision = None
     near_human = drive_urgent(human) or human_too_close(p, security_distance, human_lookahead(params.period)) \
         or (goal is not None and turn_sweeps_near_human(p, goal, security_distance))
