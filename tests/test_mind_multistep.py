@@ -276,6 +276,14 @@ def test_making_way_for_a_waiting_person_drives_straight_back_without_a_turn(gri
     assert plan.purpose == "making way for a human"
     move = plan.steps[0]
     assert (move.param("x"), move.param("y"), move.param("theta")) == pytest.approx((target[0], 5.0, 0.0))
+    # The person stays where she waits, within the security distance: the retreat drives on
+    # (seed 19, 1134-1800 s: each was broken off in the next cycle, and the robot never moved).
+    moving = {**CALM, "executive_plan": MemoryObject("Plan", plan, 1.0)}
+    for dt, dx, seen in ((0.2, 0.0, 0.0), (0.4, -0.05, 0.03), (0.6, -0.15, -0.04)):
+        going = replace(later, time=ms.RETREAT_AFTER + dt, x=6.0 + dx, vx=-0.25 * (dt > 0.2),
+                        obstacles=(replace(person, y=person.y + seen),), closest_human_distance=0.9 + seen)
+        out_on, memory_on = ms.avoid_collision_proc({**moving, "percept": MemoryObject("Percept", going)}, memory, params)
+        assert out_on["plan"].value.plan_id == plan.plan_id and memory_on.note == "retreated"
     # A person coming up while the retreat drives stops it: the plain stop again (paper_factory
     # seed 13, 716 s: the retreat's turn swung a corner to 0.98 m of a person who had come up).
     up = replace(later, time=ms.RETREAT_AFTER + 0.5, obstacles=(replace(person, y=person.y - 0.3),),

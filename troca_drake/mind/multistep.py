@@ -66,6 +66,7 @@ CORRECTION_HELD = 3.0         # s a danger correction may stand without moving t
 HELD_SPOT = 0.05              # m: a correction given up is not tried again before the robot has moved this far
 RETREAT_STEP = 1.0            # m, at most
 RETREAT_GAIN = 0.05           # m of room a retreat must add to be worth driving
+RETREAT_SLACK = 0.05          # m a person may seem to come nearer (cluster noise) before a retreat is broken off
 REVERSE_SPARE = 0.25          # m a backward retreat stays short of the base's reverse reach
 STILL_SPEED = 0.1             # m/s
 SECURITY_DISTANCE = 1.0       # m, HumanCare: stop while a human is this close (scenario mind.security_distance)
@@ -147,6 +148,7 @@ class MultistepMemory:
     hold_since: float = -1.0      # AvoidCollision: when the current human-care stop began
     asked_at: float = -1.0        # AvoidCollision: when it last asked a person to clear the way
     retreated_at: float = -1.0    # AvoidCollision: when it last made way for a person
+    retreat_gap: float = 0.0      # AvoidCollision: the room to the people, looking ahead, as that retreat began
     correct_since: float = -1.0   # AvoidCollision: when the current danger correction began
     held_at: tuple = ()           # AvoidCollision: (x, y) where a correction was held and given up
     crossing: tuple = ()          # AvoidCollision: (peer, since, my vx, my vy) while giving way at a crossing
@@ -522,6 +524,16 @@ def keeps_off_structure(static, here, target, radius: float = CLEARANCE) -> bool
     return nearest(target) >= min(nearest(here), radius) - 1e-9
 
 
+def gap_and_closing(p: Percept, o) -> tuple[float, float | None]:
+    """The room (m) between the robot's outline and obstacle `o`, and the speed (m/s) at which
+    the two close in on each other (None with `o` at the robot's centre)."""
+    gap = float(geo.outline_distance(((o.x, o.y),), p.pose)[0]) - o.radius
+    d = math.hypot(o.x - p.x, o.y - p.y)
+    if d < 1e-9:
+        return gap, None
+    return gap, ((p.vx - o.vx) * (o.x - p.x) + (p.vy - o.vy) * (o.y - p.y)) / d
+
+
 def human_too_close(p: Percept, security_distance: float, lookahead: float = HUMAN_LOOKAHEAD) -> bool:
     """Whether a perceived person is within the security distance of the robot's outline,
     or would be within `lookahead` s at the speed robot and person close in on each other,
@@ -533,11 +545,9 @@ def human_too_close(p: Percept, security_distance: float, lookahead: float = HUM
     for o in p.obstacles:
         if o.kind != "human":
             continue
-        gap = float(geo.outline_distance(((o.x, o.y),), p.pose)[0]) - o.radius
-        d = math.hypot(o.x - p.x, o.y - p.y)
-        if d < 1e-9:
+        gap, closing = gap_and_closing(p, o)
+        if closing is None:
             return True
-        closing = ((p.vx - o.vx) * (o.x - p.x) + (p.vy - o.vy) * (o.y - p.y)) / d
         if gap - max(0.0, closing) * lookahead <= security_distance:
             return True
         if turning and gap - lookahead * (abs(p.omega) * geo.FOOTPRINT_RADIUS
@@ -550,6 +560,17 @@ def human_too_close(p: Percept, security_distance: float, lookahead: float = HUM
                 if float(geo.outline_distance(person, ahead)[0]) - o.radius <= security_distance:
                     return True
     return False
+
+
+def human_room(p: Percept, lookahead: float) -> float:
+    """The least room (m) between the robot's outline and a perceived person, less what the
+    speed at which they close in on each other takes of it within `lookahead` s."""
+    room = math.inf
+    for o in p.obstacles:
+        if o.kind == "human":
+            gap, closing = gap_and_closing(p, o)
+            room = min(room, gap - max(0.0, closing or 0.0) * lookahead)
+    return room
 
 
 def crossing_gap(p: Percept, o, v_me: tuple[float, float]) -> tuple[float, float]:
@@ -742,11 +763,17 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
     arm_out = arm_working(executing, inputs.get("plan_progress"))
     if arm_out:
         decision = None
-    near_human = drive_urgent(human) or human_too_close(p, security_distance, human_lookahead(params.period)) \
+    lookahead = human_lookahead(params.period)
+    near_human = drive_urgent(human) or human_too_close(p, security_distance, lookahead) \
         or (goal is not None and turn_sweeps_near_human(p, goal, security_distance))
     if near_human or (mode == "hold" and status == RUNNING_PLAN):
-        # A retreat's move stops too when a person comes near while it drives or turns.
-        if mode != "hold" or memory.plan is None or (near_human and memory.note == "retreated" and goal is not None):
+        # A retreat's move stops too when a person comes nearer while it drives or turns; not for
+        # being within the security distance, where the person who waits for it may stand
+        # (seed 19, 1134-1800 s: each retreat from a person 0.98 m off was broken off at once).
+        if mode != "hold" or memory.plan is None or (
+                near_human and memory.note == "retreated" and goal is not None
+                and (human_room(p, lookahead) < memory.retreat_gap - RETREAT_SLACK
+                     or turn_sweeps_near_human(p, goal, security_distance))):
             step = PlanStep("MoveToLocation", (("hold", True), ("label", "waiting for a human")),
                             termination=("all", ("move_succeeded", "?"),
                                          ("human_clear", security_distance + CLEAR_MARGIN)))
@@ -763,7 +790,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
             # move.  Back off, away from them, and wait there; again while they still wait (a
             # person cornered north of cell_a stood 1.14 m from troca_1 for 800 s, each waiting
             # for the other, after one retreat).
-            memory = replace(memory, retreated_at=p.time)
+            memory = replace(memory, retreated_at=p.time, retreat_gap=human_room(p, lookahead))
             target = retreat_from_humans(p, humans, params.grid, params.static, security_distance)
             if target is not None:
                 hold = PlanStep("MoveToLocation", (("hold", True), ("label", "waiting for a human")),
