@@ -5,7 +5,7 @@
 name: one_cell
 seed: 1
 duration: 60.0
-time_step: 0.02
+time_step: 0.05
 controller: scripted
 
 floor:

@@ -20,7 +20,7 @@
 name: paper_factory
 seed: 7
 duration: 180.0
-time_step: 0.02
+time_step: 0.05
 controller: troca
 
 floor:

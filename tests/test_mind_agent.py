@@ -91,7 +91,7 @@ def test_the_stages_keep_their_offsets_whatever_the_plant_step(one_cell):
         agent = troca_agent(scenario, 0, factory.known_map(scenario), factory.static_map(scenario))
         return {s.get_name(): (s.period, s.offset) for s in agent.GetSystems() if isinstance(s, Codelet)}
 
-    fine, coarse = timing(0.01), timing(0.02)
+    fine, coarse = timing(0.01), timing(0.05)
     assert fine == coarse
     robot = one_cell.robots[0].name
     assert fine[f"{robot}.PerceptionCodelet"][1] == pytest.approx(STAGE_STEP)

@@ -322,7 +322,7 @@ MALFORMED = {
         "duration: 60.0", "duration: -1.0",
         ["duration: must be positive", "-1.0"]),
     "zero time step": (
-        "time_step: 0.02", "time_step: 0",
+        "time_step: 0.05", "time_step: 0",
         ["time_step: must be positive"]),
     "bad pose length": (
         "    pose: [6.0, 5.0, 0.0]", "    pose: [6.0, 5.0]",

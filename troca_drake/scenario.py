@@ -206,7 +206,7 @@ class Scenario:
     name: str = "unnamed"
     seed: int = 0
     duration: float = 60.0        # simulated seconds
-    time_step: float = 0.02       # plant step, s
+    time_step: float = 0.05       # plant step, s
     controller: str = "troca"     # default controller of every robot: the TROCA mind
     floor: Floor = dc.field(default_factory=Floor)
     cells: list[Cell] = dc.field(default_factory=list)
