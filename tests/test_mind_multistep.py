@@ -790,3 +790,18 @@ def test_the_human_care_stop_looks_one_mind_period_farther_at_a_slower_rate():
                                          ms.AvoidCollisionCodelet.memory, params)
         held = out["plan"] is not None and out["plan"].value.steps[0].param("hold") is True
         assert held == stops
+
+
+def test_the_human_care_stop_looks_one_plant_step_farther():
+    """The lasers read the poses of the plant's last step: at 0.8 m/s towards a person
+    1.51 m off, 5 Hz on a 0.01 s step looks 0.61 s ahead (1.022 m: drive on), on a 0.05 s
+    step 0.65 s (0.99 m: stop)."""
+    assert ms.human_lookahead(0.2, 0.05) == pytest.approx(0.65)
+    person = PerceivedObstacle(x=0.445 + 0.25 + 1.51, y=0.0, radius=0.25, kind="human")
+    towards = Percept(obstacles=(person,), closest_human_distance=1.51, vx=0.8)
+    for step, stops in ((0.01, False), (0.05, True)):
+        params = ms.AvoidParams(ms.SECURITY_DISTANCE, period=0.2, plant_step=step)
+        out, _ = ms.avoid_collision_proc({**CALM, "percept": MemoryObject("Percept", towards)},
+                                         ms.AvoidCollisionCodelet.memory, params)
+        held = out["plan"] is not None and out["plan"].value.steps[0].param("hold") is True
+        assert held == stops

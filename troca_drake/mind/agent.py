@@ -197,7 +197,8 @@ def troca_agent(scenario, index: int, grid: OccupancyGrid, static_grid: Occupanc
         return replace(cls.memory, system2=s2)
     multistep = {
         "AvoidCollision": add(AvoidCollisionCodelet(
-            robot, params=AvoidParams(scenario.mind.security_distance, grid, TRAFFIC, robot, fmap.grid, period),
+            robot, params=AvoidParams(scenario.mind.security_distance, grid, TRAFFIC, robot, fmap.grid, period,
+                                      scenario.time_step),
             period=period, offset=stage(3))),
         "GoToEnergySpot": add(GoToEnergySpotCodelet(robot, fmap, grid, memory=with_system2(GoToEnergySpotCodelet),
                                                     period=slow, offset=stage(3))),

@@ -77,9 +77,12 @@ CLEAR_MARGIN = 0.3            # m, resume only once the human is this much farth
 HUMAN_REACTION = 0.4          # s: the stop's look-ahead beyond one mind period (a person unseen that long)
 
 
-def human_lookahead(period: float) -> float:
-    """How far ahead (s) the human-care stop looks, with System 1 running every `period` s."""
-    return HUMAN_REACTION + period
+def human_lookahead(period: float, plant_step: float = 0.0) -> float:
+    """How far ahead (s) the human-care stop looks, with System 1 running every `period` s and
+    the plant stepping every `plant_step` s: between two steps the lasers read the poses of the
+    last one, up to a step old (at 0.05 s against 0.02 s, the closest approach to a person came
+    4 cm nearer over six 1800 s seeds: seed 11, 1.017 m against 1.099 m)."""
+    return HUMAN_REACTION + period + plant_step
 
 
 HUMAN_LOOKAHEAD = human_lookahead(SYSTEM1_PERIOD)
@@ -475,6 +478,7 @@ class AvoidParams:
     robot: str = ""
     static: object = None      # the uninflated map of static structure (corrections keep off it)
     period: float = SYSTEM1_PERIOD   # s, System 1's (the human-care stop looks one period farther)
+    plant_step: float = 0.0          # s, the plant's (and one step farther: human_lookahead)
 
 
 def my_intent(p: Percept, plan: Plan | None, robot: str):
@@ -763,7 +767,7 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
     arm_out = arm_working(executing, inputs.get("plan_progress"))
     if arm_out:
         decision = None
-    lookahead = human_lookahead(params.period)
+    lookahead = human_lookahead(params.period, params.plant_step)
     near_human = drive_urgent(human) or human_too_close(p, security_distance, lookahead) \
         or (goal is not None and turn_sweeps_near_human(p, goal, security_distance))
     if near_human or (mode == "hold" and status == RUNNING_PLAN):
