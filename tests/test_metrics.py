@@ -231,3 +231,36 @@ def test_inventory_metrics_time_a_moved_package_from_its_take():
     # younger than REPORT_WITHIN at the end: not due yet.
     assert m["inventory.perturbations"] == 3 and m["inventory.due"] == 2
     assert 1700.0 - late.start < REPORT_WITHIN <= 1700.0 - removed.start
+
+
+def test_a_put_down_a_person_undoes_before_any_report_needs_no_report_of_its_own():
+    """Seed 19: person_0 put package 212 (taken from shelf_n1 and reported missing) on
+    shelf_s1 at 807.6 s, and person_2 took it from there at 822.6 s and carried it 659 s out
+    of every camera's sight.  Nothing lay where the registry did not expect it for more than
+    those 15 s: the two perturbations net out.  A package moved and then taken away is a
+    package removed from where it was first, since its first take."""
+    from collections import namedtuple
+    from troca_drake.simulation import inventory_metrics, net_perturbations
+    from troca_drake.systems.humans import Perturbation
+    report = namedtuple("Report", "time tag")
+    removed = Perturbation(186.6, 0, 212, "removed", "shelf_n1.L2S0")
+    back = Perturbation(807.6, 0, 212, "returned", "shelf_n1.L2S0", "shelf_s1.L0S2")
+    again = Perturbation(822.6, 2, 212, "removed", "shelf_s1.L0S2")
+    down = Perturbation(1481.4, 2, 212, "returned", "shelf_s1.L0S2", "shelf_n2.L2S1")
+    reports = (report(270.0, 212), report(1492.0, 212))
+    net, undone = net_perturbations((removed, back, again, down), reports)
+    assert net == [removed, down] and undone == 1
+    m = inventory_metrics((removed, back, again, down), reports, 1800.0)
+    assert (m["inventory.perturbations"], m["inventory.due"], m["inventory.reported"], m["inventory.undone"]) \
+        == (2, 2, 2, 1)
+    # Reported while it lay there: the put-down stands, and so does the take that followed.
+    seen = reports + (report(815.0, 212),)
+    assert net_perturbations((removed, back, again, down), seen) == ([removed, back, again, down], 0)
+    # Moved A -> B, then taken from B: removed from A, timed from the first take.
+    moved = Perturbation(160.0, 0, 201, "moved", "shelf_1.L0S0", "shelf_1.L1S2", taken_at=100.0)
+    gone = Perturbation(300.0, 1, 201, "removed", "shelf_1.L1S2")
+    (only,), undone = net_perturbations((moved, gone), ())
+    assert undone == 1 and (only.kind, only.source, only.start) == ("removed", "shelf_1.L0S0", 100.0)
+    # Taken from somewhere else than where it was put down: both stand.
+    other = Perturbation(300.0, 1, 201, "removed", "shelf_1.L2S2")
+    assert net_perturbations((moved, other), ()) == ([moved, other], 0)

@@ -165,6 +165,31 @@ def slam_metrics(factory: Factory, context) -> dict:
 REPORT_WITHIN = 600.0   # s, a perturbation counts as reported when a robot reports it this soon
 
 
+def net_perturbations(perturbations, discrepancies) -> tuple[list, int]:
+    """The perturbations a registry has to follow, and how many put-downs were undone.
+
+    A person's put-down of package P at L (``moved`` or ``returned``) that a take of P from L
+    (``removed``) undoes before any robot reported P leaves nothing to report of its own:
+    a ``returned`` then taken again leaves P carried away, as it was; a ``moved`` from A
+    then taken again is P removed from A, from its first take (seed 19: 212 lay on a shelf
+    for 15 s between two people's hands, then was carried 659 s out of every camera's sight)."""
+    out, undone = [], 0
+    for p in sorted(perturbations, key=lambda q: q.time):
+        last = next((k for k in range(len(out) - 1, -1, -1) if out[k].package == p.package), None)
+        prev = out[last] if last is not None else None
+        if p.kind == "removed" and prev is not None and prev.kind in ("moved", "returned") \
+                and prev.target == p.source \
+                and not any(d.tag == p.package and prev.start <= d.time < p.time for d in discrepancies):
+            undone += 1
+            if prev.kind == "returned":
+                del out[last]
+            else:
+                out[last] = dataclasses.replace(p, source=prev.source, taken_at=prev.start)
+            continue
+        out.append(p)
+    return out, undone
+
+
 def inventory_metrics(perturbations, discrepancies, t_end: float) -> dict:
     """How many of the people's perturbations the robots reported to the GM, and how fast.
 
@@ -173,7 +198,9 @@ def inventory_metrics(perturbations, discrepancies, t_end: float) -> dict:
     discrepancy about P (missing where it was, misplaced where it went) at or
     after t; within REPORT_WITHIN it counts as reported.  Perturbations younger
     than REPORT_WITHIN at the end of the run and not yet reported are left out
-    of `inventory.due` (they still had time)."""
+    of `inventory.due` (they still had time).  Put-downs undone before anyone
+    reported them are netted out first (``net_perturbations``; `inventory.undone`)."""
+    perturbations, undone = net_perturbations(perturbations, discrepancies)
     delays, due = [], 0
     for p in perturbations:
         first = min((d.time for d in discrepancies if d.tag == p.package and d.time >= p.start), default=None)
@@ -184,7 +211,7 @@ def inventory_metrics(perturbations, discrepancies, t_end: float) -> dict:
         elif t_end - p.start >= REPORT_WITHIN:
             due += 1
     out = {"inventory.perturbations": len(perturbations), "inventory.due": due,
-           "inventory.reported": len(delays)}
+           "inventory.reported": len(delays), "inventory.undone": undone}
     if delays:
         out.update({"inventory.report_delay_s.mean": sum(delays) / len(delays),
                     "inventory.report_delay_s.max": max(delays)})
