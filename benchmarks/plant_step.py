@@ -5,7 +5,7 @@
 
 For each plant step (`time_step`), one after the other in this process, the whole
 paper factory (TROCA mind, lasers, geometric cameras, SLAM, people, GM) runs
-`--duration` simulated s on the same seed.  Per step: wall s and RTF of the
+`--duration` simulated s on the same seed.  Per step: the RTF of the
 simulation alone (build excluded), simulator steps per simulated s, and what the
 step could change in the run: deliveries, picks and failed picks, the closest
 approach to a person, SLAM's error, and the distance from the tool centre point
@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report_header import cpu_name, emit, header  # noqa: E402
 
