@@ -284,6 +284,15 @@ def test_making_way_for_a_waiting_person_drives_straight_back_without_a_turn(gri
                         obstacles=(replace(person, y=person.y + seen),), closest_human_distance=0.9 + seen)
         out_on, memory_on = ms.avoid_collision_proc({**moving, "percept": MemoryObject("Percept", going)}, memory, params)
         assert out_on["plan"].value.plan_id == plan.plan_id and memory_on.note == "retreated"
+    # A retreat whose move stands RETREAT_HELD s (held by a protective field) is given up: the
+    # plain stop while the person is near, nothing of its own once she has gone.
+    stuck = replace(later, time=ms.RETREAT_AFTER + ms.RETREAT_HELD)
+    out_held, memory_held = ms.avoid_collision_proc({**moving, "percept": MemoryObject("Percept", stuck)}, memory, params)
+    assert out_held["plan"].value.purpose == "waiting for a human to pass" and memory_held.note == "human"
+    assert memory_held.hold_since == memory.hold_since              # the same stop, its clock running on
+    gone = replace(stuck, obstacles=(), closest_human_distance=float("inf"))
+    out_gone, memory_gone = ms.avoid_collision_proc({**moving, "percept": MemoryObject("Percept", gone)}, memory, params)
+    assert memory_gone.plan is None and memory_gone.note == "" and out_gone.get("plan") is None
     # A person coming up while the retreat drives stops it: the plain stop again (paper_factory
     # seed 13, 716 s: the retreat's turn swung a corner to 0.98 m of a person who had come up).
     up = replace(later, time=ms.RETREAT_AFTER + 0.5, obstacles=(replace(person, y=person.y - 0.3),),

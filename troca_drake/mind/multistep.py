@@ -67,6 +67,7 @@ HELD_SPOT = 0.05              # m: a correction given up is not tried again befo
 RETREAT_STEP = 1.0            # m, at most
 RETREAT_GAIN = 0.05           # m of room a retreat must add to be worth driving
 RETREAT_SLACK = 0.05          # m a person may seem to come nearer (cluster noise) before a retreat is broken off
+RETREAT_HELD = 10.0           # s a retreat's move may take (1 m: about 4 s) before it is given up
 REVERSE_SPARE = 0.25          # m a backward retreat stays short of the base's reverse reach
 STILL_SPEED = 0.1             # m/s
 SECURITY_DISTANCE = 1.0       # m, HumanCare: stop while a human is this close (scenario mind.security_distance)
@@ -770,6 +771,13 @@ def avoid_collision_proc(inputs: dict, memory: MultistepMemory, params):
     lookahead = human_lookahead(params.period, params.plant_step)
     near_human = drive_urgent(human) or human_too_close(p, security_distance, lookahead) \
         or (goal is not None and turn_sweeps_near_human(p, goal, security_distance))
+    if mode == "hold" and memory.note == "retreated" and goal is not None \
+            and p.time - memory.retreated_at >= RETREAT_HELD:
+        # A retreat whose move stands is given up: the plain stop while a person is near, the
+        # traffic rules otherwise (seed 7, 1514-1761 s: troca_2's protective field held troca_3's
+        # retreat 1.15 m off, and both stood 250 s).
+        mode = "hold" if near_human else ""
+        memory = replace(memory, plan=None, extra=(mode, errand), note="human" if near_human else "")
     if near_human or (mode == "hold" and status == RUNNING_PLAN):
         # A retreat's move stops too when a person comes nearer while it drives or turns; not for
         # being within the security distance, where the person who waits for it may stand
