@@ -9,8 +9,8 @@ paper factory (TROCA mind, lasers, geometric cameras, SLAM, people, GM) runs
 simulation alone (build excluded), simulator steps per simulated s, and what the
 step could change in the run: deliveries, picks and failed picks, the closest
 approach to a person, SLAM's error, and the distance from the tool centre point
-to the package at every grasp (packages.apply_event's own geometry, read by a
-wrapper around it; the run is otherwise unchanged).  Ratios are against the
+to the package at every grasp (packages.nearest_package, as apply_event judges it, read
+by a wrapper around apply_event; the run is otherwise unchanged).  Ratios are against the
 first step listed.  Wall time shares the machine with whatever else runs: the
 load average is in the header.
 """
@@ -22,8 +22,6 @@ import os
 import sys
 import time
 from pathlib import Path
-
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report_header import cpu_name, emit, header  # noqa: E402
@@ -39,11 +37,9 @@ def grasp_gaps(record: list[float]):
     def wrapped(state, robot_index, robot, event, X_WB, p_tcp, *args, **kwargs):
         if event.kind == "grasp_at":
             body_poses_fn = args[2] if len(args) > 2 else kwargs["body_poses_fn"]
-            poses = body_poses_fn()
-            gaps = [float(np.linalg.norm(poses[i].translation() - p_tcp))
-                    for i, c in enumerate(state.packages) if c.kind in ("location", "loose")]
-            if gaps:
-                record.append(min(gaps))
+            best, gap = packages.nearest_package(state.packages, body_poses_fn(), p_tcp)
+            if best >= 0:
+                record.append(gap)
         return original(state, robot_index, robot, event, X_WB, p_tcp, *args, **kwargs)
     return original, wrapped
 

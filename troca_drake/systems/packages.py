@@ -139,6 +139,18 @@ def package_world_poses(state: CustodyState, locations: dict[str, Location],
     return poses
 
 
+def nearest_package(packages, poses, p: np.ndarray) -> tuple[int, float]:
+    """(index, distance in m) of the package lying at a location or loose whose body is nearest
+    the world point `p` (-1, inf when none is); `poses` are the packages' body poses in order."""
+    best, best_d = -1, math.inf
+    for i, c in enumerate(packages):
+        if c.kind in ("location", "loose"):
+            d = float(np.linalg.norm(poses[i].translation() - p))
+            if d < best_d:
+                best, best_d = i, d
+    return best, best_d
+
+
 def apply_event(state: CustodyState, robot_index: int, robot: str, event: GripperEvent,
                 X_WB: RigidTransform, p_tcp: np.ndarray, locations: dict[str, Location],
                 package_info: tuple[PackageInfo, ...], body_poses_fn, n_slots: int = 4) -> CustodyState:
@@ -153,14 +165,7 @@ def apply_event(state: CustodyState, robot_index: int, robot: str, event: Grippe
                     deliveries=state.deliveries, delivered_to_destination=state.delivered_to_destination)
     ok, reason = True, ""
     if event.kind == "grasp_at":
-        p = p_tcp
-        best, best_d = -1, math.inf
-        poses = body_poses_fn()
-        for i, c in enumerate(packages):
-            if c.kind in ("location", "loose"):
-                d = float(np.linalg.norm(poses[i].translation() - p))
-                if d < best_d:
-                    best, best_d = i, d
+        best, best_d = nearest_package(packages, body_poses_fn(), p_tcp)
         if in_gripper:
             ok, reason = False, f"gripper already holds package {package_info[in_gripper[0]].tag}"
         elif best < 0 or best_d > geo.PICK_TOLERANCE:
